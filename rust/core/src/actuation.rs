@@ -1,0 +1,252 @@
+//! Actuation (paper eq. 23–24): the equivalent three-thruster model or a bounded wrench.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::ScenarioError;
+
+fn default_wrench_limit() -> [f64; 6] {
+    [60.0, 60.0, 60.0, 5.0, 20.0, 20.0]
+}
+
+/// Coefficients of the paper's thruster control matrix (eq. 24) and thruster limits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ThrusterConfig {
+    pub k1: f64,
+    pub k2: f64,
+    pub k3: f64,
+    pub l1: f64,
+    pub l2: f64,
+    pub t1: f64,
+    pub t2: f64,
+    pub t3: f64,
+    pub t4: f64,
+    /// Moment arms (m) of the yaw (r1, r2) and pitch (r3) terms.
+    pub r1: f64,
+    pub r2: f64,
+    pub r3: f64,
+    /// Per-thruster thrust limit (N): commands are clipped to ±max_thrust.
+    pub max_thrust: f64,
+    /// First-order thruster time constant (s); 0 for no lag.
+    #[serde(default)]
+    pub time_constant: f64,
+}
+
+/// The `[actuation]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "mode", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ActuationConfig {
+    /// A body wrench [X Y Z K M N], clipped to ±wrench_limit.
+    Wrench {
+        #[serde(default = "default_wrench_limit")]
+        wrench_limit: [f64; 6],
+    },
+    /// Three thruster forces through B_t.
+    Thrusters(ThrusterConfig),
+}
+
+impl Default for ActuationConfig {
+    fn default() -> Self {
+        Self::Wrench {
+            wrench_limit: default_wrench_limit(),
+        }
+    }
+}
+
+/// Validated actuation.
+#[derive(Debug, Clone)]
+pub enum Actuator {
+    Wrench { limit: [f64; 6] },
+    Thrusters { b: [[f64; 3]; 6], max: f64, tau: f64 },
+}
+
+fn in_range(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ScenarioError> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(ScenarioError::invalid(
+            format!("actuation.{field}"),
+            format!("must lie in the paper's range [{lo}, {hi}], got {v}"),
+        ))
+    }
+}
+
+impl Actuator {
+    pub fn new(cfg: &ActuationConfig) -> Result<Self, ScenarioError> {
+        match cfg {
+            ActuationConfig::Wrench { wrench_limit } => {
+                if let Some(i) = wrench_limit.iter().position(|l| !l.is_finite() || *l < 0.0) {
+                    return Err(ScenarioError::invalid(
+                        format!("actuation.wrench_limit[{i}]"),
+                        format!("must be finite and ≥ 0, got {}", wrench_limit[i]),
+                    ));
+                }
+                Ok(Self::Wrench {
+                    limit: *wrench_limit,
+                })
+            }
+            ActuationConfig::Thrusters(t) => {
+                in_range("k1", t.k1, 0.2, 1.0)?;
+                in_range("k2", t.k2, 0.2, 1.0)?;
+                in_range("k3", t.k3, -1.0, 1.0)?;
+                if t.k3 == 0.0 {
+                    return Err(ScenarioError::invalid(
+                        "actuation.k3",
+                        "must be non-zero (it is the only heave actuator)",
+                    ));
+                }
+                in_range("l1", t.l1, 0.3, 1.0)?;
+                in_range("l2", t.l2, 0.3, 1.0)?;
+                in_range("t1", t.t1, 0.0, 1.0)?;
+                in_range("t2", t.t2, 0.0, 1.0)?;
+                in_range("t3", t.t3, -0.5, 0.5)?;
+                in_range("t4", t.t4, -0.5, 0.5)?;
+                for (name, v) in [("r1", t.r1), ("r2", t.r2), ("r3", t.r3), ("max_thrust", t.max_thrust)] {
+                    if !(v.is_finite() && v > 0.0) {
+                        return Err(ScenarioError::invalid(
+                            format!("actuation.{name}"),
+                            format!("must be finite and > 0, got {v}"),
+                        ));
+                    }
+                }
+                if !(t.time_constant.is_finite() && t.time_constant >= 0.0) {
+                    return Err(ScenarioError::invalid(
+                        "actuation.time_constant",
+                        format!("must be finite and ≥ 0 s, got {}", t.time_constant),
+                    ));
+                }
+                let mut b = [[0.0; 3]; 6];
+                // Rows in the 6-DOF order X Y Z K M N.
+                b[0] = [t.k1 * t.l1, t.k2 * t.l2, 0.0];
+                b[1] = [-t.t1 * (1.0 - t.k1) * t.l1, t.t2 * (1.0 - t.k2) * t.l2, 0.0];
+                b[2] = [0.0, 0.0, t.k3];
+                b[4] = [
+                    t.t3 * t.k1 * (1.0 - t.l1) * t.r3,
+                    t.t4 * t.k2 * (1.0 - t.l2) * t.r3,
+                    0.0,
+                ];
+                b[5] = [t.k1 * t.l1 * t.r1, -t.k2 * t.l2 * t.r2, 0.0];
+                Ok(Self::Thrusters {
+                    b,
+                    max: t.max_thrust,
+                    tau: t.time_constant,
+                })
+            }
+        }
+    }
+
+    /// Number of command values per vehicle.
+    pub fn action_dim(&self) -> usize {
+        match self {
+            Self::Wrench { .. } => 6,
+            Self::Thrusters { .. } => 3,
+        }
+    }
+
+    /// Number of actuator state values per vehicle (thrust of each thruster).
+    pub const STATE_DIM: usize = 3;
+
+    /// Advance the actuator state over `dt` for `command` and return the body wrench applied
+    /// during the step. `state` holds the thrusters' current thrust (unused in wrench mode).
+    #[inline]
+    pub fn apply(&self, command: &[f64], state: &mut [f64; 3], dt: f64) -> [f64; 6] {
+        match self {
+            Self::Wrench { limit } => {
+                let mut tau = [0.0; 6];
+                for i in 0..6 {
+                    tau[i] = command[i].clamp(-limit[i], limit[i]);
+                }
+                tau
+            }
+            Self::Thrusters { max, tau, .. } => {
+                let decay = if *tau > 0.0 { (-dt / tau).exp() } else { 0.0 };
+                for i in 0..3 {
+                    let u = command[i].clamp(-max, *max);
+                    state[i] = u + (state[i] - u) * decay;
+                }
+                self.thrust_to_wrench(state)
+            }
+        }
+    }
+
+    /// The wrench B_t f for thrusts f (thruster mode); zeros in wrench mode.
+    pub fn thrust_to_wrench(&self, f: &[f64; 3]) -> [f64; 6] {
+        match self {
+            Self::Wrench { .. } => [0.0; 6],
+            Self::Thrusters { b, .. } => {
+                let mut w = [0.0; 6];
+                for (wi, row) in w.iter_mut().zip(b) {
+                    *wi = row[0] * f[0] + row[1] * f[1] + row[2] * f[2];
+                }
+                w
+            }
+        }
+    }
+
+    /// Lower and upper command bounds per action component.
+    pub fn bounds(&self) -> Vec<f64> {
+        match self {
+            Self::Wrench { limit } => limit.to_vec(),
+            Self::Thrusters { max, .. } => vec![*max; 3],
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper() -> ThrusterConfig {
+        ThrusterConfig {
+            k1: 0.9,
+            k2: 0.9,
+            k3: 1.0,
+            l1: 0.9,
+            l2: 0.9,
+            t1: 0.2,
+            t2: 0.2,
+            t3: 0.3,
+            t4: 0.3,
+            r1: 0.1,
+            r2: 0.1,
+            r3: 0.5,
+            max_thrust: 40.0,
+            time_constant: 0.0,
+        }
+    }
+
+    #[test]
+    fn matrix_follows_eq_24() {
+        let a = Actuator::new(&ActuationConfig::Thrusters(paper())).unwrap();
+        let w = a.thrust_to_wrench(&[1.0, 0.0, 0.0]);
+        assert!((w[0] - 0.81).abs() < 1e-12); // K1 L1
+        assert!((w[1] + 0.2 * 0.1 * 0.9).abs() < 1e-12); // −t1 (1−K1) L1
+        assert!((w[5] - 0.81 * 0.1).abs() < 1e-12); // K1 L1 r1 (yaw)
+        assert!((w[4] - 0.3 * 0.9 * 0.1 * 0.5).abs() < 1e-12); // t3 K1 (1−L1) r3 (pitch)
+        assert_eq!(w[3], 0.0); // roll not actuated
+        let w = a.thrust_to_wrench(&[0.0, 0.0, 2.0]);
+        assert_eq!(w, [0.0, 0.0, 2.0, 0.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn thrust_is_clipped_and_lags() {
+        let mut cfg = paper();
+        cfg.time_constant = 0.5;
+        let a = Actuator::new(&ActuationConfig::Thrusters(cfg)).unwrap();
+        let mut s = [0.0; 3];
+        a.apply(&[100.0, 0.0, 0.0], &mut s, 0.5);
+        assert!((s[0] - 40.0 * (1.0 - (-1.0f64).exp())).abs() < 1e-12);
+        for _ in 0..200 {
+            a.apply(&[100.0, 0.0, 0.0], &mut s, 0.5);
+        }
+        assert!((s[0] - 40.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn rejects_coefficients_outside_the_papers_ranges() {
+        let mut cfg = paper();
+        cfg.l1 = 0.1;
+        let err = Actuator::new(&ActuationConfig::Thrusters(cfg)).unwrap_err();
+        assert!(err.to_string().contains("actuation.l1"), "{err}");
+    }
+}

@@ -1,0 +1,134 @@
+//! The bounded, seeded, slowly varying disturbance force d_o (paper eq. 7 and Sec. 5).
+
+use rand::RngExt;
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+
+use crate::error::ScenarioError;
+
+fn default_bound() -> [f64; 3] {
+    [20.0, 20.0, 0.0]
+}
+fn default_components() -> usize {
+    3
+}
+fn default_frequency_range() -> [f64; 2] {
+    [0.01, 0.1]
+}
+
+/// The `[disturbance]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DisturbanceConfig {
+    /// Bound b per inertial axis (N): |d_i| ≤ b_i.
+    #[serde(default = "default_bound")]
+    pub bound: [f64; 3],
+    /// Number of sinusoids per axis.
+    #[serde(default = "default_components")]
+    pub components: usize,
+    /// Range of the sinusoids' frequencies (Hz).
+    #[serde(default = "default_frequency_range")]
+    pub frequency_range: [f64; 2],
+}
+
+impl Default for DisturbanceConfig {
+    fn default() -> Self {
+        Self {
+            bound: default_bound(),
+            components: default_components(),
+            frequency_range: default_frequency_range(),
+        }
+    }
+}
+
+impl DisturbanceConfig {
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        if let Some(i) = self.bound.iter().position(|b| !b.is_finite() || *b < 0.0) {
+            return Err(ScenarioError::invalid(
+                format!("disturbance.bound[{i}]"),
+                format!("must be finite and ≥ 0 N, got {}", self.bound[i]),
+            ));
+        }
+        if self.components == 0 || self.components > 16 {
+            return Err(ScenarioError::invalid(
+                "disturbance.components",
+                format!("must be in 1..=16, got {}", self.components),
+            ));
+        }
+        let [lo, hi] = self.frequency_range;
+        if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && hi >= lo) {
+            return Err(ScenarioError::invalid(
+                "disturbance.frequency_range",
+                format!("must be [f_min, f_max] with 0 < f_min ≤ f_max, got [{lo}, {hi}]"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Draw one vehicle's series: per axis, per sinusoid (amplitude, angular frequency, phase).
+    /// Appends 3 × components × 3 numbers to `out`.
+    pub fn draw(&self, rng: &mut Pcg64, out: &mut Vec<f64>) {
+        let [lo, hi] = self.frequency_range;
+        for axis in 0..3 {
+            let start = out.len();
+            let mut total = 0.0;
+            for _ in 0..self.components {
+                let w = 0.5 + 0.5 * rng.random::<f64>();
+                let f = lo + (hi - lo) * rng.random::<f64>();
+                let phase = std::f64::consts::TAU * rng.random::<f64>();
+                total += w;
+                out.extend_from_slice(&[w, std::f64::consts::TAU * f, phase]);
+            }
+            for j in 0..self.components {
+                out[start + 3 * j] *= self.bound[axis] / total;
+            }
+        }
+    }
+
+    /// Evaluate a drawn series at time t.
+    #[inline]
+    pub fn force(&self, series: &[f64], t: f64) -> [f64; 3] {
+        let mut d = [0.0; 3];
+        let n = self.components;
+        for (axis, out) in d.iter_mut().enumerate() {
+            if self.bound[axis] == 0.0 {
+                continue;
+            }
+            let s = &series[axis * 3 * n..(axis + 1) * 3 * n];
+            *out = s
+                .chunks_exact(3)
+                .map(|c| c[0] * (c[1] * t + c[2]).sin())
+                .sum();
+        }
+        d
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn bounded_seeded_and_slow() {
+        let cfg = DisturbanceConfig::default();
+        let series = |seed| {
+            let mut rng = Pcg64::seed_from_u64(seed);
+            let mut s = vec![];
+            cfg.draw(&mut rng, &mut s);
+            s
+        };
+        let a = series(9);
+        assert_eq!(a, series(9));
+        assert_ne!(a, series(10));
+        let mut prev = cfg.force(&a, 0.0);
+        for k in 1..200_000 {
+            let t = f64::from(k) * 0.01;
+            let d = cfg.force(&a, t);
+            assert!(d[0].abs() <= 20.0 && d[1].abs() <= 20.0 && d[2] == 0.0);
+            // Slowly varying: at most 2π f_max b per second.
+            assert!((d[0] - prev[0]).abs() <= 0.01 * std::f64::consts::TAU * 0.1 * 20.0 + 1e-12);
+            prev = d;
+        }
+    }
+}

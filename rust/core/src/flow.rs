@@ -1,0 +1,669 @@
+//! Water flow: the paper's meandering jet (eq. 8–9) with analytic velocity, depth layers and
+//! optional rasterisation; uniform and Gauss–Markov currents. See docs/model.md.
+
+use rand::RngExt;
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+
+use crate::error::ScenarioError;
+
+/// The paper's three layers: |V1| = 2.4 |V2| = 4 |V3|.
+pub const PAPER_LAYER_DIVISORS: [f64; 3] = [1.0, 2.4, 4.0];
+
+fn default_peak() -> f64 {
+    0.5
+}
+fn default_length_scale() -> f64 {
+    8.0
+}
+fn default_time_scale() -> f64 {
+    10.0
+}
+fn default_center() -> [f64; 2] {
+    [40.0, 40.0]
+}
+fn default_b0() -> f64 {
+    1.2
+}
+fn default_e() -> f64 {
+    0.3
+}
+fn default_omega() -> f64 {
+    0.4
+}
+fn default_theta() -> f64 {
+    std::f64::consts::FRAC_PI_2
+}
+fn default_c() -> f64 {
+    0.12
+}
+fn default_k() -> f64 {
+    0.82
+}
+fn default_tau() -> f64 {
+    30.0
+}
+
+/// Parameters of the meandering jet, eq. 8, and its mapping onto the workspace.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeanderingJet {
+    /// Peak current speed of the top layer (m/s).
+    #[serde(default = "default_peak")]
+    pub peak_speed: f64,
+    /// Metres per dimensionless length unit.
+    #[serde(default = "default_length_scale")]
+    pub length_scale: f64,
+    /// Seconds per dimensionless time unit.
+    #[serde(default = "default_time_scale")]
+    pub time_scale: f64,
+    /// Position (x₀, y₀) of the dimensionless origin: the jet's centre line is y = y₀.
+    #[serde(default = "default_center")]
+    pub center: [f64; 2],
+    #[serde(default = "default_b0")]
+    pub b0: f64,
+    #[serde(default = "default_e")]
+    pub e: f64,
+    #[serde(default = "default_omega")]
+    pub omega: f64,
+    #[serde(default = "default_theta")]
+    pub theta: f64,
+    #[serde(default = "default_c")]
+    pub c: f64,
+    #[serde(default = "default_k")]
+    pub k: f64,
+    /// Speed divisor of each equal depth layer, top to bottom (empty: one layer).
+    #[serde(default)]
+    pub layer_divisors: Vec<f64>,
+    /// Side of the square raster cells (m); 0 for the continuous field.
+    #[serde(default)]
+    pub raster_cell: f64,
+}
+
+/// A constant current, optionally depth-layered.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UniformFlow {
+    /// Inertial water velocity (m/s) of the top layer.
+    pub velocity: [f64; 3],
+    #[serde(default)]
+    pub layer_divisors: Vec<f64>,
+}
+
+/// A spatially uniform, seeded Gauss–Markov (Ornstein–Uhlenbeck) current.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GaussMarkovFlow {
+    /// Mean velocity (m/s).
+    pub mean: [f64; 3],
+    /// Stationary standard deviation per axis (m/s).
+    pub std: [f64; 3],
+    /// Correlation time (s).
+    #[serde(default = "default_tau")]
+    pub time_constant: f64,
+    /// Speed cap (m/s).
+    pub max_speed: f64,
+    #[serde(default)]
+    pub layer_divisors: Vec<f64>,
+}
+
+/// The `[flow]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum FlowConfig {
+    /// Still water.
+    #[default]
+    None,
+    Uniform(UniformFlow),
+    MeanderingJet(MeanderingJet),
+    GaussMarkov(GaussMarkovFlow),
+}
+
+#[derive(Debug, Clone)]
+enum Field {
+    None,
+    Uniform([f64; 3]),
+    Jet(JetField),
+    GaussMarkov {
+        mean: [f64; 3],
+        std: [f64; 3],
+        tau: f64,
+        max_speed: f64,
+    },
+}
+
+/// The jet in the form evaluated at run time.
+#[derive(Debug, Clone)]
+pub struct JetField {
+    inv_l: f64,
+    inv_t: f64,
+    x0: f64,
+    y0: f64,
+    b0: f64,
+    e: f64,
+    omega: f64,
+    theta: f64,
+    c: f64,
+    k: f64,
+    /// Speed scale S (m/s per dimensionless speed).
+    pub speed_scale: f64,
+    raster: f64,
+}
+
+/// A compiled flow: field, depth layers and raster, with the workspace it is mapped onto.
+#[derive(Debug, Clone)]
+pub struct Flow {
+    field: Field,
+    /// 1/divisor per layer (empty: a single layer of factor 1).
+    layer_factors: Vec<f64>,
+    z_min: f64,
+    layer_depth: f64,
+    x_min: f64,
+    y_min: f64,
+}
+
+/// Dimensionless jet velocity (U', V') and stream function C at (x', y', t').
+pub fn jet_dimensionless(
+    xp: f64,
+    yp: f64,
+    tp: f64,
+    b0: f64,
+    e: f64,
+    omega: f64,
+    theta: f64,
+    c: f64,
+    k: f64,
+) -> (f64, f64, f64) {
+    let b = b0 + e * (omega * tp + theta).cos();
+    let (s, co) = (k * (xp - c * tp)).sin_cos();
+    let q2 = 1.0 + k * k * b * b * s * s;
+    let q = q2.sqrt();
+    let a = (yp - b * co) / q;
+    let th = a.tanh();
+    let sech2 = 1.0 - th * th;
+    let u = sech2 / q;
+    let v = -sech2 * (k * b * s / q - a * k * k * k * b * b * s * co / q2);
+    (u, v, 1.0 - th)
+}
+
+/// Dimensionless speed at given ξ, a, B (the jet's speed depends on position only through them).
+fn jet_speed(xi: f64, a: f64, b: f64, k: f64) -> f64 {
+    let (s, co) = xi.sin_cos();
+    let q2 = 1.0 + k * k * b * b * s * s;
+    let q = q2.sqrt();
+    let th = a.tanh();
+    let sech2 = 1.0 - th * th;
+    let u = sech2 / q;
+    let v = -sech2 * (k * b * s / q - a * k * k * k * b * b * s * co / q2);
+    u.hypot(v)
+}
+
+fn golden_max(mut lo: f64, mut hi: f64, f: impl Fn(f64) -> f64) -> (f64, f64) {
+    let g = 0.5 * (5f64.sqrt() - 1.0);
+    let mut x1 = hi - g * (hi - lo);
+    let mut x2 = lo + g * (hi - lo);
+    let (mut f1, mut f2) = (f(x1), f(x2));
+    for _ in 0..80 {
+        if f1 < f2 {
+            lo = x1;
+            x1 = x2;
+            f1 = f2;
+            x2 = lo + g * (hi - lo);
+            f2 = f(x2);
+        } else {
+            hi = x2;
+            x2 = x1;
+            f2 = f1;
+            x1 = hi - g * (hi - lo);
+            f1 = f(x1);
+        }
+    }
+    if f1 > f2 { (x1, f1) } else { (x2, f2) }
+}
+
+/// Maximum dimensionless speed of the jet over all positions and times: a grid search over
+/// (ξ, a, B) refined by coordinate-wise golden-section search.
+pub fn jet_max_speed(b0: f64, e: f64, k: f64) -> f64 {
+    let (bmin, bmax) = (b0 - e.abs(), b0 + e.abs());
+    let best_a = |xi: f64, b: f64| golden_max(-3.0, 3.0, |a| jet_speed(xi, a, b, k));
+    let (mut xi_best, mut b_best, mut best) = (0.0, b0, 0.0);
+    let n_xi = 360;
+    let n_b = 9;
+    for i in 0..n_xi {
+        let xi = std::f64::consts::TAU * f64::from(i) / f64::from(n_xi);
+        for j in 0..n_b {
+            let b = bmin + (bmax - bmin) * f64::from(j) / f64::from(n_b - 1);
+            for ia in 0..121 {
+                let a = -3.0 + 6.0 * f64::from(ia) / 120.0;
+                let s = jet_speed(xi, a, b, k);
+                if s > best {
+                    (xi_best, b_best, best) = (xi, b, s);
+                }
+            }
+        }
+    }
+    let dxi = std::f64::consts::TAU / f64::from(n_xi);
+    for _ in 0..4 {
+        let (xi, _) = golden_max(xi_best - dxi, xi_best + dxi, |xi| best_a(xi, b_best).1);
+        xi_best = xi;
+        if bmax > bmin {
+            let (b, _) = golden_max(bmin, bmax, |b| best_a(xi_best, b).1);
+            b_best = b;
+        }
+        best = best.max(best_a(xi_best, b_best).1);
+    }
+    best
+}
+
+fn layer_factors(field: &str, divisors: &[f64]) -> Result<Vec<f64>, ScenarioError> {
+    divisors
+        .iter()
+        .enumerate()
+        .map(|(i, &d)| {
+            if !d.is_finite() || d <= 0.0 {
+                Err(ScenarioError::invalid(
+                    format!("{field}.layer_divisors[{i}]"),
+                    format!("a layer speed ratio must be finite and > 0, got {d}"),
+                ))
+            } else {
+                Ok(1.0 / d)
+            }
+        })
+        .collect()
+}
+
+fn positive(field: &str, v: f64) -> Result<(), ScenarioError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(ScenarioError::invalid(
+            field,
+            format!("must be finite and > 0, got {v}"),
+        ))
+    }
+}
+
+fn finite(field: &str, v: &[f64]) -> Result<(), ScenarioError> {
+    match v.iter().find(|x| !x.is_finite()) {
+        Some(x) => Err(ScenarioError::invalid(
+            field,
+            format!("must be finite, got {x}"),
+        )),
+        None => Ok(()),
+    }
+}
+
+impl Flow {
+    /// Compile a flow for a workspace given by its lower and upper corners.
+    pub fn new(cfg: &FlowConfig, lo: [f64; 3], hi: [f64; 3]) -> Result<Self, ScenarioError> {
+        let (field, divisors): (Field, &[f64]) = match cfg {
+            FlowConfig::None => (Field::None, &[]),
+            FlowConfig::Uniform(u) => {
+                finite("flow.velocity", &u.velocity)?;
+                (Field::Uniform(u.velocity), &u.layer_divisors)
+            }
+            FlowConfig::GaussMarkov(g) => {
+                finite("flow.mean", &g.mean)?;
+                finite("flow.std", &g.std)?;
+                if let Some(i) = g.std.iter().position(|&s| s < 0.0) {
+                    return Err(ScenarioError::invalid(
+                        format!("flow.std[{i}]"),
+                        format!("must be ≥ 0, got {}", g.std[i]),
+                    ));
+                }
+                positive("flow.time_constant", g.time_constant)?;
+                positive("flow.max_speed", g.max_speed)?;
+                (
+                    Field::GaussMarkov {
+                        mean: g.mean,
+                        std: g.std,
+                        tau: g.time_constant,
+                        max_speed: g.max_speed,
+                    },
+                    &g.layer_divisors,
+                )
+            }
+            FlowConfig::MeanderingJet(j) => {
+                positive("flow.peak_speed", j.peak_speed)?;
+                positive("flow.length_scale", j.length_scale)?;
+                positive("flow.time_scale", j.time_scale)?;
+                positive("flow.k", j.k)?;
+                finite("flow.center", &j.center)?;
+                finite(
+                    "flow.b0",
+                    &[j.b0, j.e, j.omega, j.theta, j.c, j.raster_cell],
+                )?;
+                if j.raster_cell < 0.0 {
+                    return Err(ScenarioError::invalid(
+                        "flow.raster_cell",
+                        format!("must be ≥ 0 m (0 = continuous), got {}", j.raster_cell),
+                    ));
+                }
+                let factors = layer_factors("flow", &j.layer_divisors)?;
+                let top = factors.first().copied().unwrap_or(1.0);
+                let max_dimless = jet_max_speed(j.b0, j.e, j.k);
+                let speed_scale = j.peak_speed / (top * max_dimless);
+                (
+                    Field::Jet(JetField {
+                        inv_l: 1.0 / j.length_scale,
+                        inv_t: 1.0 / j.time_scale,
+                        x0: j.center[0],
+                        y0: j.center[1],
+                        b0: j.b0,
+                        e: j.e,
+                        omega: j.omega,
+                        theta: j.theta,
+                        c: j.c,
+                        k: j.k,
+                        speed_scale,
+                        raster: j.raster_cell,
+                    }),
+                    &j.layer_divisors,
+                )
+            }
+        };
+        let layer_factors = layer_factors("flow", divisors)?;
+        let n = layer_factors.len().max(1) as f64;
+        Ok(Self {
+            field,
+            layer_factors,
+            z_min: lo[2],
+            layer_depth: (hi[2] - lo[2]) / n,
+            x_min: lo[0],
+            y_min: lo[1],
+        })
+    }
+
+    /// True when the flow carries per-env random state (Gauss–Markov).
+    pub fn is_stochastic(&self) -> bool {
+        matches!(self.field, Field::GaussMarkov { .. })
+    }
+
+    /// True when there is no current at all.
+    pub fn is_still(&self) -> bool {
+        matches!(self.field, Field::None)
+    }
+
+    /// The compiled jet, if this is one.
+    pub fn jet(&self) -> Option<&JetField> {
+        match &self.field {
+            Field::Jet(j) => Some(j),
+            _ => None,
+        }
+    }
+
+    /// Depth-layer factor at depth z.
+    #[inline]
+    pub fn layer_factor(&self, z: f64) -> f64 {
+        match self.layer_factors.len() {
+            0 => 1.0,
+            n => {
+                let i = ((z - self.z_min) / self.layer_depth).floor();
+                let i = if i < 0.0 { 0 } else { (i as usize).min(n - 1) };
+                self.layer_factors[i]
+            }
+        }
+    }
+
+    /// Inertial water velocity at position `p` and time `t`. `gm` is the env's Gauss–Markov
+    /// state (ignored by deterministic fields).
+    #[inline]
+    pub fn velocity(&self, p: [f64; 3], t: f64, gm: &[f64; 3]) -> [f64; 3] {
+        let base = match &self.field {
+            Field::None => return [0.0; 3],
+            Field::Uniform(v) => *v,
+            Field::GaussMarkov { .. } => *gm,
+            Field::Jet(j) => {
+                let (mut x, mut y) = (p[0], p[1]);
+                if j.raster > 0.0 {
+                    x = self.x_min + (((x - self.x_min) / j.raster).floor() + 0.5) * j.raster;
+                    y = self.y_min + (((y - self.y_min) / j.raster).floor() + 0.5) * j.raster;
+                }
+                let (u, v, _) = jet_dimensionless(
+                    (x - j.x0) * j.inv_l,
+                    (y - j.y0) * j.inv_l,
+                    t * j.inv_t,
+                    j.b0,
+                    j.e,
+                    j.omega,
+                    j.theta,
+                    j.c,
+                    j.k,
+                );
+                [j.speed_scale * u, j.speed_scale * v, 0.0]
+            }
+        };
+        let f = self.layer_factor(p[2]);
+        [base[0] * f, base[1] * f, base[2] * f]
+    }
+
+    /// Stream function ψ (m²/s) of the jet at (x, y, t), continuous field, top layer: the
+    /// velocity is (−∂ψ/∂y, ∂ψ/∂x). `None` for other fields.
+    pub fn stream_function(&self, x: f64, y: f64, t: f64) -> Option<f64> {
+        let j = self.jet()?;
+        let (_, _, c) = jet_dimensionless(
+            (x - j.x0) * j.inv_l,
+            (y - j.y0) * j.inv_l,
+            t * j.inv_t,
+            j.b0,
+            j.e,
+            j.omega,
+            j.theta,
+            j.c,
+            j.k,
+        );
+        Some(j.speed_scale * c / j.inv_l)
+    }
+
+    /// Initial Gauss–Markov state (a stationary draw), or zeros.
+    pub fn gm_initial(&self, rng: &mut Pcg64) -> [f64; 3] {
+        match &self.field {
+            Field::GaussMarkov {
+                mean,
+                std,
+                max_speed,
+                ..
+            } => {
+                let n = normal3(rng);
+                cap(
+                    [
+                        mean[0] + std[0] * n[0],
+                        mean[1] + std[1] * n[1],
+                        mean[2] + std[2] * n[2],
+                    ],
+                    *max_speed,
+                )
+            }
+            _ => [0.0; 3],
+        }
+    }
+
+    /// Advance the Gauss–Markov state by `dt` (exact OU discretisation), capped.
+    pub fn gm_advance(&self, state: &mut [f64; 3], dt: f64, rng: &mut Pcg64) {
+        if let Field::GaussMarkov {
+            mean,
+            std,
+            tau,
+            max_speed,
+        } = &self.field
+        {
+            let phi = (-dt / tau).exp();
+            let kick = (1.0 - phi * phi).sqrt();
+            let n = normal3(rng);
+            for i in 0..3 {
+                state[i] = mean[i] + (state[i] - mean[i]) * phi + std[i] * kick * n[i];
+            }
+            *state = cap(*state, *max_speed);
+        }
+    }
+}
+
+fn cap(v: [f64; 3], max_speed: f64) -> [f64; 3] {
+    let s = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    if s > max_speed {
+        let f = max_speed / s;
+        [v[0] * f, v[1] * f, v[2] * f]
+    } else {
+        v
+    }
+}
+
+/// Three independent standard normal draws (Box–Muller, two uniforms per pair).
+fn normal3(rng: &mut Pcg64) -> [f64; 3] {
+    let mut pair = || {
+        // 1 − u ∈ (0, 1] keeps the logarithm finite.
+        let u1: f64 = 1.0 - rng.random::<f64>();
+        let u2: f64 = rng.random::<f64>();
+        let r = (-2.0 * u1.ln()).sqrt();
+        let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
+        (r * c, r * s)
+    };
+    let (a, b) = pair();
+    let (c, _) = pair();
+    [a, b, c]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+    use rand::SeedableRng;
+
+    fn paper_jet(raster: f64) -> Flow {
+        let cfg = FlowConfig::MeanderingJet(MeanderingJet {
+            peak_speed: 0.5,
+            length_scale: 8.0,
+            time_scale: 10.0,
+            center: [40.0, 40.0],
+            b0: 1.2,
+            e: 0.3,
+            omega: 0.4,
+            theta: std::f64::consts::FRAC_PI_2,
+            c: 0.12,
+            k: 0.82,
+            layer_divisors: PAPER_LAYER_DIVISORS.to_vec(),
+            raster_cell: raster,
+        });
+        Flow::new(&cfg, [0.0; 3], [80.0, 80.0, 20.0]).unwrap()
+    }
+
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    #[test]
+    fn velocity_is_the_curl_of_the_stream_function() {
+        // Independent check: central differences of the stream function ψ = S·L·C.
+        let flow = paper_jet(0.0);
+        let mut r = Lcg(7);
+        let h = 1e-4;
+        for _ in 0..500 {
+            let (x, y, t) = (80.0 * r.next(), 80.0 * r.next(), 200.0 * r.next());
+            let psi = |x: f64, y: f64| flow.stream_function(x, y, t).unwrap();
+            let u_num = -(psi(x, y + h) - psi(x, y - h)) / (2.0 * h);
+            let v_num = (psi(x + h, y) - psi(x - h, y)) / (2.0 * h);
+            let v = flow.velocity([x, y, 1.0], t, &[0.0; 3]);
+            assert!((v[0] - u_num).abs() < 1e-6, "U {} vs {u_num}", v[0]);
+            assert!((v[1] - v_num).abs() < 1e-6, "V {} vs {v_num}", v[1]);
+        }
+    }
+
+    #[test]
+    fn field_is_divergence_free() {
+        let flow = paper_jet(0.0);
+        let mut r = Lcg(11);
+        let h = 1e-4;
+        for _ in 0..500 {
+            let (x, y, t) = (80.0 * r.next(), 80.0 * r.next(), 200.0 * r.next());
+            let vel = |x: f64, y: f64| flow.velocity([x, y, 1.0], t, &[0.0; 3]);
+            let div = (vel(x + h, y)[0] - vel(x - h, y)[0]) / (2.0 * h)
+                + (vel(x, y + h)[1] - vel(x, y - h)[1]) / (2.0 * h);
+            assert!(div.abs() < 1e-6, "divergence {div} at ({x}, {y}, {t})");
+        }
+    }
+
+    #[test]
+    fn layer_ratios_are_exact() {
+        let flow = paper_jet(0.0);
+        let (x, y, t) = (33.3, 41.7, 12.5);
+        let v1 = flow.velocity([x, y, 2.0], t, &[0.0; 3]);
+        let v2 = flow.velocity([x, y, 10.0], t, &[0.0; 3]);
+        let v3 = flow.velocity([x, y, 18.0], t, &[0.0; 3]);
+        let s = |v: [f64; 3]| v[0].hypot(v[1]);
+        assert_relative_eq!(s(v1), 2.4 * s(v2), max_relative = 1e-14);
+        assert_relative_eq!(s(v1), 4.0 * s(v3), max_relative = 1e-14);
+    }
+
+    #[test]
+    fn surface_speed_never_exceeds_peak_and_reaches_it() {
+        let flow = paper_jet(0.0);
+        let mut r = Lcg(3);
+        let mut best: f64 = 0.0;
+        for _ in 0..200_000 {
+            let (x, y, t) = (80.0 * r.next(), 80.0 * r.next(), 400.0 * r.next());
+            let v = flow.velocity([x, y, 0.5], t, &[0.0; 3]);
+            let s = v[0].hypot(v[1]);
+            assert!(s <= 0.5 * (1.0 + 1e-12), "speed {s} > peak");
+            best = best.max(s);
+        }
+        assert!(best > 0.49, "peak {best} never approached");
+    }
+
+    #[test]
+    fn raster_values_equal_cell_centre_values() {
+        let cont = paper_jet(0.0);
+        let rast = paper_jet(1.0);
+        let mut r = Lcg(5);
+        for _ in 0..1000 {
+            let (x, y, t) = (80.0 * r.next(), 80.0 * r.next(), 100.0 * r.next());
+            let c = [x.floor() + 0.5, y.floor() + 0.5, 3.0];
+            assert_eq!(
+                rast.velocity([x, y, 3.0], t, &[0.0; 3]),
+                cont.velocity(c, t, &[0.0; 3])
+            );
+        }
+    }
+
+    #[test]
+    fn gauss_markov_is_seeded_and_capped() {
+        let cfg = FlowConfig::GaussMarkov(GaussMarkovFlow {
+            mean: [0.2, 0.0, 0.0],
+            std: [0.3, 0.3, 0.0],
+            time_constant: 5.0,
+            max_speed: 0.4,
+            layer_divisors: vec![],
+        });
+        let flow = Flow::new(&cfg, [0.0; 3], [80.0, 80.0, 20.0]).unwrap();
+        let run = |seed| {
+            let mut rng = Pcg64::seed_from_u64(seed);
+            let mut s = flow.gm_initial(&mut rng);
+            let mut out = vec![];
+            for _ in 0..1000 {
+                flow.gm_advance(&mut s, 0.01, &mut rng);
+                out.push(s);
+            }
+            out
+        };
+        let a = run(1);
+        assert_eq!(a, run(1));
+        assert_ne!(a, run(2));
+        assert!(a.iter().all(|v| v[0].hypot(v[1]) <= 0.4 + 1e-12 && v[2] == 0.0));
+    }
+
+    #[test]
+    fn rejects_non_positive_layer_ratio() {
+        let cfg = FlowConfig::Uniform(UniformFlow {
+            velocity: [0.1, 0.0, 0.0],
+            layer_divisors: vec![1.0, 0.0],
+        });
+        let err = Flow::new(&cfg, [0.0; 3], [1.0; 3]).unwrap_err();
+        assert!(err.to_string().contains("layer_divisors[1]"), "{err}");
+    }
+}

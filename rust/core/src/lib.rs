@@ -1,0 +1,21 @@
+//! # shoal-core
+//!
+//! Shoal's simulation core, pure Rust: 6-DOF Fossen vehicles ([`vehicle`]) in a layered,
+//! time-varying water flow ([`flow`]) with a bounded disturbance ([`disturbance`]), driven
+//! through the paper's three-thruster model or a bounded wrench ([`actuation`]), described by
+//! TOML scenarios ([`scenario`]) and stepped as seeded batches ([`world`]).
+//!
+//! The model is written out in `docs/model.md`.
+
+pub mod actuation;
+pub mod disturbance;
+pub mod error;
+pub mod flow;
+pub mod kinematics;
+pub mod scenario;
+pub mod vehicle;
+pub mod world;
+
+pub use error::{ScenarioError, SimulationError};
+pub use scenario::Scenario;
+pub use world::{Status, VehicleState, World};

@@ -1,0 +1,441 @@
+//! Scenarios as data: TOML read with serde (`deny_unknown_fields`), validated with messages that
+//! name the field, compiled into the models the world steps. Presets are TOML files under
+//! `scenarios/`, embedded at build time.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::actuation::{ActuationConfig, Actuator};
+use crate::disturbance::DisturbanceConfig;
+use crate::error::ScenarioError;
+use crate::flow::{Flow, FlowConfig};
+use crate::vehicle::{VehicleModel, VehicleParams};
+
+/// Scenario presets shipped with Shoal: (name, TOML text).
+pub const SCENARIO_PRESETS: &[(&str, &str)] = &[
+    ("paper", include_str!("../../../scenarios/paper.toml")),
+    (
+        "paper_thrusters",
+        include_str!("../../../scenarios/paper_thrusters.toml"),
+    ),
+    ("still_water", include_str!("../../../scenarios/still_water.toml")),
+];
+
+/// Vehicle presets shipped with Shoal: (name, TOML text).
+pub const VEHICLE_PRESETS: &[(&str, &str)] = &[
+    ("lauv", include_str!("../../../scenarios/vehicles/lauv.toml")),
+    (
+        "remus100",
+        include_str!("../../../scenarios/vehicles/remus100.toml"),
+    ),
+];
+
+fn parse<T: for<'de> Deserialize<'de>>(text: &str, origin: &str) -> Result<T, ScenarioError> {
+    toml::from_str(text).map_err(|e| ScenarioError::Parse {
+        origin: origin.to_string(),
+        message: e.to_string().trim_end().to_string(),
+    })
+}
+
+/// The parameters of a vehicle preset.
+pub fn vehicle_preset(name: &str) -> Result<VehicleParams, ScenarioError> {
+    let Some((_, text)) = VEHICLE_PRESETS.iter().find(|(n, _)| *n == name) else {
+        let names: Vec<_> = VEHICLE_PRESETS.iter().map(|(n, _)| *n).collect();
+        return Err(ScenarioError::NotFound(format!(
+            "unknown vehicle model {name:?}: not a preset ({}) nor a .toml file",
+            names.join(", ")
+        )));
+    };
+    parse(text, &format!("vehicle preset {name:?}"))
+}
+
+fn default_physics_dt() -> f64 {
+    0.01
+}
+fn default_control_dt() -> f64 {
+    0.1
+}
+fn default_duration() -> f64 {
+    60.0
+}
+fn default_ws_min() -> [f64; 3] {
+    [0.0, 0.0, 0.0]
+}
+fn default_ws_max() -> [f64; 3] {
+    [80.0, 80.0, 20.0]
+}
+
+/// The `[time]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimeConfig {
+    /// Physics (integration) step (s).
+    #[serde(default = "default_physics_dt")]
+    pub physics_dt: f64,
+    /// Control / decision step (s): an integer multiple of physics_dt.
+    #[serde(default = "default_control_dt")]
+    pub control_dt: f64,
+    /// Episode length (s).
+    #[serde(default = "default_duration")]
+    pub duration: f64,
+}
+
+impl Default for TimeConfig {
+    fn default() -> Self {
+        Self {
+            physics_dt: default_physics_dt(),
+            control_dt: default_control_dt(),
+            duration: default_duration(),
+        }
+    }
+}
+
+/// The `[workspace]` section: an axis-aligned box, z positive down (depth).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorkspaceConfig {
+    #[serde(default = "default_ws_min")]
+    pub min: [f64; 3],
+    #[serde(default = "default_ws_max")]
+    pub max: [f64; 3],
+}
+
+impl Default for WorkspaceConfig {
+    fn default() -> Self {
+        Self {
+            min: default_ws_min(),
+            max: default_ws_max(),
+        }
+    }
+}
+
+/// One `[[vehicles]]` entry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleSpec {
+    pub name: String,
+    /// A vehicle preset name (`lauv`, `remus100`) or a path to a vehicle TOML file (relative to
+    /// the scenario file). Exactly one of `model` and `params` is given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
+    /// The vehicle inline.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub params: Option<VehicleParams>,
+    /// Initial position [x, y, z] (m, z = depth).
+    pub position: [f64; 3],
+    /// Initial attitude [roll, pitch, yaw] (rad).
+    #[serde(default)]
+    pub attitude: [f64; 3],
+    /// Initial body velocity [u, v, w, p, q, r].
+    #[serde(default)]
+    pub body_velocity: [f64; 6],
+}
+
+/// The whole scenario file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioConfig {
+    #[serde(default)]
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    #[serde(default)]
+    pub time: TimeConfig,
+    #[serde(default)]
+    pub workspace: WorkspaceConfig,
+    pub vehicles: Vec<VehicleSpec>,
+    #[serde(default)]
+    pub actuation: ActuationConfig,
+    #[serde(default)]
+    pub flow: FlowConfig,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub disturbance: Option<DisturbanceConfig>,
+}
+
+/// A validated scenario, ready to be stepped.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    /// The configuration with every vehicle model resolved inline (self-contained).
+    pub config: ScenarioConfig,
+    pub models: Vec<VehicleModel>,
+    pub flow: Flow,
+    pub actuator: Actuator,
+    pub disturbance: Option<DisturbanceConfig>,
+    /// Physics steps per control step.
+    pub substeps: usize,
+}
+
+impl Scenario {
+    /// Load a scenario from a preset name or a path to a TOML file.
+    pub fn load(spec: &str) -> Result<Self, ScenarioError> {
+        if let Some((name, text)) = SCENARIO_PRESETS.iter().find(|(n, _)| *n == spec) {
+            return Self::from_toml(text, &format!("preset {name:?}"), None);
+        }
+        let path = Path::new(spec);
+        if path.is_file() {
+            let text = std::fs::read_to_string(path).map_err(|e| {
+                ScenarioError::NotFound(format!("cannot read scenario file {spec:?}: {e}"))
+            })?;
+            return Self::from_toml(&text, spec, path.parent());
+        }
+        let names: Vec<_> = SCENARIO_PRESETS.iter().map(|(n, _)| *n).collect();
+        Err(ScenarioError::NotFound(format!(
+            "unknown scenario {spec:?}: not a preset ({}) nor an existing file",
+            names.join(", ")
+        )))
+    }
+
+    /// Parse and validate TOML text. `base_dir` resolves relative vehicle model paths.
+    pub fn from_toml(
+        text: &str,
+        origin: &str,
+        base_dir: Option<&Path>,
+    ) -> Result<Self, ScenarioError> {
+        let config: ScenarioConfig = parse(text, origin)?;
+        Self::from_config(config, base_dir)
+    }
+
+    /// Validate and compile a configuration.
+    pub fn from_config(
+        mut config: ScenarioConfig,
+        base_dir: Option<&Path>,
+    ) -> Result<Self, ScenarioError> {
+        let t = &config.time;
+        for (name, v) in [
+            ("time.physics_dt", t.physics_dt),
+            ("time.control_dt", t.control_dt),
+            ("time.duration", t.duration),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ScenarioError::invalid(
+                    name,
+                    format!("must be finite and > 0 s, got {v}"),
+                ));
+            }
+        }
+        let ratio = t.control_dt / t.physics_dt;
+        let substeps = ratio.round();
+        if substeps < 1.0 || (ratio - substeps).abs() > 1e-9 * ratio.max(1.0) {
+            return Err(ScenarioError::invalid(
+                "time.control_dt",
+                format!(
+                    "must be an integer multiple of time.physics_dt ({}), got {}",
+                    t.physics_dt, t.control_dt
+                ),
+            ));
+        }
+        let ws = &config.workspace;
+        for i in 0..3 {
+            if !(ws.min[i].is_finite() && ws.max[i].is_finite() && ws.min[i] < ws.max[i]) {
+                return Err(ScenarioError::invalid(
+                    "workspace",
+                    format!(
+                        "min[{i}] must be < max[{i}] (both finite), got {} and {}",
+                        ws.min[i], ws.max[i]
+                    ),
+                ));
+            }
+        }
+        if config.vehicles.is_empty() {
+            return Err(ScenarioError::invalid(
+                "vehicles",
+                "at least one [[vehicles]] entry is needed",
+            ));
+        }
+        let (lo, hi) = (ws.min, ws.max);
+        let mut models = Vec::with_capacity(config.vehicles.len());
+        for (i, v) in config.vehicles.iter_mut().enumerate() {
+            let field = format!("vehicles[{i}]");
+            if v.name.is_empty() {
+                return Err(ScenarioError::invalid(
+                    format!("{field}.name"),
+                    "must not be empty",
+                ));
+            }
+            let params = match (v.model.take(), v.params.take()) {
+                (Some(_), Some(_)) => {
+                    return Err(ScenarioError::invalid(
+                        field,
+                        "give either `model` or `params`, not both",
+                    ));
+                }
+                (None, None) => {
+                    return Err(ScenarioError::invalid(
+                        format!("{field}.model"),
+                        "missing: name a preset (lauv, remus100), a vehicle file, or give `params`",
+                    ));
+                }
+                (None, Some(p)) => p,
+                (Some(m), None) => resolve_model(&m, base_dir)?,
+            };
+            models.push(VehicleModel::new(params.clone(), &format!("{field}.params"))?);
+            v.params = Some(params);
+            for (name, vals) in [
+                ("position", &v.position[..]),
+                ("attitude", &v.attitude[..]),
+                ("body_velocity", &v.body_velocity[..]),
+            ] {
+                if let Some(x) = vals.iter().find(|x| !x.is_finite()) {
+                    return Err(ScenarioError::invalid(
+                        format!("{field}.{name}"),
+                        format!("must be finite, got {x}"),
+                    ));
+                }
+            }
+            if (0..3).any(|k| v.position[k] < lo[k] || v.position[k] > hi[k]) {
+                return Err(ScenarioError::invalid(
+                    format!("{field}.position"),
+                    format!(
+                        "{:?} is outside the workspace {:?}–{:?}",
+                        v.position, lo, hi
+                    ),
+                ));
+            }
+            if v.attitude[1].abs() >= 89.9f64.to_radians() {
+                return Err(ScenarioError::invalid(
+                    format!("{field}.attitude"),
+                    "pitch must be within ±89.9° (Euler angles are singular at ±90°)",
+                ));
+            }
+        }
+        for i in 0..config.vehicles.len() {
+            for j in 0..i {
+                if config.vehicles[i].name == config.vehicles[j].name {
+                    return Err(ScenarioError::invalid(
+                        format!("vehicles[{i}].name"),
+                        format!("duplicate vehicle name {:?}", config.vehicles[i].name),
+                    ));
+                }
+            }
+        }
+        let flow = Flow::new(&config.flow, lo, hi)?;
+        let actuator = Actuator::new(&config.actuation)?;
+        if let Some(d) = &config.disturbance {
+            d.validate()?;
+        }
+        Ok(Self {
+            disturbance: config.disturbance.clone(),
+            config,
+            models,
+            flow,
+            actuator,
+            substeps: substeps as usize,
+        })
+    }
+
+    /// Self-contained TOML of this scenario (vehicle models inline).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(&self.config).expect("a validated scenario serialises")
+    }
+
+    pub fn num_vehicles(&self) -> usize {
+        self.models.len()
+    }
+
+    pub fn physics_dt(&self) -> f64 {
+        self.config.time.physics_dt
+    }
+
+    pub fn control_dt(&self) -> f64 {
+        self.config.time.control_dt
+    }
+}
+
+fn resolve_model(model: &str, base_dir: Option<&Path>) -> Result<VehicleParams, ScenarioError> {
+    let is_file = Path::new(model)
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("toml"));
+    if !is_file {
+        return vehicle_preset(model);
+    }
+    let path: PathBuf = match base_dir {
+        Some(dir) if Path::new(model).is_relative() => dir.join(model),
+        _ => PathBuf::from(model),
+    };
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        ScenarioError::NotFound(format!("cannot read vehicle file {}: {e}", path.display()))
+    })?;
+    parse(&text, &path.display().to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_load() {
+        for (name, _) in SCENARIO_PRESETS {
+            Scenario::load(name).unwrap_or_else(|e| panic!("{name}: {e}"));
+        }
+        for (name, _) in VEHICLE_PRESETS {
+            VehicleModel::new(vehicle_preset(name).unwrap(), name).unwrap();
+        }
+    }
+
+    #[test]
+    fn round_trips_through_toml() {
+        let s = Scenario::load("paper").unwrap();
+        let again = Scenario::from_toml(&s.to_toml(), "round trip", None).unwrap();
+        assert_eq!(s.config, again.config);
+    }
+
+    fn paper_with(edit: impl Fn(&mut ScenarioConfig)) -> Result<Scenario, ScenarioError> {
+        let mut cfg = Scenario::load("paper").unwrap().config;
+        edit(&mut cfg);
+        Scenario::from_config(cfg, None)
+    }
+
+    #[test]
+    fn messages_name_the_field() {
+        let cases: Vec<(Box<dyn Fn(&mut ScenarioConfig)>, &str)> = vec![
+            (Box::new(|c| c.time.physics_dt = 0.0), "time.physics_dt"),
+            (Box::new(|c| c.time.physics_dt = -0.01), "time.physics_dt"),
+            (Box::new(|c| c.time.control_dt = 0.015), "time.control_dt"),
+            (
+                Box::new(|c| c.vehicles[1].position = [90.0, 10.0, 5.0]),
+                "vehicles[1].position",
+            ),
+            (
+                Box::new(|c| c.vehicles[0].params.as_mut().unwrap().mass = -1.0),
+                "vehicles[0].params.mass",
+            ),
+            (
+                Box::new(|c| c.vehicles[2].params.as_mut().unwrap().added_mass[1] = -100.0),
+                "not positive definite",
+            ),
+            (
+                Box::new(|c| {
+                    if let FlowConfig::MeanderingJet(j) = &mut c.flow {
+                        j.layer_divisors[2] = -4.0;
+                    }
+                }),
+                "flow.layer_divisors[2]",
+            ),
+            (Box::new(|c| c.vehicles.clear()), "vehicles"),
+        ];
+        for (edit, needle) in cases {
+            let err = paper_with(edit).unwrap_err().to_string();
+            assert!(err.contains(needle), "{needle:?} not in {err:?}");
+        }
+    }
+
+    #[test]
+    fn unknown_fields_are_errors() {
+        let text = Scenario::load("paper").unwrap().to_toml() + "\n[extra]\nfoo = 1\n";
+        let err = Scenario::from_toml(&text, "typo", None).unwrap_err().to_string();
+        assert!(err.contains("unknown field"), "{err}");
+        let text = Scenario::load("paper")
+            .unwrap()
+            .to_toml()
+            .replace("peak_speed", "peak_sped");
+        let err = Scenario::from_toml(&text, "typo", None).unwrap_err().to_string();
+        assert!(err.contains("peak_sped"), "{err}");
+    }
+
+    #[test]
+    fn unknown_preset_lists_the_presets() {
+        let err = Scenario::load("no-such-thing").unwrap_err().to_string();
+        assert!(err.contains("paper"), "{err}");
+    }
+}

@@ -1,0 +1,393 @@
+//! The 6-DOF Fossen vehicle model: rigid-body and added mass, Coriolis–centripetal terms,
+//! linear and quadratic damping with couplings, restoring forces, on the velocity relative to
+//! the water (see docs/model.md).
+
+use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
+use serde::{Deserialize, Serialize};
+
+use crate::error::ScenarioError;
+use crate::kinematics::{Attitude, skew};
+
+/// Hydrodynamic coupling derivatives of the linear damping (Fossen/SNAME names).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DampingCouplings {
+    /// Y_r: sway force per yaw rate (N·s).
+    #[serde(default)]
+    pub y_r: f64,
+    /// Z_q: heave force per pitch rate (N·s).
+    #[serde(default)]
+    pub z_q: f64,
+    /// M_w: pitch moment per heave velocity (N·s).
+    #[serde(default)]
+    pub m_w: f64,
+    /// N_v: yaw moment per sway velocity (N·s).
+    #[serde(default)]
+    pub n_v: f64,
+}
+
+/// A vehicle as data: everything the plant needs, in SI units, body axes about the body origin.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleParams {
+    /// Free-text name of the model ("LAUV", "REMUS 100").
+    #[serde(default)]
+    pub name: String,
+    /// Where the numbers come from.
+    #[serde(default)]
+    pub source: String,
+    /// Hull length (m), used for collision radii and drawing.
+    pub length: f64,
+    /// Hull diameter (m).
+    pub diameter: f64,
+    /// Rigid-body mass m (kg).
+    pub mass: f64,
+    /// Weight W (N).
+    pub weight: f64,
+    /// Buoyancy B (N).
+    pub buoyancy: f64,
+    /// Centre of gravity r_g in body axes (m).
+    pub center_of_gravity: [f64; 3],
+    /// Centre of buoyancy r_b in body axes (m).
+    #[serde(default)]
+    pub center_of_buoyancy: [f64; 3],
+    /// Rigid-body moments of inertia about the body origin [Ixx, Iyy, Izz] (kg·m²).
+    pub inertia: [f64; 3],
+    /// Products of inertia [Ixy, Ixz, Iyz] (kg·m²).
+    #[serde(default)]
+    pub inertia_products: [f64; 3],
+    /// Added mass diagonal [X_u̇, Y_v̇, Z_ẇ, K_ṗ, M_q̇, N_ṙ] as positive masses/inertias.
+    pub added_mass: [f64; 6],
+    /// Linear damping diagonal (positive = dissipative), N·s/m and N·m·s.
+    pub linear_damping: [f64; 6],
+    /// Linear damping couplings as hydrodynamic derivatives.
+    #[serde(default)]
+    pub linear_damping_couplings: DampingCouplings,
+    /// Quadratic damping diagonal (≥ 0): force −d |ν_r| ν_r.
+    pub quadratic_damping: [f64; 6],
+}
+
+/// A validated vehicle with its mass matrix factorised.
+#[derive(Debug, Clone)]
+pub struct VehicleModel {
+    pub params: VehicleParams,
+    pub mass: f64,
+    pub r_g: Vector3<f64>,
+    pub r_b: Vector3<f64>,
+    pub inertia: Matrix3<f64>,
+    pub added_mass: Vector6<f64>,
+    pub m_total: Matrix6<f64>,
+    pub m_inv: Matrix6<f64>,
+    pub d_lin: Matrix6<f64>,
+    pub d_quad: Vector6<f64>,
+    pub weight: f64,
+    pub buoyancy: f64,
+}
+
+fn check_finite(field: &str, values: &[f64]) -> Result<(), ScenarioError> {
+    if let Some(v) = values.iter().find(|v| !v.is_finite()) {
+        return Err(ScenarioError::invalid(
+            field,
+            format!("must be finite, got {v}"),
+        ));
+    }
+    Ok(())
+}
+
+impl VehicleModel {
+    /// Validate the data and build the model. `field` prefixes field names in errors.
+    pub fn new(params: VehicleParams, field: &str) -> Result<Self, ScenarioError> {
+        let f = |name: &str| format!("{field}.{name}");
+        check_finite(&f("mass"), &[params.mass])?;
+        check_finite(&f("weight"), &[params.weight])?;
+        check_finite(&f("buoyancy"), &[params.buoyancy])?;
+        check_finite(&f("length"), &[params.length, params.diameter])?;
+        check_finite(&f("center_of_gravity"), &params.center_of_gravity)?;
+        check_finite(&f("center_of_buoyancy"), &params.center_of_buoyancy)?;
+        check_finite(&f("inertia"), &params.inertia)?;
+        check_finite(&f("inertia_products"), &params.inertia_products)?;
+        check_finite(&f("added_mass"), &params.added_mass)?;
+        check_finite(&f("linear_damping"), &params.linear_damping)?;
+        check_finite(&f("quadratic_damping"), &params.quadratic_damping)?;
+        let c = params.linear_damping_couplings;
+        check_finite(&f("linear_damping_couplings"), &[c.y_r, c.z_q, c.m_w, c.n_v])?;
+        if params.mass <= 0.0 {
+            return Err(ScenarioError::invalid(
+                f("mass"),
+                format!("must be > 0 kg, got {}", params.mass),
+            ));
+        }
+        if params.weight <= 0.0 {
+            return Err(ScenarioError::invalid(
+                f("weight"),
+                format!("must be > 0 N, got {}", params.weight),
+            ));
+        }
+        if params.buoyancy < 0.0 {
+            return Err(ScenarioError::invalid(
+                f("buoyancy"),
+                format!("must be ≥ 0 N, got {}", params.buoyancy),
+            ));
+        }
+        if params.length <= 0.0 || params.diameter <= 0.0 {
+            return Err(ScenarioError::invalid(
+                f("length"),
+                "length and diameter must be > 0 m",
+            ));
+        }
+        if let Some(i) = params.inertia.iter().position(|&v| v <= 0.0) {
+            return Err(ScenarioError::invalid(
+                f("inertia"),
+                format!("moment of inertia [{i}] must be > 0, got {}", params.inertia[i]),
+            ));
+        }
+        if let Some(i) = params.quadratic_damping.iter().position(|&v| v < 0.0) {
+            return Err(ScenarioError::invalid(
+                f("quadratic_damping"),
+                format!(
+                    "entry [{i}] must be ≥ 0 (dissipative), got {}",
+                    params.quadratic_damping[i]
+                ),
+            ));
+        }
+        let m = params.mass;
+        let r_g = Vector3::from(params.center_of_gravity);
+        let r_b = Vector3::from(params.center_of_buoyancy);
+        let [ixx, iyy, izz] = params.inertia;
+        let [ixy, ixz, iyz] = params.inertia_products;
+        let inertia = Matrix3::new(ixx, -ixy, -ixz, -ixy, iyy, -iyz, -ixz, -iyz, izz);
+        let added_mass = Vector6::from(params.added_mass);
+        let mut m_rb = Matrix6::zeros();
+        let s_rg = skew(&r_g);
+        m_rb.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(Matrix3::identity() * m));
+        m_rb.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-m * s_rg));
+        m_rb.fixed_view_mut::<3, 3>(3, 0).copy_from(&(m * s_rg));
+        m_rb.fixed_view_mut::<3, 3>(3, 3).copy_from(&inertia);
+        let m_total = m_rb + Matrix6::from_diagonal(&added_mass);
+        let Some(chol) = m_total.cholesky() else {
+            return Err(ScenarioError::invalid(
+                f("added_mass"),
+                "the mass matrix M = M_RB + M_A is not positive definite \
+                 (check mass, inertia, centre of gravity and added mass)",
+            ));
+        };
+        let m_inv = chol.inverse();
+        let mut d_lin = Matrix6::from_diagonal(&Vector6::from(params.linear_damping));
+        d_lin[(1, 5)] = -c.y_r;
+        d_lin[(2, 4)] = -c.z_q;
+        d_lin[(4, 2)] = -c.m_w;
+        d_lin[(5, 1)] = -c.n_v;
+        let sym = (d_lin + d_lin.transpose()) * 0.5;
+        let min_eig = sym.symmetric_eigenvalues().min();
+        if min_eig < -1e-12 {
+            return Err(ScenarioError::invalid(
+                f("linear_damping"),
+                format!(
+                    "the linear damping (diagonal plus couplings) is not dissipative: \
+                     its symmetric part has eigenvalue {min_eig:.4} < 0"
+                ),
+            ));
+        }
+        Ok(Self {
+            mass: m,
+            r_g,
+            r_b,
+            inertia,
+            added_mass,
+            m_total,
+            m_inv,
+            d_lin,
+            d_quad: Vector6::from(params.quadratic_damping),
+            weight: params.weight,
+            buoyancy: params.buoyancy,
+            params,
+        })
+    }
+
+    /// Kinetic energy ½ νᵀ M ν (rigid body plus added mass).
+    pub fn kinetic_energy(&self, nu: &Vector6<f64>) -> f64 {
+        0.5 * nu.dot(&(self.m_total * nu))
+    }
+
+    /// C_RB(ν) as a matrix (Fossen's linear-velocity-independent parametrisation).
+    pub fn coriolis_rigid_body(&self, nu: &Vector6<f64>) -> Matrix6<f64> {
+        let w = Vector3::new(nu[3], nu[4], nu[5]);
+        let m = self.mass;
+        let sw = skew(&w);
+        let srg = skew(&self.r_g);
+        let mut c = Matrix6::zeros();
+        c.fixed_view_mut::<3, 3>(0, 0).copy_from(&(m * sw));
+        c.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-m * sw * srg));
+        c.fixed_view_mut::<3, 3>(3, 0).copy_from(&(m * srg * sw));
+        c.fixed_view_mut::<3, 3>(3, 3)
+            .copy_from(&(-skew(&(self.inertia * w))));
+        c
+    }
+
+    /// C_A(ν_r) as a matrix, for the diagonal added mass.
+    pub fn coriolis_added_mass(&self, nu_r: &Vector6<f64>) -> Matrix6<f64> {
+        let a = &self.added_mass;
+        let a1 = Vector3::new(a[0] * nu_r[0], a[1] * nu_r[1], a[2] * nu_r[2]);
+        let a2 = Vector3::new(a[3] * nu_r[3], a[4] * nu_r[4], a[5] * nu_r[5]);
+        let s1 = skew(&a1);
+        let mut c = Matrix6::zeros();
+        c.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-s1));
+        c.fixed_view_mut::<3, 3>(3, 0).copy_from(&(-s1));
+        c.fixed_view_mut::<3, 3>(3, 3).copy_from(&(-skew(&a2)));
+        c
+    }
+
+    /// Restoring forces and moments g(η).
+    pub fn restoring(&self, att: &Attitude) -> Vector6<f64> {
+        let (w, b) = (self.weight, self.buoyancy);
+        let (rg, rb) = (&self.r_g, &self.r_b);
+        let (sphi, cphi, sth, cth) = (att.sphi, att.cphi, att.stheta, att.ctheta);
+        let wb = w - b;
+        let xm = rg.x * w - rb.x * b;
+        let ym = rg.y * w - rb.y * b;
+        let zm = rg.z * w - rb.z * b;
+        Vector6::new(
+            wb * sth,
+            -wb * cth * sphi,
+            -wb * cth * cphi,
+            -ym * cth * cphi + zm * cth * sphi,
+            zm * sth + xm * cth * cphi,
+            -xm * cth * sphi - ym * sth,
+        )
+    }
+
+    /// Body acceleration ν̇ for body velocity `nu`, water velocity in body axes `nu_c1`
+    /// (linear part), the applied wrench `tau` (control plus disturbance) and attitude.
+    pub fn acceleration(
+        &self,
+        nu: &Vector6<f64>,
+        nu_c1: &Vector3<f64>,
+        tau: &Vector6<f64>,
+        att: &Attitude,
+    ) -> Vector6<f64> {
+        let m = self.mass;
+        let v = Vector3::new(nu[0], nu[1], nu[2]);
+        let w = Vector3::new(nu[3], nu[4], nu[5]);
+        let vr = v - nu_c1;
+        // C_RB(ν) ν
+        let wxv = w.cross(&v);
+        let crb_lin = m * (wxv + w.cross(&w.cross(&self.r_g)));
+        let crb_ang = m * self.r_g.cross(&wxv) + w.cross(&(self.inertia * w));
+        // C_A(ν_r) ν_r
+        let a = &self.added_mass;
+        let a1 = Vector3::new(a[0] * vr.x, a[1] * vr.y, a[2] * vr.z);
+        let a2 = Vector3::new(a[3] * w.x, a[4] * w.y, a[5] * w.z);
+        let ca_lin = w.cross(&a1);
+        let ca_ang = vr.cross(&a1) + w.cross(&a2);
+        // D(ν_r) ν_r
+        let nur = Vector6::new(vr.x, vr.y, vr.z, w.x, w.y, w.z);
+        let mut damp = self.d_lin * nur;
+        for i in 0..6 {
+            damp[i] += self.d_quad[i] * nur[i].abs() * nur[i];
+        }
+        let g = self.restoring(att);
+        // M_A ν̇_c with ν̇_c = [−ω × ν_c1, 0] (locally constant current).
+        let nuc_dot = -w.cross(nu_c1);
+        let mut rhs = tau - damp - g;
+        for i in 0..3 {
+            rhs[i] += -crb_lin[i] - ca_lin[i] + a[i] * nuc_dot[i];
+            rhs[i + 3] += -crb_ang[i] - ca_ang[i];
+        }
+        self.m_inv * rhs
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::vehicle_preset;
+    use approx::assert_relative_eq;
+
+    fn lauv() -> VehicleModel {
+        VehicleModel::new(vehicle_preset("lauv").unwrap(), "lauv").unwrap()
+    }
+
+    #[test]
+    fn coriolis_matrices_are_skew_symmetric() {
+        let model = lauv();
+        let nu = Vector6::new(1.2, -0.3, 0.4, 0.5, -0.7, 0.9);
+        let crb = model.coriolis_rigid_body(&nu);
+        let ca = model.coriolis_added_mass(&nu);
+        assert_relative_eq!(crb + crb.transpose(), Matrix6::zeros(), epsilon = 1e-12);
+        assert_relative_eq!(ca + ca.transpose(), Matrix6::zeros(), epsilon = 1e-12);
+    }
+
+    #[test]
+    fn fast_acceleration_matches_matrix_form() {
+        let model = lauv();
+        let nu = Vector6::new(1.2, -0.3, 0.4, 0.5, -0.7, 0.9);
+        let nu_c1 = Vector3::new(0.2, -0.1, 0.05);
+        let att = Attitude::new(0.1, -0.2, 0.7);
+        let tau = Vector6::new(5.0, 1.0, -2.0, 0.1, 0.3, -0.4);
+        let nu_r = nu - Vector6::new(nu_c1.x, nu_c1.y, nu_c1.z, 0.0, 0.0, 0.0);
+        let mut damp = model.d_lin * nu_r;
+        for i in 0..6 {
+            damp[i] += model.d_quad[i] * nu_r[i].abs() * nu_r[i];
+        }
+        let w = Vector3::new(nu[3], nu[4], nu[5]);
+        let nuc_dot = -w.cross(&nu_c1);
+        let ma_nuc_dot = Vector6::new(
+            model.added_mass[0] * nuc_dot.x,
+            model.added_mass[1] * nuc_dot.y,
+            model.added_mass[2] * nuc_dot.z,
+            0.0,
+            0.0,
+            0.0,
+        );
+        let rhs = tau
+            - model.coriolis_rigid_body(&nu) * nu
+            - model.coriolis_added_mass(&nu_r) * nu_r
+            - damp
+            - model.restoring(&att)
+            + ma_nuc_dot;
+        let expected = model.m_total.lu().solve(&rhs).unwrap();
+        assert_relative_eq!(
+            model.acceleration(&nu, &nu_c1, &tau, &att),
+            expected,
+            epsilon = 1e-10
+        );
+    }
+
+    #[test]
+    fn rejects_non_positive_mass() {
+        let mut p = vehicle_preset("lauv").unwrap();
+        p.mass = 0.0;
+        let err = VehicleModel::new(p, "vehicles[0]").unwrap_err();
+        assert!(err.to_string().contains("vehicles[0].mass"), "{err}");
+    }
+
+    #[test]
+    fn rejects_indefinite_mass_matrix() {
+        let mut p = vehicle_preset("lauv").unwrap();
+        p.added_mass[0] = -30.0;
+        let err = VehicleModel::new(p, "v").unwrap_err();
+        assert!(err.to_string().contains("not positive definite"), "{err}");
+    }
+
+    #[test]
+    fn rejects_non_dissipative_damping() {
+        let mut p = vehicle_preset("lauv").unwrap();
+        p.linear_damping_couplings.y_r = 200.0;
+        let err = VehicleModel::new(p, "v").unwrap_err();
+        assert!(err.to_string().contains("not dissipative"), "{err}");
+    }
+
+    #[test]
+    fn restoring_is_zero_upright_and_neutral() {
+        let mut p = vehicle_preset("lauv").unwrap();
+        p.buoyancy = p.weight;
+        let model = VehicleModel::new(p, "v").unwrap();
+        let g = model.restoring(&Attitude::new(0.0, 0.0, 1.0));
+        assert_relative_eq!(g, Vector6::zeros(), epsilon = 1e-12);
+        // Pitched nose-up, the CG below the CB gives a nose-down (negative) restoring moment
+        // on the right-hand side, i.e. g[4] > 0.
+        let g = model.restoring(&Attitude::new(0.0, 0.3, 0.0));
+        assert!(g[4] > 0.0);
+    }
+}

@@ -1,0 +1,496 @@
+//! The batch world: `num_envs × vehicles` in flat contiguous arrays, stepped in one call,
+//! in parallel above a size threshold. Each env is stepped start to end by one thread with its
+//! own RNG stream, so the result never depends on the batch size or the thread count.
+
+use std::sync::Arc;
+
+use nalgebra::{Vector3, Vector6};
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ScenarioError, SimulationError};
+use crate::kinematics::Attitude;
+use crate::scenario::Scenario;
+use crate::vehicle::VehicleModel;
+
+/// Below this many vehicle physics steps per call the batch is stepped on the calling thread.
+pub const PARALLEL_MIN_WORK: usize = 512;
+
+/// The state of one vehicle.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct VehicleState {
+    /// Pose η = [x y z φ θ ψ].
+    pub eta: [f64; 6],
+    /// Body velocity over ground ν = [u v w p q r].
+    pub nu: [f64; 6],
+    /// Thrust of each thruster (N), three-thruster mode.
+    pub thrust: [f64; 3],
+    /// Control wrench applied during the last physics step (after saturation / thrusters).
+    pub tau: [f64; 6],
+}
+
+/// Health of an env. Anything but `Running` freezes the env until it is reset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[repr(u8)]
+pub enum Status {
+    #[default]
+    Running = 0,
+    /// A state component would have become NaN or infinite.
+    NonFinite = 1,
+    /// Pitch reached the Euler-angle singularity (|θ| within 0.1° of 90°).
+    PitchSingularity = 2,
+}
+
+/// Per-env bookkeeping: clock, RNG stream, flow and disturbance state.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EnvState {
+    pub seed: u64,
+    /// Physics steps taken since reset.
+    pub step: u64,
+    pub status: Status,
+    /// Which vehicle failed, when `status` is not `Running`.
+    pub failed_vehicle: Option<usize>,
+    rng: Pcg64,
+    /// Gauss–Markov current state (inertial, m/s).
+    pub gm: [f64; 3],
+    /// Disturbance series of every vehicle (amplitude, angular frequency, phase triples).
+    disturbance: Vec<f64>,
+    #[serde(skip)]
+    scratch: Vec<VehicleState>,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+struct Snapshot {
+    num_envs: usize,
+    is_reset: bool,
+    vehicles: Vec<VehicleState>,
+    envs: Vec<EnvState>,
+}
+
+/// A batch of independent envs sharing one scenario.
+#[derive(Debug)]
+pub struct World {
+    scenario: Scenario,
+    num_envs: usize,
+    vehicles: Vec<VehicleState>,
+    envs: Vec<EnvState>,
+    pool: Option<Arc<rayon::ThreadPool>>,
+    threads: Option<usize>,
+    is_reset: bool,
+}
+
+impl World {
+    /// A world of `num_envs` envs. `threads`: a private pool of that many threads, or the
+    /// global rayon pool when `None`. The world must be `reset` before it is stepped.
+    pub fn new(
+        scenario: Scenario,
+        num_envs: usize,
+        threads: Option<usize>,
+    ) -> Result<Self, SimulationError> {
+        if num_envs == 0 {
+            return Err(SimulationError::Invalid("num_envs must be ≥ 1".into()));
+        }
+        let pool = match threads {
+            None => None,
+            Some(0) => return Err(SimulationError::Invalid("threads must be ≥ 1".into())),
+            Some(n) => Some(Arc::new(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(n)
+                    .build()
+                    .map_err(|e| SimulationError::Invalid(format!("thread pool: {e}")))?,
+            )),
+        };
+        let n = scenario.num_vehicles();
+        let mut world = Self {
+            vehicles: vec![VehicleState::default(); num_envs * n],
+            envs: Vec::with_capacity(num_envs),
+            scenario,
+            num_envs,
+            pool,
+            threads,
+            is_reset: false,
+        };
+        for e in 0..num_envs {
+            let env = world.fresh_env(e as u64, e);
+            world.envs.push(env);
+        }
+        Ok(world)
+    }
+
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+    pub fn num_envs(&self) -> usize {
+        self.num_envs
+    }
+    pub fn num_vehicles(&self) -> usize {
+        self.scenario.num_vehicles()
+    }
+    pub fn action_dim(&self) -> usize {
+        self.scenario.actuator.action_dim()
+    }
+    pub fn threads(&self) -> Option<usize> {
+        self.threads
+    }
+    pub fn is_reset(&self) -> bool {
+        self.is_reset
+    }
+    /// All vehicle states, env-major: index `env * num_vehicles + vehicle`.
+    pub fn vehicles(&self) -> &[VehicleState] {
+        &self.vehicles
+    }
+    pub fn envs(&self) -> &[EnvState] {
+        &self.envs
+    }
+    /// Simulation time of env `e` (s).
+    pub fn time(&self, e: usize) -> f64 {
+        self.envs[e].step as f64 * self.scenario.physics_dt()
+    }
+
+    /// Build env `e`'s initial state from `seed` and write its vehicles' initial states.
+    fn fresh_env(&mut self, seed: u64, e: usize) -> EnvState {
+        let sc = &self.scenario;
+        let n = sc.num_vehicles();
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let mut disturbance = Vec::new();
+        if let Some(d) = &sc.disturbance {
+            for _ in 0..n {
+                d.draw(&mut rng, &mut disturbance);
+            }
+        }
+        let gm = sc.flow.gm_initial(&mut rng);
+        for (i, spec) in sc.config.vehicles.iter().enumerate() {
+            let mut eta = [0.0; 6];
+            eta[..3].copy_from_slice(&spec.position);
+            eta[3..].copy_from_slice(&spec.attitude);
+            self.vehicles[e * n + i] = VehicleState {
+                eta,
+                nu: spec.body_velocity,
+                thrust: [0.0; 3],
+                tau: [0.0; 6],
+            };
+        }
+        EnvState {
+            seed,
+            step: 0,
+            status: Status::Running,
+            failed_vehicle: None,
+            rng,
+            gm,
+            disturbance,
+            scratch: vec![VehicleState::default(); n],
+        }
+    }
+
+    /// Reset every env; env `e` gets `seeds[e]`.
+    pub fn reset(&mut self, seeds: &[u64]) -> Result<(), SimulationError> {
+        if seeds.len() != self.num_envs {
+            return Err(SimulationError::Invalid(format!(
+                "reset: expected {} seeds (one per env), got {}",
+                self.num_envs,
+                seeds.len()
+            )));
+        }
+        for (e, &s) in seeds.iter().enumerate() {
+            self.envs[e] = self.fresh_env(s, e);
+        }
+        self.is_reset = true;
+        Ok(())
+    }
+
+    /// Reset env `e` alone with `seed` (the others are untouched).
+    pub fn reset_env(&mut self, e: usize, seed: u64) -> Result<(), SimulationError> {
+        if e >= self.num_envs {
+            return Err(SimulationError::EnvIndex {
+                index: e,
+                num_envs: self.num_envs,
+            });
+        }
+        if !self.is_reset {
+            return Err(SimulationError::NotReset);
+        }
+        self.envs[e] = self.fresh_env(seed, e);
+        Ok(())
+    }
+
+    /// Overwrite one vehicle's pose and velocity (tests, custom starts).
+    pub fn set_vehicle_state(
+        &mut self,
+        e: usize,
+        v: usize,
+        eta: [f64; 6],
+        nu: [f64; 6],
+    ) -> Result<(), SimulationError> {
+        if e >= self.num_envs || v >= self.num_vehicles() {
+            return Err(SimulationError::Invalid(format!(
+                "no vehicle ({e}, {v}) in a world of {} envs × {} vehicles",
+                self.num_envs,
+                self.num_vehicles()
+            )));
+        }
+        if eta.iter().chain(&nu).any(|x| !x.is_finite()) {
+            return Err(SimulationError::Invalid("state must be finite".into()));
+        }
+        let n = self.num_vehicles();
+        self.vehicles[e * n + v].eta = eta;
+        self.vehicles[e * n + v].nu = nu;
+        Ok(())
+    }
+
+    /// Water velocity (inertial, m/s) that env `e` sees at `p` and time `t`.
+    pub fn flow_velocity(&self, e: usize, p: [f64; 3], t: f64) -> [f64; 3] {
+        self.scenario.flow.velocity(p, t, &self.envs[e].gm)
+    }
+
+    /// Disturbance force (inertial, N) on vehicle `v` of env `e` at time `t`.
+    pub fn disturbance_force(&self, e: usize, v: usize, t: f64) -> [f64; 3] {
+        match &self.scenario.disturbance {
+            None => [0.0; 3],
+            Some(d) => {
+                let len = 9 * d.components;
+                d.force(&self.envs[e].disturbance[v * len..(v + 1) * len], t)
+            }
+        }
+    }
+
+    /// One control step for every env: `actions` is `num_envs × vehicles × action_dim`
+    /// (env-major), held for `substeps` physics steps.
+    pub fn step(&mut self, actions: &[f64]) -> Result<(), SimulationError> {
+        if !self.is_reset {
+            return Err(SimulationError::NotReset);
+        }
+        let n = self.num_vehicles();
+        let na = self.action_dim();
+        let expected = self.num_envs * n * na;
+        if actions.len() != expected {
+            return Err(SimulationError::ActionLength {
+                expected,
+                got: actions.len(),
+                per_vehicle: na,
+            });
+        }
+        if let Some(i) = actions.iter().position(|a| !a.is_finite()) {
+            return Err(SimulationError::NonFiniteAction {
+                env: i / (n * na),
+                vehicle: (i / na) % n,
+                index: i % na,
+                value: actions[i],
+            });
+        }
+        let Self {
+            scenario,
+            vehicles,
+            envs,
+            pool,
+            num_envs,
+            ..
+        } = self;
+        let sc: &Scenario = scenario;
+        let work = *num_envs * n * sc.substeps;
+        if *num_envs > 1 && work >= PARALLEL_MIN_WORK {
+            let min_len = (PARALLEL_MIN_WORK / (n * sc.substeps)).max(1);
+            let mut run = || {
+                vehicles
+                    .par_chunks_mut(n)
+                    .zip(envs.par_iter_mut())
+                    .zip(actions.par_chunks(n * na))
+                    .with_min_len(min_len)
+                    .for_each(|((vs, env), acts)| step_env(sc, env, vs, acts));
+            };
+            match pool {
+                Some(p) => p.install(run),
+                None => run(),
+            }
+        } else {
+            for ((vs, env), acts) in vehicles
+                .chunks_mut(n)
+                .zip(envs.iter_mut())
+                .zip(actions.chunks(n * na))
+            {
+                step_env(sc, env, vs, acts);
+            }
+        }
+        Ok(())
+    }
+
+    /// Serialise the full dynamic state (vehicles, clocks, RNG streams) as JSON.
+    pub fn state_json(&self) -> String {
+        let snap = Snapshot {
+            num_envs: self.num_envs,
+            is_reset: self.is_reset,
+            vehicles: self.vehicles.clone(),
+            envs: self.envs.clone(),
+        };
+        serde_json::to_string(&snap).expect("world state serialises")
+    }
+
+    /// Rebuild a world from a scenario and `state_json` output.
+    pub fn from_state_json(
+        scenario: Scenario,
+        json: &str,
+        threads: Option<usize>,
+    ) -> Result<Self, ScenarioError> {
+        let snap: Snapshot = serde_json::from_str(json).map_err(|e| ScenarioError::Parse {
+            origin: "world state".into(),
+            message: e.to_string(),
+        })?;
+        let n = scenario.num_vehicles();
+        if snap.vehicles.len() != snap.num_envs * n || snap.envs.len() != snap.num_envs {
+            return Err(ScenarioError::invalid(
+                "state",
+                "the saved state does not match the scenario's vehicle count",
+            ));
+        }
+        let mut world = Self::new(scenario, snap.num_envs, threads)
+            .map_err(|e| ScenarioError::invalid("state", e.to_string()))?;
+        world.vehicles = snap.vehicles;
+        world.envs = snap.envs;
+        for env in &mut world.envs {
+            env.scratch = vec![VehicleState::default(); n];
+        }
+        world.is_reset = snap.is_reset;
+        Ok(world)
+    }
+}
+
+/// Advance one env by one control step.
+fn step_env(sc: &Scenario, env: &mut EnvState, vehicles: &mut [VehicleState], actions: &[f64]) {
+    if env.status != Status::Running {
+        return;
+    }
+    let dt = sc.physics_dt();
+    let na = sc.actuator.action_dim();
+    let dist_len = sc.disturbance.as_ref().map_or(0, |d| 9 * d.components);
+    for _ in 0..sc.substeps {
+        let t = env.step as f64 * dt;
+        env.scratch.copy_from_slice(vehicles);
+        for (i, v) in env.scratch.iter_mut().enumerate() {
+            v.tau = sc.actuator.apply(&actions[i * na..(i + 1) * na], &mut v.thrust, dt);
+            let dist = sc.disturbance.as_ref().map(|d| {
+                let s = &env.disturbance[i * dist_len..(i + 1) * dist_len];
+                [d.force(s, t), d.force(s, t + 0.5 * dt), d.force(s, t + dt)]
+            });
+            if let Err(status) = rk4(&sc.models[i], sc, v, t, dt, &env.gm, dist) {
+                env.status = status;
+                env.failed_vehicle = Some(i);
+                return;
+            }
+        }
+        vehicles.copy_from_slice(&env.scratch);
+        env.step += 1;
+        if sc.flow.is_stochastic() {
+            sc.flow.gm_advance(&mut env.gm, dt, &mut env.rng);
+        }
+    }
+}
+
+type Deriv = ([f64; 6], [f64; 6]);
+
+/// State derivative (η̇, ν̇) of one vehicle.
+#[inline]
+pub fn derivative(
+    model: &VehicleModel,
+    sc: &Scenario,
+    eta: &[f64; 6],
+    nu: &[f64; 6],
+    tau: &[f64; 6],
+    t: f64,
+    gm: &[f64; 3],
+    dist: [f64; 3],
+) -> Result<Deriv, Status> {
+    let att = Attitude::new(eta[3], eta[4], eta[5]);
+    if att.is_singular() {
+        return Err(Status::PitchSingularity);
+    }
+    let r = att.rotation();
+    let rt = r.transpose();
+    let vc = sc.flow.velocity([eta[0], eta[1], eta[2]], t, gm);
+    let nu_c1 = rt * Vector3::from(vc);
+    let mut tau_total = Vector6::from(*tau);
+    if dist != [0.0; 3] {
+        let d_body = rt * Vector3::from(dist);
+        tau_total[0] += d_body.x;
+        tau_total[1] += d_body.y;
+        tau_total[2] += d_body.z;
+    }
+    let nu_v = Vector6::from(*nu);
+    let nudot = model.acceleration(&nu_v, &nu_c1, &tau_total, &att);
+    let pdot = r * Vector3::new(nu[0], nu[1], nu[2]);
+    let edot = att.euler_rates(&Vector3::new(nu[3], nu[4], nu[5]));
+    Ok((
+        [pdot.x, pdot.y, pdot.z, edot.x, edot.y, edot.z],
+        nudot.into(),
+    ))
+}
+
+/// One classical RK4 step of one vehicle, in place. `dist` holds the disturbance force at
+/// t, t + dt/2 and t + dt.
+fn rk4(
+    model: &VehicleModel,
+    sc: &Scenario,
+    v: &mut VehicleState,
+    t: f64,
+    dt: f64,
+    gm: &[f64; 3],
+    dist: Option<[[f64; 3]; 3]>,
+) -> Result<(), Status> {
+    let d = dist.unwrap_or([[0.0; 3]; 3]);
+    let add = |x: &[f64; 6], k: &[f64; 6], h: f64| {
+        let mut out = *x;
+        for i in 0..6 {
+            out[i] += h * k[i];
+        }
+        out
+    };
+    let (eta, nu, tau) = (v.eta, v.nu, v.tau);
+    let h = 0.5 * dt;
+    let (e1, n1) = derivative(model, sc, &eta, &nu, &tau, t, gm, d[0])?;
+    let (e2, n2) = derivative(
+        model,
+        sc,
+        &add(&eta, &e1, h),
+        &add(&nu, &n1, h),
+        &tau,
+        t + h,
+        gm,
+        d[1],
+    )?;
+    let (e3, n3) = derivative(
+        model,
+        sc,
+        &add(&eta, &e2, h),
+        &add(&nu, &n2, h),
+        &tau,
+        t + h,
+        gm,
+        d[1],
+    )?;
+    let (e4, n4) = derivative(
+        model,
+        sc,
+        &add(&eta, &e3, dt),
+        &add(&nu, &n3, dt),
+        &tau,
+        t + dt,
+        gm,
+        d[2],
+    )?;
+    let w = dt / 6.0;
+    let mut new_eta = eta;
+    let mut new_nu = nu;
+    for i in 0..6 {
+        new_eta[i] += w * (e1[i] + 2.0 * e2[i] + 2.0 * e3[i] + e4[i]);
+        new_nu[i] += w * (n1[i] + 2.0 * n2[i] + 2.0 * n3[i] + n4[i]);
+    }
+    if new_eta.iter().chain(&new_nu).any(|x| !x.is_finite()) {
+        return Err(Status::NonFinite);
+    }
+    if Attitude::new(new_eta[3], new_eta[4], new_eta[5]).is_singular() {
+        return Err(Status::PitchSingularity);
+    }
+    v.eta = new_eta;
+    v.nu = new_nu;
+    Ok(())
+}
