@@ -1,0 +1,76 @@
+"""Shoal: fast, faithful simulation of AUV teams flying in formation through moving water.
+
+The simulation lives in the compiled core (:mod:`shoal._core`, Rust); this package holds the
+thin Python layers over it.
+
+>>> import numpy as np, shoal
+>>> world = shoal.World("paper", num_envs=4)
+>>> state = world.reset(seed=0)
+>>> state = world.step(np.zeros((4, world.num_vehicles, world.action_dim)))
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from shoal._core import (
+    STATUS_NON_FINITE,
+    STATUS_PITCH_SINGULARITY,
+    STATUS_RUNNING,
+    ScenarioError,
+    SimulationError,
+    World,
+    __version__,
+    preset_toml,
+    scenario_presets,
+    vehicle_presets,
+)
+
+__all__ = [
+    "STATUS_NON_FINITE",
+    "STATUS_PITCH_SINGULARITY",
+    "STATUS_RUNNING",
+    "ScenarioError",
+    "SimulationError",
+    "World",
+    "__version__",
+    "flow_velocity",
+    "preset_toml",
+    "scenario_presets",
+    "vehicle_presets",
+]
+
+
+def flow_velocity(
+    x: ArrayLike,
+    y: ArrayLike,
+    z: ArrayLike,
+    t: ArrayLike,
+    scenario: str | os.PathLike[str] | World = "paper",
+    *,
+    seed: int | Sequence[int] | None = 0,
+    env: int = 0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Water velocity (u, v, w) in m/s, inertial NED axes, at points (x, y, z) and times t.
+
+    The inputs broadcast against each other; the three outputs have the broadcast shape.
+    ``scenario`` is a preset name, a path to a scenario TOML file, or a :class:`World` (whose
+    env ``env`` is queried as it is now). For a scenario, a one-env world is reset with
+    ``seed`` (this matters only for the seeded Gauss–Markov current, which is returned in its
+    reset state).
+    """
+    if isinstance(scenario, World):
+        world = scenario
+    else:
+        world = World(os.fspath(scenario), 1)
+        world.reset(seed=seed)
+        env = 0
+    arrays = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (x, y, z, t)))
+    shape = arrays[0].shape
+    flat = [np.ascontiguousarray(a.reshape(-1)) for a in arrays]
+    u, v, w = world.flow_velocity(*flat, env=env)
+    return u.reshape(shape), v.reshape(shape), w.reshape(shape)

@@ -1,0 +1,30 @@
+//! One place where core errors become Python exceptions.
+
+use pyo3::create_exception;
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use shoal_core::{ScenarioError as CoreScenarioError, SimulationError as CoreSimulationError};
+
+create_exception!(
+    shoal,
+    ScenarioError,
+    PyValueError,
+    "A scenario or vehicle description that cannot be used (the message names the field)."
+);
+create_exception!(
+    shoal,
+    SimulationError,
+    PyRuntimeError,
+    "The world cannot carry out the request in its current state (e.g. step before reset)."
+);
+
+pub fn scenario_err(e: &CoreScenarioError) -> PyErr {
+    ScenarioError::new_err(e.to_string())
+}
+
+pub fn simulation_err(e: &CoreSimulationError) -> PyErr {
+    match e {
+        CoreSimulationError::NotReset => SimulationError::new_err(e.to_string()),
+        _ => PyValueError::new_err(e.to_string()),
+    }
+}
