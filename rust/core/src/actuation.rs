@@ -56,8 +56,14 @@ impl Default for ActuationConfig {
 /// Validated actuation.
 #[derive(Debug, Clone)]
 pub enum Actuator {
-    Wrench { limit: [f64; 6] },
-    Thrusters { b: [[f64; 3]; 6], max: f64, tau: f64 },
+    Wrench {
+        limit: [f64; 6],
+    },
+    Thrusters {
+        b: [[f64; 3]; 6],
+        max: f64,
+        tau: f64,
+    },
 }
 
 fn in_range(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ScenarioError> {
@@ -101,7 +107,12 @@ impl Actuator {
                 in_range("t2", t.t2, 0.0, 1.0)?;
                 in_range("t3", t.t3, -0.5, 0.5)?;
                 in_range("t4", t.t4, -0.5, 0.5)?;
-                for (name, v) in [("r1", t.r1), ("r2", t.r2), ("r3", t.r3), ("max_thrust", t.max_thrust)] {
+                for (name, v) in [
+                    ("r1", t.r1),
+                    ("r2", t.r2),
+                    ("r3", t.r3),
+                    ("max_thrust", t.max_thrust),
+                ] {
                     if !(v.is_finite() && v > 0.0) {
                         return Err(ScenarioError::invalid(
                             format!("actuation.{name}"),

@@ -654,7 +654,10 @@ mod tests {
         let a = run(1);
         assert_eq!(a, run(1));
         assert_ne!(a, run(2));
-        assert!(a.iter().all(|v| v[0].hypot(v[1]) <= 0.4 + 1e-12 && v[2] == 0.0));
+        assert!(
+            a.iter()
+                .all(|v| v[0].hypot(v[1]) <= 0.4 + 1e-12 && v[2] == 0.0)
+        );
     }
 
     #[test]

@@ -19,12 +19,18 @@ pub const SCENARIO_PRESETS: &[(&str, &str)] = &[
         "paper_thrusters",
         include_str!("../../../scenarios/paper_thrusters.toml"),
     ),
-    ("still_water", include_str!("../../../scenarios/still_water.toml")),
+    (
+        "still_water",
+        include_str!("../../../scenarios/still_water.toml"),
+    ),
 ];
 
 /// Vehicle presets shipped with Shoal: (name, TOML text).
 pub const VEHICLE_PRESETS: &[(&str, &str)] = &[
-    ("lauv", include_str!("../../../scenarios/vehicles/lauv.toml")),
+    (
+        "lauv",
+        include_str!("../../../scenarios/vehicles/lauv.toml"),
+    ),
     (
         "remus100",
         include_str!("../../../scenarios/vehicles/remus100.toml"),
@@ -269,7 +275,10 @@ impl Scenario {
                 (None, Some(p)) => p,
                 (Some(m), None) => resolve_model(&m, base_dir)?,
             };
-            models.push(VehicleModel::new(params.clone(), &format!("{field}.params"))?);
+            models.push(VehicleModel::new(
+                params.clone(),
+                &format!("{field}.params"),
+            )?);
             v.params = Some(params);
             for (name, vals) in [
                 ("position", &v.position[..]),
@@ -388,7 +397,8 @@ mod tests {
 
     #[test]
     fn messages_name_the_field() {
-        let cases: Vec<(Box<dyn Fn(&mut ScenarioConfig)>, &str)> = vec![
+        type Edit = Box<dyn Fn(&mut ScenarioConfig)>;
+        let cases: Vec<(Edit, &str)> = vec![
             (Box::new(|c| c.time.physics_dt = 0.0), "time.physics_dt"),
             (Box::new(|c| c.time.physics_dt = -0.01), "time.physics_dt"),
             (Box::new(|c| c.time.control_dt = 0.015), "time.control_dt"),
@@ -423,13 +433,17 @@ mod tests {
     #[test]
     fn unknown_fields_are_errors() {
         let text = Scenario::load("paper").unwrap().to_toml() + "\n[extra]\nfoo = 1\n";
-        let err = Scenario::from_toml(&text, "typo", None).unwrap_err().to_string();
+        let err = Scenario::from_toml(&text, "typo", None)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("unknown field"), "{err}");
         let text = Scenario::load("paper")
             .unwrap()
             .to_toml()
             .replace("peak_speed", "peak_sped");
-        let err = Scenario::from_toml(&text, "typo", None).unwrap_err().to_string();
+        let err = Scenario::from_toml(&text, "typo", None)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("peak_sped"), "{err}");
     }
 

@@ -110,7 +110,10 @@ impl VehicleModel {
         check_finite(&f("linear_damping"), &params.linear_damping)?;
         check_finite(&f("quadratic_damping"), &params.quadratic_damping)?;
         let c = params.linear_damping_couplings;
-        check_finite(&f("linear_damping_couplings"), &[c.y_r, c.z_q, c.m_w, c.n_v])?;
+        check_finite(
+            &f("linear_damping_couplings"),
+            &[c.y_r, c.z_q, c.m_w, c.n_v],
+        )?;
         if params.mass <= 0.0 {
             return Err(ScenarioError::invalid(
                 f("mass"),
@@ -138,7 +141,10 @@ impl VehicleModel {
         if let Some(i) = params.inertia.iter().position(|&v| v <= 0.0) {
             return Err(ScenarioError::invalid(
                 f("inertia"),
-                format!("moment of inertia [{i}] must be > 0, got {}", params.inertia[i]),
+                format!(
+                    "moment of inertia [{i}] must be > 0, got {}",
+                    params.inertia[i]
+                ),
             ));
         }
         if let Some(i) = params.quadratic_damping.iter().position(|&v| v < 0.0) {

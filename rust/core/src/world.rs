@@ -367,7 +367,9 @@ fn step_env(sc: &Scenario, env: &mut EnvState, vehicles: &mut [VehicleState], ac
         let t = env.step as f64 * dt;
         env.scratch.copy_from_slice(vehicles);
         for (i, v) in env.scratch.iter_mut().enumerate() {
-            v.tau = sc.actuator.apply(&actions[i * na..(i + 1) * na], &mut v.thrust, dt);
+            v.tau = sc
+                .actuator
+                .apply(&actions[i * na..(i + 1) * na], &mut v.thrust, dt);
             let dist = sc.disturbance.as_ref().map(|d| {
                 let s = &env.disturbance[i * dist_len..(i + 1) * dist_len];
                 [d.force(s, t), d.force(s, t + 0.5 * dt), d.force(s, t + dt)]

@@ -1,6 +1,9 @@
 //! `shoal._core`: the PyO3 binding of `shoal-core`. It converts and validates arrays, releases
 //! the GIL while stepping and maps errors; all physics lives in `shoal-core`.
 
+// PyO3 hands extracted arguments (arrays, vectors) to #[pymethods] by value.
+#![allow(clippy::needless_pass_by_value)]
+
 mod error;
 
 use std::collections::hash_map::RandomState;
@@ -8,8 +11,8 @@ use std::hash::{BuildHasher, Hasher};
 
 use numpy::ndarray::{Array1, Array3};
 use numpy::{
-    IntoPyArray, PyArray1, PyArrayDescrMethods, PyArrayMethods, PyReadonlyArray1,
-    PyUntypedArray, PyUntypedArrayMethods,
+    IntoPyArray, PyArray1, PyArrayDescrMethods, PyArrayMethods, PyReadonlyArray1, PyUntypedArray,
+    PyUntypedArrayMethods,
 };
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -41,10 +44,13 @@ fn seed_list(seed: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Vec<u64>> {
         let v: i128 = obj.extract().map_err(|_| {
             PyTypeError::new_err(format!(
                 "seed must be an int, a sequence of ints or None, got {}",
-                obj.get_type().name().map_or_else(|_| "?".into(), |n| n.to_string())
+                obj.get_type()
+                    .name()
+                    .map_or_else(|_| "?".into(), |n| n.to_string())
             ))
         })?;
-        u64::try_from(v).map_err(|_| PyValueError::new_err(format!("seed must be in [0, 2**64), got {v}")))
+        u64::try_from(v)
+            .map_err(|_| PyValueError::new_err(format!("seed must be in [0, 2**64), got {v}")))
     };
     if let Ok(list) = seed.extract::<Vec<Bound<'_, PyAny>>>() {
         if list.len() != n {
@@ -62,7 +68,10 @@ fn seed_list(seed: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Vec<u64>> {
 /// Read a float array of the given shape in logical (C) order, whatever its memory layout.
 fn read_f64_array(obj: &Bound<'_, PyAny>, name: &str, shape: &[usize]) -> PyResult<Vec<f64>> {
     let Ok(arr) = obj.cast::<PyUntypedArray>() else {
-        let tname = obj.get_type().name().map_or_else(|_| "?".into(), |n| n.to_string());
+        let tname = obj
+            .get_type()
+            .name()
+            .map_or_else(|_| "?".into(), |n| n.to_string());
         return Err(PyTypeError::new_err(format!(
             "{name} must be a numpy.ndarray of float32 or float64, got {tname}"
         )));
@@ -327,12 +336,21 @@ impl World {
                 "flow_velocity: x, y, z and t must have the same length",
             ));
         }
-        if x.iter().chain(&y).chain(&z).chain(&t).any(|v| !v.is_finite()) {
+        if x.iter()
+            .chain(&y)
+            .chain(&z)
+            .chain(&t)
+            .any(|v| !v.is_finite())
+        {
             return Err(PyValueError::new_err(
                 "flow_velocity: x, y, z and t must be finite",
             ));
         }
-        let mut out = [Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n)];
+        let mut out = [
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+        ];
         for i in 0..n {
             let v = self.inner.flow_velocity(env, [x[i], y[i], z[i]], t[i]);
             for k in 0..3 {
@@ -396,9 +414,15 @@ impl World {
 /// Unpickling helper: rebuild a World from its scenario TOML and state JSON.
 #[pyfunction]
 #[pyo3(signature = (scenario_toml, state_json, threads = None))]
-fn _world_from_state(scenario_toml: &str, state_json: &str, threads: Option<usize>) -> PyResult<World> {
-    let sc = Scenario::from_toml(scenario_toml, "pickled scenario", None).map_err(|e| scenario_err(&e))?;
-    let inner = CoreWorld::from_state_json(sc, state_json, threads).map_err(|e| scenario_err(&e))?;
+fn _world_from_state(
+    scenario_toml: &str,
+    state_json: &str,
+    threads: Option<usize>,
+) -> PyResult<World> {
+    let sc = Scenario::from_toml(scenario_toml, "pickled scenario", None)
+        .map_err(|e| scenario_err(&e))?;
+    let inner =
+        CoreWorld::from_state_json(sc, state_json, threads).map_err(|e| scenario_err(&e))?;
     Ok(World { inner })
 }
 
