@@ -12,13 +12,13 @@ import argparse
 import json
 import sys
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
+import tomllib
 from tqdm import tqdm
 
-from shoal import World, ScenarioError, __version__, figures
+from shoal import ScenarioError, World, __version__, figures
 
 TRIM_SURGE_FORCE = 8.34  # N: the LAUV's 1.43 m/s trim (da Silva et al., 2007)
 
@@ -53,9 +53,7 @@ def flow_summary(world: World, duration: float) -> dict[str, object]:
             )
             speeds.append(np.sqrt(u * u + v * v + w * w))
         s = np.concatenate(speeds)
-        layers.append(
-            {"depth_m": z, "max_speed": float(s.max()), "mean_speed": float(s.mean())}
-        )
+        layers.append({"depth_m": z, "max_speed": float(s.max()), "mean_speed": float(s.mean())})
     return {"layers": layers}
 
 

@@ -7,11 +7,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from numpy.typing import NDArray  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from numpy.typing import NDArray
 
-from shoal._core import World  # noqa: E402
+from shoal._core import World
 
 
 def _grid(world: World, step: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -83,18 +83,14 @@ def flow_3d(world: World, path: Path, t: float = 0.0, step: float = 8.0) -> Path
     return path
 
 
-def trajectories(
-    world: World, positions: NDArray[np.float64], path: Path, title: str
-) -> Path:
+def trajectories(world: World, positions: NDArray[np.float64], path: Path, title: str) -> Path:
     """Tracks of every vehicle (positions: steps × vehicles × 3) in 3-D and from above."""
     fig = plt.figure(figsize=(12, 5))
     ax3 = fig.add_subplot(1, 2, 1, projection="3d")
     ax2 = fig.add_subplot(1, 2, 2)
     gx, gy = _grid(world, 4.0)
     z0 = float(positions[0, 0, 2])
-    u, v, _ = world.flow_velocity(
-        gx.ravel(), gy.ravel(), np.full(gx.size, z0), np.zeros(gx.size)
-    )
+    u, v, _ = world.flow_velocity(gx.ravel(), gy.ravel(), np.full(gx.size, z0), np.zeros(gx.size))
     ax2.quiver(gy, gx, v.reshape(gx.shape), u.reshape(gx.shape), color="0.7", width=0.002)
     for i, name in enumerate(world.vehicle_names):
         p = positions[:, i]
