@@ -162,6 +162,15 @@ pub struct Flow {
     y_min: f64,
 }
 
+/// sech²(a) and 1 − tanh(a) from one exponential, accurate for every a (no cancellation).
+#[inline]
+fn sech2_and_one_minus_tanh(a: f64) -> (f64, f64) {
+    let e = (-2.0 * a.abs()).exp();
+    let d = 1.0 + e;
+    let one_minus_tanh = if a >= 0.0 { 2.0 * e / d } else { 2.0 / d };
+    (4.0 * e / (d * d), one_minus_tanh)
+}
+
 /// Dimensionless jet velocity (U', V') and stream function C at (x', y', t').
 pub fn jet_dimensionless(
     xp: f64,
@@ -175,15 +184,30 @@ pub fn jet_dimensionless(
     k: f64,
 ) -> (f64, f64, f64) {
     let b = b0 + e * (omega * tp + theta).cos();
-    let (s, co) = (k * (xp - c * tp)).sin_cos();
+    jet_at(xp, yp, b, c * tp, k)
+}
+
+/// The jet at (x', y') given the time-dependent amplitude B(t') and phase shift c·t'.
+#[inline]
+fn jet_at(xp: f64, yp: f64, b: f64, shift: f64, k: f64) -> (f64, f64, f64) {
+    let (s, co) = (k * (xp - shift)).sin_cos();
     let q2 = 1.0 + k * k * b * b * s * s;
     let q = q2.sqrt();
     let a = (yp - b * co) / q;
-    let th = a.tanh();
-    let sech2 = 1.0 - th * th;
+    let (sech2, stream) = sech2_and_one_minus_tanh(a);
     let u = sech2 / q;
     let v = -sech2 * (k * b * s / q - a * k * k * k * b * b * s * co / q2);
-    (u, v, 1.0 - th)
+    (u, v, stream)
+}
+
+/// The time-dependent part of a flow evaluation, computed once per time and shared by every
+/// position queried at that time.
+#[derive(Debug, Clone, Copy)]
+pub struct FlowClock {
+    /// Jet amplitude B(t').
+    b: f64,
+    /// Jet phase shift c·t'.
+    shift: f64,
 }
 
 /// Dimensionless speed at given ξ, a, B (the jet's speed depends on position only through them).
@@ -191,11 +215,10 @@ fn jet_speed(xi: f64, a: f64, b: f64, k: f64) -> f64 {
     let (s, co) = xi.sin_cos();
     let q2 = 1.0 + k * k * b * b * s * s;
     let q = q2.sqrt();
-    let th = a.tanh();
-    let sech2 = 1.0 - th * th;
+    let (sech2, _) = sech2_and_one_minus_tanh(a);
     let u = sech2 / q;
     let v = -sech2 * (k * b * s / q - a * k * k * k * b * b * s * co / q2);
-    u.hypot(v)
+    (u * u + v * v).sqrt()
 }
 
 fn golden_max(mut lo: f64, mut hi: f64, f: impl Fn(f64) -> f64) -> (f64, f64) {
@@ -398,10 +421,26 @@ impl Flow {
         match self.layer_factors.len() {
             0 => 1.0,
             n => {
-                let i = ((z - self.z_min) / self.layer_depth).floor();
-                let i = if i < 0.0 { 0 } else { (i as usize).min(n - 1) };
+                // Truncation is the floor here: negative values go to the top layer anyway.
+                let r = (z - self.z_min) / self.layer_depth;
+                let i = if r < 0.0 { 0 } else { (r as usize).min(n - 1) };
                 self.layer_factors[i]
             }
+        }
+    }
+
+    /// The time-dependent part of the field at time `t`.
+    #[inline]
+    pub fn clock(&self, t: f64) -> FlowClock {
+        match &self.field {
+            Field::Jet(j) => {
+                let tp = t * j.inv_t;
+                FlowClock {
+                    b: j.b0 + j.e * (j.omega * tp + j.theta).cos(),
+                    shift: j.c * tp,
+                }
+            }
+            _ => FlowClock { b: 0.0, shift: 0.0 },
         }
     }
 
@@ -409,6 +448,12 @@ impl Flow {
     /// state (ignored by deterministic fields).
     #[inline]
     pub fn velocity(&self, p: [f64; 3], t: f64, gm: &[f64; 3]) -> [f64; 3] {
+        self.velocity_at(p, &self.clock(t), gm)
+    }
+
+    /// [`Flow::velocity`] with the time-dependent part precomputed by [`Flow::clock`].
+    #[inline]
+    pub fn velocity_at(&self, p: [f64; 3], clock: &FlowClock, gm: &[f64; 3]) -> [f64; 3] {
         let base = match &self.field {
             Field::None => return [0.0; 3],
             Field::Uniform(v) => *v,
@@ -416,18 +461,14 @@ impl Flow {
             Field::Jet(j) => {
                 let (mut x, mut y) = (p[0], p[1]);
                 if j.raster > 0.0 {
-                    x = self.x_min + (((x - self.x_min) / j.raster).floor() + 0.5) * j.raster;
-                    y = self.y_min + (((y - self.y_min) / j.raster).floor() + 0.5) * j.raster;
+                    x = self.x_min + (floor((x - self.x_min) / j.raster) + 0.5) * j.raster;
+                    y = self.y_min + (floor((y - self.y_min) / j.raster) + 0.5) * j.raster;
                 }
-                let (u, v, _) = jet_dimensionless(
+                let (u, v, _) = jet_at(
                     (x - j.x0) * j.inv_l,
                     (y - j.y0) * j.inv_l,
-                    t * j.inv_t,
-                    j.b0,
-                    j.e,
-                    j.omega,
-                    j.theta,
-                    j.c,
+                    clock.b,
+                    clock.shift,
                     j.k,
                 );
                 [j.speed_scale * u, j.speed_scale * v, 0.0]
@@ -496,6 +537,16 @@ impl Flow {
             *state = cap(*state, *max_speed);
         }
     }
+}
+
+/// ⌊x⌋ for the raster, without a libm call on targets lacking a rounding instruction.
+#[inline]
+fn floor(x: f64) -> f64 {
+    if x.abs() >= 4.5e15 {
+        return x.floor();
+    }
+    let t = x as i64 as f64;
+    if t > x { t - 1.0 } else { t }
 }
 
 fn cap(v: [f64; 3], max_speed: f64) -> [f64; 3] {
@@ -586,6 +637,36 @@ mod tests {
             let div = (vel(x + h, y)[0] - vel(x - h, y)[0]) / (2.0 * h)
                 + (vel(x, y + h)[1] - vel(x, y - h)[1]) / (2.0 * h);
             assert!(div.abs() < 1e-6, "divergence {div} at ({x}, {y}, {t})");
+        }
+    }
+
+    #[test]
+    fn fast_floor_matches_std() {
+        for x in [
+            -2.5,
+            -2.0,
+            -1e-300,
+            -0.0,
+            0.0,
+            0.3,
+            1.0,
+            79.999,
+            1e16,
+            -1e16,
+            3.0e15 + 0.5,
+        ] {
+            assert_eq!(floor(x), x.floor(), "{x}");
+        }
+    }
+
+    #[test]
+    fn exp_form_matches_tanh() {
+        for i in -4000..=4000 {
+            let a = f64::from(i) * 0.005;
+            let (sech2, c) = sech2_and_one_minus_tanh(a);
+            let th = a.tanh();
+            assert!((sech2 - (1.0 - th * th)).abs() < 1e-15, "{a}");
+            assert!((c - (1.0 - th)).abs() < 1e-15, "{a}");
         }
     }
 

@@ -82,6 +82,30 @@ pub struct VehicleModel {
     pub d_quad: Vector6<f64>,
     pub weight: f64,
     pub buoyancy: f64,
+    /// Flat copies for the step loop.
+    fast: Fast,
+}
+
+/// Plain-array copies of the constant matrices, for the hot path.
+#[derive(Debug, Clone)]
+struct Fast {
+    m_inv: [[f64; 6]; 6],
+    inertia: [[f64; 3]; 3],
+    r_g: [f64; 3],
+    added: [f64; 6],
+    d_diag: [f64; 6],
+    /// D_lin[v,r], D_lin[w,q], D_lin[q,w], D_lin[r,v].
+    d_couple: [f64; 4],
+    d_quad: [f64; 6],
+}
+
+#[inline]
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 
 fn check_finite(field: &str, values: &[f64]) -> Result<(), ScenarioError> {
@@ -195,7 +219,27 @@ impl VehicleModel {
                 ),
             ));
         }
+        let mut fast = Fast {
+            m_inv: [[0.0; 6]; 6],
+            inertia: [[0.0; 3]; 3],
+            r_g: params.center_of_gravity,
+            added: params.added_mass,
+            d_diag: params.linear_damping,
+            d_couple: [d_lin[(1, 5)], d_lin[(2, 4)], d_lin[(4, 2)], d_lin[(5, 1)]],
+            d_quad: params.quadratic_damping,
+        };
+        for i in 0..6 {
+            for j in 0..6 {
+                fast.m_inv[i][j] = m_inv[(i, j)];
+            }
+        }
+        for i in 0..3 {
+            for j in 0..3 {
+                fast.inertia[i][j] = inertia[(i, j)];
+            }
+        }
         Ok(Self {
+            fast,
             mass: m,
             r_g,
             r_b,
@@ -265,42 +309,73 @@ impl VehicleModel {
 
     /// Body acceleration ν̇ for body velocity `nu`, water velocity in body axes `nu_c1`
     /// (linear part), the applied wrench `tau` (control plus disturbance) and attitude.
+    /// Written out in scalars: this is the innermost loop of the simulator.
+    #[inline]
     pub fn acceleration(
         &self,
-        nu: &Vector6<f64>,
-        nu_c1: &Vector3<f64>,
-        tau: &Vector6<f64>,
+        nu: &[f64; 6],
+        nu_c1: &[f64; 3],
+        tau: &[f64; 6],
         att: &Attitude,
-    ) -> Vector6<f64> {
+    ) -> [f64; 6] {
+        let f = &self.fast;
         let m = self.mass;
-        let v = Vector3::new(nu[0], nu[1], nu[2]);
-        let w = Vector3::new(nu[3], nu[4], nu[5]);
-        let vr = v - nu_c1;
-        // C_RB(ν) ν
-        let wxv = w.cross(&v);
-        let crb_lin = m * (wxv + w.cross(&w.cross(&self.r_g)));
-        let crb_ang = m * self.r_g.cross(&wxv) + w.cross(&(self.inertia * w));
-        // C_A(ν_r) ν_r
-        let a = &self.added_mass;
-        let a1 = Vector3::new(a[0] * vr.x, a[1] * vr.y, a[2] * vr.z);
-        let a2 = Vector3::new(a[3] * w.x, a[4] * w.y, a[5] * w.z);
-        let ca_lin = w.cross(&a1);
-        let ca_ang = vr.cross(&a1) + w.cross(&a2);
-        // D(ν_r) ν_r
-        let nur = Vector6::new(vr.x, vr.y, vr.z, w.x, w.y, w.z);
-        let mut damp = self.d_lin * nur;
-        for i in 0..6 {
-            damp[i] += self.d_quad[i] * nur[i].abs() * nur[i];
+        let v = [nu[0], nu[1], nu[2]];
+        let w = [nu[3], nu[4], nu[5]];
+        let vr = [v[0] - nu_c1[0], v[1] - nu_c1[1], v[2] - nu_c1[2]];
+        // C_RB(ν) ν = [m ω×v + m ω×(ω×r_g) ; m r_g×(ω×v) + ω×(I_o ω)]
+        let wxv = cross(w, v);
+        let wxwxr = cross(w, cross(w, f.r_g));
+        let rxwxv = cross(f.r_g, wxv);
+        let i = &f.inertia;
+        let iw = [
+            i[0][0] * w[0] + i[0][1] * w[1] + i[0][2] * w[2],
+            i[1][0] * w[0] + i[1][1] * w[1] + i[1][2] * w[2],
+            i[2][0] * w[0] + i[2][1] * w[1] + i[2][2] * w[2],
+        ];
+        let wxiw = cross(w, iw);
+        // C_A(ν_r) ν_r = [ω × a₁ ; v_r × a₁ + ω × a₂] with a₁ = A₁₁ v_r, a₂ = A₂₂ ω.
+        let a = &f.added;
+        let a1 = [a[0] * vr[0], a[1] * vr[1], a[2] * vr[2]];
+        let a2 = [a[3] * w[0], a[4] * w[1], a[5] * w[2]];
+        let wxa1 = cross(w, a1);
+        let vrxa1 = cross(vr, a1);
+        let wxa2 = cross(w, a2);
+        // M_A ν̇_c with ν̇_c = −ω × ν_c1 (locally constant current).
+        let nuc_dot = cross(*nu_c1, w);
+        // D(ν_r) ν_r: diagonal, four couplings, quadratic.
+        let nur = [vr[0], vr[1], vr[2], w[0], w[1], w[2]];
+        let mut damp = [0.0; 6];
+        for k in 0..6 {
+            damp[k] = f.d_diag[k] * nur[k] + f.d_quad[k] * nur[k].abs() * nur[k];
         }
-        let g = self.restoring(att);
-        // M_A ν̇_c with ν̇_c = [−ω × ν_c1, 0] (locally constant current).
-        let nuc_dot = -w.cross(nu_c1);
-        let mut rhs = tau - damp - g;
-        for i in 0..3 {
-            rhs[i] += -crb_lin[i] - ca_lin[i] + a[i] * nuc_dot[i];
-            rhs[i + 3] += -crb_ang[i] - ca_ang[i];
+        damp[1] += f.d_couple[0] * nur[5];
+        damp[2] += f.d_couple[1] * nur[4];
+        damp[4] += f.d_couple[2] * nur[2];
+        damp[5] += f.d_couple[3] * nur[1];
+        let g = self.restoring_array(att);
+        let mut rhs = [0.0; 6];
+        for k in 0..3 {
+            rhs[k] =
+                tau[k] - damp[k] - g[k] - m * (wxv[k] + wxwxr[k]) - wxa1[k] + a[k] * nuc_dot[k];
+            rhs[k + 3] =
+                tau[k + 3] - damp[k + 3] - g[k + 3] - m * rxwxv[k] - wxiw[k] - vrxa1[k] - wxa2[k];
         }
-        self.m_inv * rhs
+        let mut out = [0.0; 6];
+        for (o, row) in out.iter_mut().zip(&f.m_inv) {
+            *o = row[0] * rhs[0]
+                + row[1] * rhs[1]
+                + row[2] * rhs[2]
+                + row[3] * rhs[3]
+                + row[4] * rhs[4]
+                + row[5] * rhs[5];
+        }
+        out
+    }
+
+    #[inline]
+    fn restoring_array(&self, att: &Attitude) -> [f64; 6] {
+        self.restoring(att).into()
     }
 }
 
@@ -353,11 +428,8 @@ mod tests {
             - model.restoring(&att)
             + ma_nuc_dot;
         let expected = model.m_total.lu().solve(&rhs).unwrap();
-        assert_relative_eq!(
-            model.acceleration(&nu, &nu_c1, &tau, &att),
-            expected,
-            epsilon = 1e-10
-        );
+        let fast = model.acceleration(&nu.into(), &nu_c1.into(), &tau.into(), &att);
+        assert_relative_eq!(Vector6::from(fast), expected, epsilon = 1e-10);
     }
 
     #[test]

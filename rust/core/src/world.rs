@@ -4,13 +4,14 @@
 
 use std::sync::Arc;
 
-use nalgebra::{Vector3, Vector6};
+use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{ScenarioError, SimulationError};
+use crate::flow::FlowClock;
 use crate::kinematics::Attitude;
 use crate::scenario::Scenario;
 use crate::vehicle::VehicleModel;
@@ -365,6 +366,11 @@ fn step_env(sc: &Scenario, env: &mut EnvState, vehicles: &mut [VehicleState], ac
     let dist_len = sc.disturbance.as_ref().map_or(0, |d| 9 * d.components);
     for _ in 0..sc.substeps {
         let t = env.step as f64 * dt;
+        let clocks = [
+            sc.flow.clock(t),
+            sc.flow.clock(t + 0.5 * dt),
+            sc.flow.clock(t + dt),
+        ];
         env.scratch.copy_from_slice(vehicles);
         for (i, v) in env.scratch.iter_mut().enumerate() {
             v.tau = sc
@@ -374,7 +380,7 @@ fn step_env(sc: &Scenario, env: &mut EnvState, vehicles: &mut [VehicleState], ac
                 let s = &env.disturbance[i * dist_len..(i + 1) * dist_len];
                 [d.force(s, t), d.force(s, t + 0.5 * dt), d.force(s, t + dt)]
             });
-            if let Err(status) = rk4(&sc.models[i], sc, v, t, dt, &env.gm, dist) {
+            if let Err(status) = rk4(&sc.models[i], sc, v, &clocks, dt, &env.gm, dist) {
                 env.status = status;
                 env.failed_vehicle = Some(i);
                 return;
@@ -398,7 +404,7 @@ pub fn derivative(
     eta: &[f64; 6],
     nu: &[f64; 6],
     tau: &[f64; 6],
-    t: f64,
+    clock: &FlowClock,
     gm: &[f64; 3],
     dist: [f64; 3],
 ) -> Result<Deriv, Status> {
@@ -408,32 +414,28 @@ pub fn derivative(
     }
     let r = att.rotation();
     let rt = r.transpose();
-    let vc = sc.flow.velocity([eta[0], eta[1], eta[2]], t, gm);
-    let nu_c1 = rt * Vector3::from(vc);
-    let mut tau_total = Vector6::from(*tau);
+    let vc = sc.flow.velocity_at([eta[0], eta[1], eta[2]], clock, gm);
+    let nu_c1: [f64; 3] = (rt * Vector3::from(vc)).into();
+    let mut tau_total = *tau;
     if dist != [0.0; 3] {
         let d_body = rt * Vector3::from(dist);
         tau_total[0] += d_body.x;
         tau_total[1] += d_body.y;
         tau_total[2] += d_body.z;
     }
-    let nu_v = Vector6::from(*nu);
-    let nudot = model.acceleration(&nu_v, &nu_c1, &tau_total, &att);
+    let nudot = model.acceleration(nu, &nu_c1, &tau_total, &att);
     let pdot = r * Vector3::new(nu[0], nu[1], nu[2]);
     let edot = att.euler_rates(&Vector3::new(nu[3], nu[4], nu[5]));
-    Ok((
-        [pdot.x, pdot.y, pdot.z, edot.x, edot.y, edot.z],
-        nudot.into(),
-    ))
+    Ok(([pdot.x, pdot.y, pdot.z, edot.x, edot.y, edot.z], nudot))
 }
 
-/// One classical RK4 step of one vehicle, in place. `dist` holds the disturbance force at
-/// t, t + dt/2 and t + dt.
+/// One classical RK4 step of one vehicle, in place. `clocks` and `dist` hold the flow's time
+/// part and the disturbance force at t, t + dt/2 and t + dt.
 fn rk4(
     model: &VehicleModel,
     sc: &Scenario,
     v: &mut VehicleState,
-    t: f64,
+    clocks: &[FlowClock; 3],
     dt: f64,
     gm: &[f64; 3],
     dist: Option<[[f64; 3]; 3]>,
@@ -448,14 +450,14 @@ fn rk4(
     };
     let (eta, nu, tau) = (v.eta, v.nu, v.tau);
     let h = 0.5 * dt;
-    let (e1, n1) = derivative(model, sc, &eta, &nu, &tau, t, gm, d[0])?;
+    let (e1, n1) = derivative(model, sc, &eta, &nu, &tau, &clocks[0], gm, d[0])?;
     let (e2, n2) = derivative(
         model,
         sc,
         &add(&eta, &e1, h),
         &add(&nu, &n1, h),
         &tau,
-        t + h,
+        &clocks[1],
         gm,
         d[1],
     )?;
@@ -465,7 +467,7 @@ fn rk4(
         &add(&eta, &e2, h),
         &add(&nu, &n2, h),
         &tau,
-        t + h,
+        &clocks[1],
         gm,
         d[1],
     )?;
@@ -475,7 +477,7 @@ fn rk4(
         &add(&eta, &e3, dt),
         &add(&nu, &n3, dt),
         &tau,
-        t + dt,
+        &clocks[2],
         gm,
         d[2],
     )?;
