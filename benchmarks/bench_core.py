@@ -136,9 +136,10 @@ def measure(
 ) -> dict[str, Any]:
     """Vehicle-steps per second of ``stepper``.
 
-    After a warm-up, each repetition steps for at least ``min_time`` seconds of wall time, in
-    chunks of at most one episode (``episode_steps`` control steps) from a fresh reset; only the
-    ``step`` calls are timed. The median over the repetitions is the result.
+    After a warm-up, each repetition steps for at least ``min_time`` seconds of wall time; the
+    world is reset (untimed) after every episode of ``episode_steps`` control steps (60 s of
+    simulated time), so the vehicles stay in a realistic state. Only the ``step`` calls are
+    timed, in batches between clock reads. The median over the repetitions is the result.
     """
     stepper.reset()
     t0 = time.perf_counter()
@@ -146,21 +147,28 @@ def measure(
     estimate = time.perf_counter() - t0
     for _ in range(min(3, episode_steps - 1)):
         stepper.step()
-    chunk = max(1, min(episode_steps, int(min_time / max(estimate, 1e-9) / 4)))
+    batch = max(1, min(episode_steps, int(min_time / max(estimate, 1e-9) / 10)))
     rates: list[float] = []
     frozen = False
     steps_total = 0
     for _ in range(repeats):
+        stepper.reset()
+        since_reset = 0
         elapsed, steps = 0.0, 0
         while elapsed < min_time:
-            stepper.reset()
+            if since_reset >= episode_steps:
+                frozen |= not stepper.all_running()
+                stepper.reset()
+                since_reset = 0
+            n = min(batch, episode_steps - since_reset)
             step = stepper.step
             t0 = time.perf_counter()
-            for _ in range(chunk):
+            for _ in range(n):
                 step()
             elapsed += time.perf_counter() - t0
-            steps += chunk
-            frozen |= not stepper.all_running()
+            steps += n
+            since_reset += n
+        frozen |= not stepper.all_running()
         rates.append(steps * work_per_step / elapsed)
         steps_total += steps
     return {
@@ -169,7 +177,7 @@ def measure(
         "repeats": repeats,
         "rates": rates,
         "control_steps_timed": steps_total,
-        "chunk": chunk,
+        "batch": batch,
         "all_envs_running": not frozen,
     }
 
@@ -283,8 +291,8 @@ def print_table(results: list[dict[str, Any]], ratio_rows: list[dict[str, Any]])
             ]
         )
     try:
-        from rich.console import Console
-        from rich.table import Table
+        from rich.console import Console  # type: ignore[import-not-found, unused-ignore]
+        from rich.table import Table  # type: ignore[import-not-found, unused-ignore]
     except ImportError:
         widths = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(header)]
         line = "  ".join(h.rjust(w) for h, w in zip(header, widths, strict=True))

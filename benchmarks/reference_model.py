@@ -32,7 +32,7 @@ from numpy.typing import ArrayLike, NDArray
 try:  # Python ≥ 3.11
     import tomllib
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
+    import tomli as tomllib  # type: ignore[no-redef, import-not-found]
 
 __all__ = [
     "PITCH_SINGULARITY_COS",
@@ -272,8 +272,8 @@ class _Flow:
         if self.kind == "none":
             return np.zeros((3, *shape))
         if self.kind == "uniform":
-            f = np.broadcast_to(self.layer_factor(z), shape)
-            return self.uniform.reshape((3,) + (1,) * len(shape)) * f
+            layer = np.broadcast_to(self.layer_factor(z), shape)
+            return self.uniform.reshape((3,) + (1,) * len(shape)) * layer
         if self.raster_cell > 0.0:
             h = self.raster_cell
             x = self.x_min + (np.floor((x - self.x_min) / h) + 0.5) * h
@@ -514,7 +514,7 @@ class ReferenceWorld:
     @property
     def time(self) -> Array:
         """Simulation time of each env, t = k · physics_dt (s), shape (E,)."""
-        return self._steps * self.physics_dt
+        return (self._steps * self.physics_dt).astype(np.float64)
 
     @property
     def status(self) -> NDArray[np.uint8]:
@@ -615,7 +615,7 @@ class ReferenceWorld:
             return
         dt = self.physics_dt
         h = 0.5 * dt
-        t = (self._steps * dt)[:, None]
+        t = self.time[:, None]
         tau, thrust = self.actuator.apply(command, self._thrust)
         eta, nu = self._eta, self._nu
         with np.errstate(all="ignore"):

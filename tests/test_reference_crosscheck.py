@@ -15,7 +15,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-from reference_model import ReferenceWorld, jet_max_speed, set_table  # noqa: E402
+from reference_model import ReferenceWorld, jet_max_speed, set_table
 
 shoal = pytest.importorskip("shoal")
 

@@ -429,6 +429,25 @@ impl Flow {
         }
     }
 
+    /// The raster cell (x index, y index, layer) of `p` when the field is rasterised: two
+    /// positions in one cell see the same current at the same time.
+    #[inline]
+    pub fn raster_cell(&self, p: [f64; 3]) -> Option<[i64; 3]> {
+        match &self.field {
+            Field::Jet(j) if j.raster > 0.0 => {
+                let n = self.layer_factors.len().max(1);
+                let r = (p[2] - self.z_min) / self.layer_depth;
+                let layer = if r < 0.0 { 0 } else { (r as usize).min(n - 1) };
+                Some([
+                    floor((p[0] - self.x_min) / j.raster) as i64,
+                    floor((p[1] - self.y_min) / j.raster) as i64,
+                    layer as i64,
+                ])
+            }
+            _ => None,
+        }
+    }
+
     /// The time-dependent part of the field at time `t`.
     #[inline]
     pub fn clock(&self, t: f64) -> FlowClock {
@@ -710,6 +729,27 @@ mod tests {
                 cont.velocity(c, t, &[0.0; 3])
             );
         }
+    }
+
+    #[test]
+    fn same_raster_cell_same_current() {
+        let flow = paper_jet(1.0);
+        let mut r = Lcg(17);
+        for _ in 0..2000 {
+            let p = [80.0 * r.next(), 80.0 * r.next(), 20.0 * r.next()];
+            let q = [
+                p[0] + 0.3 * (r.next() - 0.5),
+                p[1] + 0.3 * (r.next() - 0.5),
+                p[2],
+            ];
+            if flow.raster_cell(p) == flow.raster_cell(q) {
+                assert_eq!(
+                    flow.velocity(p, 7.0, &[0.0; 3]),
+                    flow.velocity(q, 7.0, &[0.0; 3])
+                );
+            }
+        }
+        assert!(paper_jet(0.0).raster_cell([1.0, 1.0, 1.0]).is_none());
     }
 
     #[test]

@@ -396,16 +396,15 @@ fn step_env(sc: &Scenario, env: &mut EnvState, vehicles: &mut [VehicleState], ac
 
 type Deriv = ([f64; 6], [f64; 6]);
 
-/// State derivative (η̇, ν̇) of one vehicle.
+/// State derivative (η̇, ν̇) of one vehicle, given the inertial water velocity `vc` at its
+/// position.
 #[inline]
 pub fn derivative(
     model: &VehicleModel,
-    sc: &Scenario,
     eta: &[f64; 6],
     nu: &[f64; 6],
     tau: &[f64; 6],
-    clock: &FlowClock,
-    gm: &[f64; 3],
+    vc: [f64; 3],
     dist: [f64; 3],
 ) -> Result<Deriv, Status> {
     let att = Attitude::new(eta[3], eta[4], eta[5]);
@@ -414,7 +413,6 @@ pub fn derivative(
     }
     let r = att.rotation();
     let rt = r.transpose();
-    let vc = sc.flow.velocity_at([eta[0], eta[1], eta[2]], clock, gm);
     let nu_c1: [f64; 3] = (rt * Vector3::from(vc)).into();
     let mut tau_total = *tau;
     if dist != [0.0; 3] {
@@ -449,38 +447,32 @@ fn rk4(
         out
     };
     let (eta, nu, tau) = (v.eta, v.nu, v.tau);
+    let flow = &sc.flow;
+    let pos = |e: &[f64; 6]| [e[0], e[1], e[2]];
     let h = 0.5 * dt;
-    let (e1, n1) = derivative(model, sc, &eta, &nu, &tau, &clocks[0], gm, d[0])?;
-    let (e2, n2) = derivative(
+    let (e1, n1) = derivative(
         model,
-        sc,
-        &add(&eta, &e1, h),
-        &add(&nu, &n1, h),
+        &eta,
+        &nu,
         &tau,
-        &clocks[1],
-        gm,
-        d[1],
+        flow.velocity_at(pos(&eta), &clocks[0], gm),
+        d[0],
     )?;
-    let (e3, n3) = derivative(
-        model,
-        sc,
-        &add(&eta, &e2, h),
-        &add(&nu, &n2, h),
-        &tau,
-        &clocks[1],
-        gm,
-        d[1],
-    )?;
-    let (e4, n4) = derivative(
-        model,
-        sc,
-        &add(&eta, &e3, dt),
-        &add(&nu, &n3, dt),
-        &tau,
-        &clocks[2],
-        gm,
-        d[2],
-    )?;
+    let eta2 = add(&eta, &e1, h);
+    let vc2 = flow.velocity_at(pos(&eta2), &clocks[1], gm);
+    let (e2, n2) = derivative(model, &eta2, &add(&nu, &n1, h), &tau, vc2, d[1])?;
+    let eta3 = add(&eta, &e2, h);
+    // Stages 2 and 3 share their time; in a rasterised field they usually share the cell too.
+    let cell2 = flow.raster_cell(pos(&eta2));
+    let vc3 = if cell2.is_some() && cell2 == flow.raster_cell(pos(&eta3)) {
+        vc2
+    } else {
+        flow.velocity_at(pos(&eta3), &clocks[1], gm)
+    };
+    let (e3, n3) = derivative(model, &eta3, &add(&nu, &n2, h), &tau, vc3, d[1])?;
+    let eta4 = add(&eta, &e3, dt);
+    let vc4 = flow.velocity_at(pos(&eta4), &clocks[2], gm);
+    let (e4, n4) = derivative(model, &eta4, &add(&nu, &n3, dt), &tau, vc4, d[2])?;
     let w = dt / 6.0;
     let mut new_eta = eta;
     let mut new_nu = nu;
