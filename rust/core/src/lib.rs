@@ -8,10 +8,14 @@
 //! The model is written out in `docs/model.md`.
 
 pub mod actuation;
+pub mod control;
 pub mod disturbance;
 pub mod error;
 pub mod flow;
+pub mod formation;
 pub mod kinematics;
+pub mod metrics;
+pub mod path;
 pub mod scenario;
 pub mod vehicle;
 pub mod world;

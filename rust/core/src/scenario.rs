@@ -7,9 +7,13 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::actuation::{ActuationConfig, Actuator};
+use crate::control::{ControllerConfig, ControllerKind, ControllerSet};
 use crate::disturbance::DisturbanceConfig;
 use crate::error::ScenarioError;
 use crate::flow::{Flow, FlowConfig};
+use crate::formation::FormationConfig;
+use crate::metrics::MetricsConfig;
+use crate::path::{Path as LeaderPath, PathConfig};
 use crate::vehicle::{VehicleModel, VehicleParams};
 
 /// Scenario presets shipped with Shoal: (name, TOML text).
@@ -136,6 +140,11 @@ pub struct VehicleSpec {
     /// Initial body velocity [u, v, w, p, q, r].
     #[serde(default)]
     pub body_velocity: [f64; 6],
+    /// Who flies it: `adaptive_smc` (default when the scenario has a path or a formation),
+    /// `adaptive_smc_mpc`, `traditional_smc`, `pid`, or `external` (actions from `step`;
+    /// the default otherwise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub controller: Option<ControllerKind>,
 }
 
 /// The whole scenario file.
@@ -157,6 +166,16 @@ pub struct ScenarioConfig {
     pub flow: FlowConfig,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub disturbance: Option<DisturbanceConfig>,
+    /// The leader's path (the first vehicle is the leader).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path: Option<PathConfig>,
+    /// Follower slots (vehicles after the first).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub formation: Option<FormationConfig>,
+    #[serde(default)]
+    pub controller: ControllerConfig,
+    #[serde(default)]
+    pub metrics: MetricsConfig,
 }
 
 /// A validated scenario, ready to be stepped.
@@ -170,6 +189,14 @@ pub struct Scenario {
     pub disturbance: Option<DisturbanceConfig>,
     /// Physics steps per control step.
     pub substeps: usize,
+    pub path: Option<LeaderPath>,
+    /// Slot offsets of the followers (vehicles 1..), empty without a formation.
+    pub offsets: Vec<[f64; 3]>,
+    /// The controller flying each vehicle.
+    pub kinds: Vec<ControllerKind>,
+    /// The controllers' nominal model of each vehicle.
+    pub nominal: Vec<VehicleModel>,
+    pub controllers: ControllerSet,
 }
 
 impl Scenario {
@@ -192,13 +219,30 @@ impl Scenario {
         )))
     }
 
-    /// Parse and validate TOML text. `base_dir` resolves relative vehicle model paths.
+    /// Parse and validate TOML text. `base_dir` resolves relative vehicle model paths and
+    /// a relative `base`.
+    ///
+    /// A file may start from another scenario with `base = "paper"` (a preset name or a path):
+    /// its tables are merged key by key over the base's (a table whose `kind`/`mode` differs
+    /// replaces the base's table; arrays, `[[vehicles]]` included, replace the base's).
     pub fn from_toml(
         text: &str,
         origin: &str,
         base_dir: Option<&Path>,
     ) -> Result<Self, ScenarioError> {
-        let config: ScenarioConfig = parse(text, origin)?;
+        let table: toml::Table = parse(text, origin)?;
+        if !table.contains_key("base") {
+            let config: ScenarioConfig = parse(text, origin)?;
+            return Self::from_config(config, base_dir);
+        }
+        let merged = resolve_base(table, origin, base_dir, 0)?;
+        let config: ScenarioConfig =
+            merged
+                .try_into()
+                .map_err(|e: toml::de::Error| ScenarioError::Parse {
+                    origin: origin.to_string(),
+                    message: e.to_string().trim_end().to_string(),
+                })?;
         Self::from_config(config, base_dir)
     }
 
@@ -323,6 +367,36 @@ impl Scenario {
         if let Some(d) = &config.disturbance {
             d.validate()?;
         }
+        config.controller.validate()?;
+        config.metrics.validate()?;
+        let path = config.path.as_ref().map(LeaderPath::new).transpose()?;
+        let n_followers = config.vehicles.len() - 1;
+        let offsets = match &config.formation {
+            Some(f) => f.offsets(n_followers)?,
+            None => Vec::new(),
+        };
+        let guided = path.is_some() || config.formation.is_some();
+        let default_kind = if guided {
+            ControllerKind::AdaptiveSmc
+        } else {
+            ControllerKind::External
+        };
+        let kinds = config
+            .vehicles
+            .iter()
+            .map(|v| v.controller.unwrap_or(default_kind))
+            .collect();
+        let nominal = models
+            .iter()
+            .enumerate()
+            .map(|(i, m)| {
+                VehicleModel::new(
+                    config.controller.nominal_params(&m.params),
+                    &format!("vehicles[{i}] (nominal model)"),
+                )
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let controllers = ControllerSet::new(&config.controller);
         Ok(Self {
             disturbance: config.disturbance.clone(),
             config,
@@ -330,7 +404,23 @@ impl Scenario {
             flow,
             actuator,
             substeps: substeps as usize,
+            path,
+            offsets,
+            kinds,
+            nominal,
+            controllers,
         })
+    }
+
+    /// Does the scenario define a formation (vehicles after the first are followers)?
+    pub fn has_formation(&self) -> bool {
+        self.config.formation.is_some()
+    }
+
+    /// Set the controller of vehicle `v` (the configuration follows, so `to_toml` keeps it).
+    pub fn set_controller(&mut self, v: usize, kind: ControllerKind) {
+        self.kinds[v] = kind;
+        self.config.vehicles[v].controller = Some(kind);
     }
 
     /// Self-contained TOML of this scenario (vehicle models inline).
@@ -349,6 +439,67 @@ impl Scenario {
     pub fn control_dt(&self) -> f64 {
         self.config.time.control_dt
     }
+}
+
+fn resolve_base(
+    mut table: toml::Table,
+    origin: &str,
+    base_dir: Option<&Path>,
+    depth: usize,
+) -> Result<toml::Table, ScenarioError> {
+    let Some(base) = table.remove("base") else {
+        return Ok(table);
+    };
+    let Some(name) = base.as_str() else {
+        return Err(ScenarioError::invalid(
+            "base",
+            "must be a preset name or a file path",
+        ));
+    };
+    if depth > 8 {
+        return Err(ScenarioError::invalid(
+            "base",
+            "more than 8 levels of `base` (a cycle?)",
+        ));
+    }
+    let (text, dir): (String, Option<PathBuf>) =
+        if let Some((_, t)) = SCENARIO_PRESETS.iter().find(|(n, _)| *n == name) {
+            ((*t).to_string(), None)
+        } else {
+            let path = match base_dir {
+                Some(d) if Path::new(name).is_relative() => d.join(name),
+                _ => PathBuf::from(name),
+            };
+            let text = std::fs::read_to_string(&path).map_err(|e| {
+                ScenarioError::NotFound(format!(
+                    "{origin}: base {name:?} is not a preset nor a readable file: {e}"
+                ))
+            })?;
+            (text, path.parent().map(Path::to_path_buf))
+        };
+    let parent: toml::Table = parse(&text, &format!("base {name:?}"))?;
+    let parent = resolve_base(parent, name, dir.as_deref(), depth + 1)?;
+    Ok(merge(parent, table))
+}
+
+/// Merge `over` into `base`: tables key by key, everything else replaced. A table whose
+/// `kind` or `mode` tag differs from the base's replaces it whole.
+fn merge(mut base: toml::Table, over: toml::Table) -> toml::Table {
+    for (k, v) in over {
+        match (base.remove(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => {
+                let retagged = ["kind", "mode"]
+                    .iter()
+                    .any(|tag| o.get(*tag).is_some_and(|t| b.get(*tag) != Some(t)));
+                let m = if retagged { o } else { merge(b, o) };
+                base.insert(k, toml::Value::Table(m));
+            }
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+    base
 }
 
 fn resolve_model(model: &str, base_dir: Option<&Path>) -> Result<VehicleParams, ScenarioError> {
@@ -442,6 +593,47 @@ mod tests {
             .to_toml()
             .replace("peak_speed", "peak_sped");
         let err = Scenario::from_toml(&text, "typo", None)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("peak_sped"), "{err}");
+    }
+
+    #[test]
+    fn base_merges_tables_and_retags() {
+        let text = r#"
+base = "paper"
+name = "variant"
+[flow]
+peak_speed = 0.3
+[actuation]
+mode = "thrusters"
+k1 = 0.9
+k2 = 0.9
+k3 = 1.0
+l1 = 0.9
+l2 = 0.9
+t1 = 0.2
+t2 = 0.2
+t3 = 0.3
+t4 = 0.3
+r1 = 0.1
+r2 = 0.1
+r3 = 0.5
+max_thrust = 40.0
+"#;
+        let s = Scenario::from_toml(text, "variant", None).unwrap();
+        let paper = Scenario::load("paper").unwrap();
+        assert_eq!(s.config.name, "variant");
+        assert_eq!(s.config.vehicles, paper.config.vehicles);
+        match (&s.config.flow, &paper.config.flow) {
+            (FlowConfig::MeanderingJet(a), FlowConfig::MeanderingJet(b)) => {
+                assert_eq!(a.peak_speed, 0.3);
+                assert_eq!(a.layer_divisors, b.layer_divisors);
+            }
+            _ => panic!("flow kind changed"),
+        }
+        assert_eq!(s.actuator.action_dim(), 3);
+        let err = Scenario::from_toml("base = \"paper\"\n[flow]\npeak_sped = 1.0\n", "t", None)
             .unwrap_err()
             .to_string();
         assert!(err.contains("peak_sped"), "{err}");

@@ -26,6 +26,20 @@ pub struct DampingCouplings {
     pub n_v: f64,
 }
 
+/// A fixed fin: lift F = −c |u_a| w_n n at `position`, from the local flow velocity relative
+/// to the water (axial component u_a, component w_n along the normal n). Small-angle lift at
+/// zero deflection; it always opposes the flow through the fin, so it only dissipates.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Fin {
+    /// Position in body axes (m).
+    pub position: [f64; 3],
+    /// Unit normal: the direction of the lift it produces (normalised on load).
+    pub normal: [f64; 3],
+    /// ½ ρ S C_Lα (N per rad per (m/s)²).
+    pub lift_constant: f64,
+}
+
 /// A vehicle as data: everything the plant needs, in SI units, body axes about the body origin.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -65,6 +79,9 @@ pub struct VehicleParams {
     pub linear_damping_couplings: DampingCouplings,
     /// Quadratic damping diagonal (≥ 0): force −d |ν_r| ν_r.
     pub quadratic_damping: [f64; 6],
+    /// Fixed fins (lifting surfaces), e.g. the LAUV's four tail fins.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub fins: Vec<Fin>,
 }
 
 /// A validated vehicle with its mass matrix factorised.
@@ -97,6 +114,8 @@ struct Fast {
     /// D_lin[v,r], D_lin[w,q], D_lin[q,w], D_lin[r,v].
     d_couple: [f64; 4],
     d_quad: [f64; 6],
+    /// Fins with unit normals.
+    fins: Vec<Fin>,
 }
 
 #[inline]
@@ -219,7 +238,31 @@ impl VehicleModel {
                 ),
             ));
         }
+        let mut fins = Vec::with_capacity(params.fins.len());
+        for (i, fin) in params.fins.iter().enumerate() {
+            let ff = format!("{field}.fins[{i}]");
+            check_finite(&ff, &fin.position)?;
+            check_finite(&ff, &fin.normal)?;
+            let len = fin.normal.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if len < 1e-9 {
+                return Err(ScenarioError::invalid(
+                    format!("{ff}.normal"),
+                    "must not be zero",
+                ));
+            }
+            if !(fin.lift_constant.is_finite() && fin.lift_constant >= 0.0) {
+                return Err(ScenarioError::invalid(
+                    format!("{ff}.lift_constant"),
+                    format!("must be finite and ≥ 0, got {}", fin.lift_constant),
+                ));
+            }
+            fins.push(Fin {
+                normal: fin.normal.map(|x| x / len),
+                ..*fin
+            });
+        }
         let mut fast = Fast {
+            fins,
             m_inv: [[0.0; 6]; 6],
             inertia: [[0.0; 3]; 3],
             r_g: params.center_of_gravity,
@@ -309,7 +352,6 @@ impl VehicleModel {
 
     /// Body acceleration ν̇ for body velocity `nu`, water velocity in body axes `nu_c1`
     /// (linear part), the applied wrench `tau` (control plus disturbance) and attitude.
-    /// Written out in scalars: this is the innermost loop of the simulator.
     #[inline]
     pub fn acceleration(
         &self,
@@ -318,6 +360,29 @@ impl VehicleModel {
         tau: &[f64; 6],
         att: &Attitude,
     ) -> [f64; 6] {
+        let rhs = self.rhs(nu, nu_c1, tau, att);
+        let mut out = [0.0; 6];
+        for (o, row) in out.iter_mut().zip(&self.fast.m_inv) {
+            *o = row[0] * rhs[0]
+                + row[1] * rhs[1]
+                + row[2] * rhs[2]
+                + row[3] * rhs[3]
+                + row[4] * rhs[4]
+                + row[5] * rhs[5];
+        }
+        out
+    }
+
+    /// The bias forces ĥ(ν, η) = C_RB(ν)ν + C_A(ν)ν + D(ν)ν + g(η) in still water, so that
+    /// M ν̇ + ĥ = τ (inverse dynamics for controllers).
+    pub fn bias(&self, nu: &[f64; 6], att: &Attitude) -> [f64; 6] {
+        self.rhs(nu, &[0.0; 3], &[0.0; 6], att).map(|x| -x)
+    }
+
+    /// Right-hand side τ + M_A ν̇_c − C_RB ν − C_A ν_r − D ν_r − g. Written out in scalars:
+    /// this is the innermost loop of the simulator.
+    #[inline]
+    fn rhs(&self, nu: &[f64; 6], nu_c1: &[f64; 3], tau: &[f64; 6], att: &Attitude) -> [f64; 6] {
         let f = &self.fast;
         let m = self.mass;
         let v = [nu[0], nu[1], nu[2]];
@@ -353,6 +418,23 @@ impl VehicleModel {
         damp[2] += f.d_couple[1] * nur[4];
         damp[4] += f.d_couple[2] * nur[2];
         damp[5] += f.d_couple[3] * nur[1];
+        // Fin lift, as a resistance: damp += −F (force and moment r × F).
+        for fin in &f.fins {
+            let vf = cross(w, fin.position);
+            let vf = [vr[0] + vf[0], vr[1] + vf[1], vr[2] + vf[2]];
+            let wn = vf[0] * fin.normal[0] + vf[1] * fin.normal[1] + vf[2] * fin.normal[2];
+            let mag = fin.lift_constant * vf[0].abs() * wn;
+            let force = [
+                mag * fin.normal[0],
+                mag * fin.normal[1],
+                mag * fin.normal[2],
+            ];
+            let moment = cross(fin.position, force);
+            for k in 0..3 {
+                damp[k] += force[k];
+                damp[k + 3] += moment[k];
+            }
+        }
         let g = self.restoring_array(att);
         let mut rhs = [0.0; 6];
         for k in 0..3 {
@@ -361,16 +443,7 @@ impl VehicleModel {
             rhs[k + 3] =
                 tau[k + 3] - damp[k + 3] - g[k + 3] - m * rxwxv[k] - wxiw[k] - vrxa1[k] - wxa2[k];
         }
-        let mut out = [0.0; 6];
-        for (o, row) in out.iter_mut().zip(&f.m_inv) {
-            *o = row[0] * rhs[0]
-                + row[1] * rhs[1]
-                + row[2] * rhs[2]
-                + row[3] * rhs[3]
-                + row[4] * rhs[4]
-                + row[5] * rhs[5];
-        }
-        out
+        rhs
     }
 
     #[inline]
@@ -400,8 +473,34 @@ mod tests {
     }
 
     #[test]
-    fn fast_acceleration_matches_matrix_form() {
+    fn fins_only_dissipate_and_stabilise_pitch() {
         let model = lauv();
+        let mut finless = model.params.clone();
+        finless.fins.clear();
+        let finless = VehicleModel::new(finless, "finless").unwrap();
+        let att = Attitude::new(0.0, 0.0, 0.0);
+        // The fins' force does negative work on any motion.
+        let mut r = 0.3f64;
+        for _ in 0..200 {
+            r = (r * 7.3 + 0.1).fract();
+            let nu = [1.0 + r, r - 0.5, 0.3 - r, r - 0.2, 0.4 * r, -0.3 * r];
+            let fin = |m: &VehicleModel| m.bias(&nu, &att);
+            let (a, b) = (fin(&model), fin(&finless));
+            let power: f64 = (0..6).map(|i| (a[i] - b[i]) * nu[i]).sum();
+            assert!(power >= -1e-12, "fins did work {power}");
+        }
+        // At 1.43 m/s a downward heave velocity gives a nose-down (restoring) fin moment:
+        // M_fin = −x_f · Z_fin = 0.4 · (−2 · 9.8688 · u · w).
+        let nu = [1.43, 0.0, 0.1, 0.0, 0.0, 0.0];
+        let m_fin = -(model.bias(&nu, &att)[4] - finless.bias(&nu, &att)[4]);
+        assert!((m_fin - 0.4 * (-2.0 * 9.8688 * 1.43 * 0.1)).abs() < 1e-9, "{m_fin}");
+    }
+
+    #[test]
+    fn fast_acceleration_matches_matrix_form() {
+        let mut p = vehicle_preset("lauv").unwrap();
+        p.fins.clear();
+        let model = VehicleModel::new(p, "lauv").unwrap();
         let nu = Vector6::new(1.2, -0.3, 0.4, 0.5, -0.7, 0.9);
         let nu_c1 = Vector3::new(0.2, -0.1, 0.05);
         let att = Attitude::new(0.1, -0.2, 0.7);

@@ -10,9 +10,14 @@ use rand_pcg::Pcg64;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::control::{
+    ControlInput, ControlOutput, Controller, ControllerKind, ControllerState, Reference,
+};
 use crate::error::{ScenarioError, SimulationError};
 use crate::flow::FlowClock;
+use crate::formation::{Anchor, slot};
 use crate::kinematics::Attitude;
+use crate::metrics::{EnvMetrics, Sample};
 use crate::scenario::Scenario;
 use crate::vehicle::VehicleModel;
 
@@ -58,8 +63,30 @@ pub struct EnvState {
     pub gm: [f64; 3],
     /// Disturbance series of every vehicle (amplitude, angular frequency, phase triples).
     disturbance: Vec<f64>,
+    /// Memory of each vehicle's own controller (unused for external and adaptive-SMC ones).
+    pub ctrl: Vec<ControllerState>,
+    /// Memory of the adaptive SMC that follows every vehicle (its expert), committed.
+    pub shadow: Vec<ControllerState>,
+    shadow_next: Vec<ControllerState>,
+    /// The adaptive SMC's command for the current state, per vehicle (V × action_dim).
+    pub expert: Vec<f64>,
+    /// Each vehicle's reference now.
+    pub refs: Vec<Reference>,
+    /// The command applied over the last control step (V × action_dim).
+    pub previous: Vec<f64>,
+    pub metrics: EnvMetrics,
+    /// Controller outputs of the last control step, per vehicle (not pickled).
+    #[serde(skip)]
+    pub diag: Vec<ControlOutput>,
+    #[serde(skip)]
+    expert_diag: Vec<ControlOutput>,
+    /// MPC solve times (µs) since reset (not pickled).
+    #[serde(skip)]
+    pub mpc_micros: Vec<f64>,
     #[serde(skip)]
     scratch: Vec<VehicleState>,
+    #[serde(skip)]
+    commands: Vec<f64>,
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -173,7 +200,8 @@ impl World {
                 tau: [0.0; 6],
             };
         }
-        EnvState {
+        let na = sc.actuator.action_dim();
+        let mut env = EnvState {
             seed,
             step: 0,
             status: Status::Running,
@@ -181,8 +209,21 @@ impl World {
             rng,
             gm,
             disturbance,
+            ctrl: vec![ControllerState::default(); n],
+            shadow: vec![ControllerState::default(); n],
+            shadow_next: vec![ControllerState::default(); n],
+            expert: vec![0.0; n * na],
+            refs: vec![Reference::default(); n],
+            previous: vec![0.0; n * na],
+            metrics: EnvMetrics::new(sc.offsets.len()),
+            diag: vec![ControlOutput::default(); n],
+            expert_diag: vec![ControlOutput::default(); n],
+            mpc_micros: Vec::new(),
             scratch: vec![VehicleState::default(); n],
-        }
+            commands: vec![0.0; n * na],
+        };
+        observe(sc, &mut env, &self.vehicles[e * n..(e + 1) * n]);
+        env
     }
 
     /// Reset every env; env `e` gets `seeds[e]`.
@@ -238,6 +279,34 @@ impl World {
         self.vehicles[e * n + v].eta = eta;
         self.vehicles[e * n + v].nu = nu;
         Ok(())
+    }
+
+    /// Fly vehicle `v` with `kind` from now on (its controller memory restarts).
+    pub fn set_controller(
+        &mut self,
+        v: usize,
+        kind: ControllerKind,
+    ) -> Result<(), SimulationError> {
+        if v >= self.num_vehicles() {
+            return Err(SimulationError::Invalid(format!(
+                "vehicle index {v} out of range (num_vehicles = {})",
+                self.num_vehicles()
+            )));
+        }
+        self.scenario.set_controller(v, kind);
+        for env in &mut self.envs {
+            env.ctrl[v] = ControllerState::default();
+        }
+        Ok(())
+    }
+
+    /// The adaptive SMC's command for each vehicle's current state (env-major,
+    /// `num_envs × vehicles × action_dim`), available without stepping.
+    pub fn expert_actions(&self) -> Vec<f64> {
+        self.envs
+            .iter()
+            .flat_map(|e| e.expert.iter().copied())
+            .collect()
     }
 
     /// Water velocity (inertial, m/s) that env `e` sees at `p` and time `t`.
@@ -348,8 +417,17 @@ impl World {
             .map_err(|e| ScenarioError::invalid("state", e.to_string()))?;
         world.vehicles = snap.vehicles;
         world.envs = snap.envs;
-        for env in &mut world.envs {
+        let na = world.action_dim();
+        for (e, env) in world.envs.iter_mut().enumerate() {
             env.scratch = vec![VehicleState::default(); n];
+            env.commands = vec![0.0; n * na];
+            env.diag = vec![ControlOutput::default(); n];
+            env.expert_diag = vec![ControlOutput::default(); n];
+            // Recompute the expert's diagnostics (its committed state is in the snapshot).
+            if env.status == Status::Running {
+                let vs = &world.vehicles[e * n..(e + 1) * n];
+                observe_expert(&world.scenario, env, vs);
+            }
         }
         world.is_reset = snap.is_reset;
         Ok(world)
@@ -363,6 +441,43 @@ fn step_env(sc: &Scenario, env: &mut EnvState, vehicles: &mut [VehicleState], ac
     }
     let dt = sc.physics_dt();
     let na = sc.actuator.action_dim();
+    let n = vehicles.len();
+    // 1. Commands: external ones from `actions`, analytic ones from their controllers.
+    let mut commands = std::mem::take(&mut env.commands);
+    commands.copy_from_slice(actions);
+    for v in 0..n {
+        let slot = v * na..(v + 1) * na;
+        match sc.kinds[v] {
+            ControllerKind::External => env.diag[v] = ControlOutput::default(),
+            ControllerKind::AdaptiveSmc => {
+                commands[slot.clone()].copy_from_slice(&env.expert[slot]);
+                env.diag[v] = env.expert_diag[v];
+            }
+            kind => {
+                let law = sc.controllers.get(kind).expect("analytic kind");
+                let input = ControlInput {
+                    model: &sc.nominal[v],
+                    actuator: &sc.actuator,
+                    eta: &vehicles[v].eta,
+                    nu: &vehicles[v].nu,
+                    reference: &env.refs[v],
+                    dt: sc.control_dt(),
+                    previous: &env.previous[slot.clone()],
+                };
+                let out = law.command(&input, &mut env.ctrl[v]);
+                commands[slot].copy_from_slice(&out.command[..na]);
+                if out.mpc_attempted {
+                    env.metrics.mpc_solves += 1;
+                    env.metrics.mpc_fallbacks += u64::from(!out.mpc_solved);
+                    env.mpc_micros.push(out.mpc_micros);
+                }
+                env.diag[v] = out;
+            }
+        }
+    }
+    // The expert memory advances with the vehicle, whoever flies it.
+    std::mem::swap(&mut env.shadow, &mut env.shadow_next);
+    // 2. Physics.
     let dist_len = sc.disturbance.as_ref().map_or(0, |d| 9 * d.components);
     for _ in 0..sc.substeps {
         let t = env.step as f64 * dt;
@@ -375,7 +490,7 @@ fn step_env(sc: &Scenario, env: &mut EnvState, vehicles: &mut [VehicleState], ac
         for (i, v) in env.scratch.iter_mut().enumerate() {
             v.tau = sc
                 .actuator
-                .apply(&actions[i * na..(i + 1) * na], &mut v.thrust, dt);
+                .apply(&commands[i * na..(i + 1) * na], &mut v.thrust, dt);
             let dist = sc.disturbance.as_ref().map(|d| {
                 let s = &env.disturbance[i * dist_len..(i + 1) * dist_len];
                 [d.force(s, t), d.force(s, t + 0.5 * dt), d.force(s, t + dt)]
@@ -383,6 +498,7 @@ fn step_env(sc: &Scenario, env: &mut EnvState, vehicles: &mut [VehicleState], ac
             if let Err(status) = rk4(&sc.models[i], sc, v, &clocks, dt, &env.gm, dist) {
                 env.status = status;
                 env.failed_vehicle = Some(i);
+                env.commands = commands;
                 return;
             }
         }
@@ -391,6 +507,169 @@ fn step_env(sc: &Scenario, env: &mut EnvState, vehicles: &mut [VehicleState], ac
         if sc.flow.is_stochastic() {
             sc.flow.gm_advance(&mut env.gm, dt, &mut env.rng);
         }
+    }
+    // 3. Bookkeeping for the new state.
+    for f in 0..sc.offsets.len() {
+        let v = f + 1;
+        let slot = v * na..(v + 1) * na;
+        env.metrics.record_command(
+            f,
+            &env.previous[slot.clone()],
+            &commands[slot],
+            &vehicles[v].tau,
+            sc.control_dt(),
+        );
+    }
+    env.previous.copy_from_slice(&commands);
+    env.commands = commands;
+    observe(sc, env, vehicles);
+}
+
+/// Inertial velocity and yaw rate of a vehicle.
+fn inertial_rates(v: &VehicleState) -> ([f64; 3], f64) {
+    let att = Attitude::new(v.eta[3], v.eta[4], v.eta[5]);
+    let r = att.rotation();
+    let p = r * Vector3::new(v.nu[0], v.nu[1], v.nu[2]);
+    let ctheta = att
+        .ctheta
+        .abs()
+        .max(crate::kinematics::PITCH_SINGULARITY_COS);
+    let yaw_rate = (att.sphi * v.nu[4] + att.cphi * v.nu[5]) / ctheta;
+    ([p.x, p.y, p.z], yaw_rate)
+}
+
+/// The references of every vehicle at the env's current time: the leader follows the path
+/// (or holds its start pose), followers their slots on the formation's anchor (or hold their
+/// start poses).
+fn references(sc: &Scenario, t: f64, vehicles: &[VehicleState], out: &mut [Reference]) {
+    let start = |v: usize| {
+        let spec = &sc.config.vehicles[v];
+        let mut eta = [0.0; 6];
+        eta[..3].copy_from_slice(&spec.position);
+        eta[5] = spec.attitude[2];
+        Reference {
+            eta,
+            ..Reference::default()
+        }
+    };
+    let mut leader_acc = [0.0; 3];
+    out[0] = match &sc.path {
+        Some(path) => {
+            let q = path.at(t);
+            let (psi, psi_dot) = q.heading();
+            leader_acc = q.acceleration;
+            let mut r = Reference::default();
+            r.eta[..3].copy_from_slice(&q.position);
+            r.eta_dot[..3].copy_from_slice(&q.velocity);
+            r.eta_ddot[..3].copy_from_slice(&q.acceleration);
+            r.eta[5] = psi;
+            r.eta_dot[5] = psi_dot;
+            r
+        }
+        None => start(0),
+    };
+    if sc.offsets.is_empty() {
+        for (v, r) in out.iter_mut().enumerate().skip(1) {
+            *r = start(v);
+        }
+        return;
+    }
+    let anchor = sc
+        .config
+        .formation
+        .as_ref()
+        .map(|f| f.anchor)
+        .unwrap_or_default();
+    let (lp, vl, psi, yaw_rate) = match anchor {
+        Anchor::LeaderPath => {
+            let r = &out[0];
+            (
+                [r.eta[0], r.eta[1], r.eta[2]],
+                [r.eta_dot[0], r.eta_dot[1], r.eta_dot[2]],
+                r.eta[5],
+                r.eta_dot[5],
+            )
+        }
+        Anchor::LeaderState => {
+            let leader = &vehicles[0];
+            let (vl, yaw_rate) = inertial_rates(leader);
+            (
+                [leader.eta[0], leader.eta[1], leader.eta[2]],
+                vl,
+                leader.eta[5],
+                yaw_rate,
+            )
+        }
+    };
+    for (f, offset) in sc.offsets.iter().enumerate() {
+        let (p, v, a) = slot(offset, lp, vl, leader_acc, psi, yaw_rate);
+        let mut r = Reference::default();
+        r.eta[..3].copy_from_slice(&p);
+        r.eta_dot[..3].copy_from_slice(&v);
+        r.eta_ddot[..3].copy_from_slice(&a);
+        r.eta[5] = psi;
+        r.eta_dot[5] = yaw_rate;
+        out[f + 1] = r;
+    }
+}
+
+/// The adaptive SMC's command for every vehicle's current state (the expert action), from a
+/// copy of its committed memory; the copy is committed when the env next steps.
+fn observe_expert(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState]) {
+    let na = sc.actuator.action_dim();
+    for v in 0..vehicles.len() {
+        let slot = v * na..(v + 1) * na;
+        env.shadow_next[v] = env.shadow[v].clone();
+        let input = ControlInput {
+            model: &sc.nominal[v],
+            actuator: &sc.actuator,
+            eta: &vehicles[v].eta,
+            nu: &vehicles[v].nu,
+            reference: &env.refs[v],
+            dt: sc.control_dt(),
+            previous: &env.previous[slot.clone()],
+        };
+        let out = sc
+            .controllers
+            .adaptive
+            .command(&input, &mut env.shadow_next[v]);
+        env.expert[slot].copy_from_slice(&out.command[..na]);
+        env.expert_diag[v] = out;
+    }
+}
+
+/// After a reset or a step: references, the expert's commands, and the metrics sample.
+fn observe(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState]) {
+    let t = env.step as f64 * sc.physics_dt();
+    let mut refs = std::mem::take(&mut env.refs);
+    references(sc, t, vehicles, &mut refs);
+    env.refs = refs;
+    observe_expert(sc, env, vehicles);
+    if !sc.offsets.is_empty() {
+        let mut samples = Vec::with_capacity(sc.offsets.len());
+        for f in 0..sc.offsets.len() {
+            let v = &vehicles[f + 1];
+            let r = &env.refs[f + 1];
+            let (vel, _) = inertial_rates(v);
+            samples.push(Sample {
+                position_error: [
+                    v.eta[0] - r.eta[0],
+                    v.eta[1] - r.eta[1],
+                    v.eta[2] - r.eta[2],
+                ],
+                velocity_error: [
+                    vel[0] - r.eta_dot[0],
+                    vel[1] - r.eta_dot[1],
+                    vel[2] - r.eta_dot[2],
+                ],
+            });
+        }
+        let positions: Vec<[f64; 3]> = vehicles
+            .iter()
+            .map(|v| [v.eta[0], v.eta[1], v.eta[2]])
+            .collect();
+        env.metrics
+            .record(&sc.config.metrics, t, &samples, &positions);
     }
 }
 

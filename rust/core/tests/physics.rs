@@ -64,13 +64,8 @@ fn lauv_trim_at_8_34_newton_is_1_43_mps() {
     assert!(v.nu[1..].iter().all(|x| x.abs() < 1e-12), "{:?}", v.nu);
 }
 
-#[test]
-fn finless_lauv_porpoises_at_cruise() {
-    // A documented property of the data: without fins the Munk moment (Z_ẇ − X_u̇) u w
-    // outweighs the 1 cm metacentric restoring moment, so at cruise speed the heave–pitch
-    // mode is an oscillation that grows until the quadratic damping bounds it. Controllers
-    // (and the paper) hold pitch actively.
-    let mut w = World::new(lauv_neutral("", ""), 1, None).unwrap();
+fn pitch_peaks(sc: Scenario) -> (f64, f64) {
+    let mut w = World::new(sc, 1, None).unwrap();
     w.reset(&[0]).unwrap();
     let mut peak_early: f64 = 0.0;
     let mut peak_late: f64 = 0.0;
@@ -83,8 +78,23 @@ fn finless_lauv_porpoises_at_cruise() {
             peak_late = peak_late.max(theta);
         }
     }
-    assert!(peak_late > 3.0 * peak_early, "{peak_early} -> {peak_late}");
-    assert!(peak_late < 0.8, "bounded: {peak_late}");
+    (peak_early, peak_late)
+}
+
+#[test]
+fn lauv_fins_stabilise_the_hull_and_without_them_it_porpoises() {
+    // Without fins the Munk moment (Z_ẇ − X_u̇) u w outweighs the 1 cm metacentric restoring
+    // moment: at cruise speed the heave–pitch mode is an oscillation that grows until the
+    // quadratic damping bounds it.
+    let sc = lauv_neutral("", "");
+    let mut cfg = sc.config.clone();
+    cfg.vehicles[0].params.as_mut().unwrap().fins.clear();
+    let (early, late) = pitch_peaks(Scenario::from_config(cfg, None).unwrap());
+    assert!(late > 3.0 * early, "finless: {early} -> {late}");
+    assert!(late < 0.8, "bounded: {late}");
+    // With its four tail fins the LAUV flies straight and level.
+    let (early, late) = pitch_peaks(sc);
+    assert!(late <= early + 1e-9 && late < 1e-3, "with fins: {early} -> {late}");
 }
 
 #[test]

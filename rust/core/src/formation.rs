@@ -1,0 +1,213 @@
+//! Leader–follower formations: follower slots as offsets in the leader's horizontal frame.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::ScenarioError;
+
+/// Formation shapes; `custom` takes explicit offsets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Shape {
+    /// Rows behind the leader, row r holding r + 1 slots (two followers: the paper's triangle).
+    #[default]
+    Triangle,
+    /// Line abreast, alternating left and right.
+    Line,
+    /// Pairs behind on both sides at 45°.
+    V,
+    /// Left, right and tail slots, repeated behind.
+    Diamond,
+    /// In trail behind the leader.
+    Column,
+    Custom,
+}
+
+/// The `[formation]` section. The first vehicle is the leader, the rest follow in order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FormationConfig {
+    #[serde(default)]
+    pub shape: Shape,
+    /// Slot spacing (m).
+    #[serde(default = "default_spacing")]
+    pub spacing: f64,
+    /// Explicit offsets [forward, starboard, down] in the leader's frame (`shape = "custom"`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub offsets: Vec<[f64; 3]>,
+    /// What the slots are attached to: the leader's desired path (`leader_path`, the paper's
+    /// "the leader … generates the desired path of the 2 followers") or the leader's measured
+    /// pose and velocity (`leader_state`).
+    #[serde(default)]
+    pub anchor: Anchor,
+}
+
+/// The frame follower slots ride in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Anchor {
+    #[default]
+    LeaderPath,
+    LeaderState,
+}
+
+fn default_spacing() -> f64 {
+    4.0
+}
+
+impl FormationConfig {
+    /// Offsets of `n` followers in the leader's horizontal frame (x forward, y starboard,
+    /// z down). Follower 0 of the triangle, V and line is on the left (port, −y).
+    pub fn offsets(&self, n: usize) -> Result<Vec<[f64; 3]>, ScenarioError> {
+        let s = self.spacing;
+        if !(s.is_finite() && s > 0.0) {
+            return Err(ScenarioError::invalid(
+                "formation.spacing",
+                format!("must be finite and > 0 m, got {s}"),
+            ));
+        }
+        let side = |i: usize| if i % 2 == 0 { -1.0 } else { 1.0 };
+        let out = match self.shape {
+            Shape::Custom => {
+                if self.offsets.len() != n {
+                    return Err(ScenarioError::invalid(
+                        "formation.offsets",
+                        format!("{} offsets for {n} followers", self.offsets.len()),
+                    ));
+                }
+                if self.offsets.iter().flatten().any(|v| !v.is_finite()) {
+                    return Err(ScenarioError::invalid(
+                        "formation.offsets",
+                        "must be finite",
+                    ));
+                }
+                self.offsets.clone()
+            }
+            Shape::V => (0..n)
+                .map(|i| {
+                    let r = (i / 2 + 1) as f64;
+                    [-r * s, side(i) * r * s, 0.0]
+                })
+                .collect(),
+            Shape::Line => (0..n)
+                .map(|i| [0.0, side(i) * (i / 2 + 1) as f64 * s, 0.0])
+                .collect(),
+            Shape::Column => (0..n).map(|i| [-((i + 1) as f64) * s, 0.0, 0.0]).collect(),
+            Shape::Triangle => {
+                let mut v = Vec::with_capacity(n);
+                let mut row = 1usize;
+                while v.len() < n {
+                    for j in 0..=row {
+                        if v.len() == n {
+                            break;
+                        }
+                        let y = (2.0 * j as f64 - row as f64) * s;
+                        v.push([-(row as f64) * s, y, 0.0]);
+                    }
+                    row += 1;
+                }
+                v
+            }
+            Shape::Diamond => (0..n)
+                .map(|i| {
+                    let block = (i / 3) as f64 * 2.0 * s;
+                    match i % 3 {
+                        0 => [-s - block, -s, 0.0],
+                        1 => [-s - block, s, 0.0],
+                        _ => [-2.0 * s - block, 0.0, 0.0],
+                    }
+                })
+                .collect(),
+        };
+        Ok(out)
+    }
+}
+
+/// The slot of a follower: position, velocity and acceleration (inertial) from the leader's
+/// position `p`, inertial velocity `v`, yaw `psi` and yaw rate `r`, and the feed-forward
+/// acceleration `a` of the leader's reference.
+pub fn slot(
+    offset: &[f64; 3],
+    p: [f64; 3],
+    v: [f64; 3],
+    a: [f64; 3],
+    psi: f64,
+    r: f64,
+) -> ([f64; 3], [f64; 3], [f64; 3]) {
+    let (s, c) = psi.sin_cos();
+    let o = [
+        c * offset[0] - s * offset[1],
+        s * offset[0] + c * offset[1],
+        offset[2],
+    ];
+    // d/dt R(ψ) o = r ẑ × (R o); d²/dt² ≈ −r² (R o)_h (constant yaw rate).
+    let od = [-r * o[1], r * o[0], 0.0];
+    let odd = [-r * r * o[0], -r * r * o[1], 0.0];
+    (
+        [p[0] + o[0], p[1] + o[1], p[2] + o[2]],
+        [v[0] + od[0], v[1] + od[1], v[2]],
+        [a[0] + odd[0], a[1] + odd[1], a[2]],
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg(shape: Shape) -> FormationConfig {
+        FormationConfig {
+            shape,
+            spacing: 4.0,
+            offsets: vec![],
+            anchor: Anchor::LeaderPath,
+        }
+    }
+
+    #[test]
+    fn paper_triangle_is_behind_left_then_right() {
+        let o = cfg(Shape::Triangle).offsets(2).unwrap();
+        assert_eq!(o, vec![[-4.0, -4.0, 0.0], [-4.0, 4.0, 0.0]]);
+    }
+
+    #[test]
+    fn every_shape_gives_distinct_slots_for_n_followers() {
+        for shape in [
+            Shape::Triangle,
+            Shape::Line,
+            Shape::V,
+            Shape::Diamond,
+            Shape::Column,
+        ] {
+            for n in 1..9 {
+                let o = cfg(shape).offsets(n).unwrap();
+                assert_eq!(o.len(), n);
+                for i in 0..n {
+                    assert!(
+                        o[i][0] != 0.0 || o[i][1] != 0.0,
+                        "{shape:?} slot on the leader"
+                    );
+                    for j in 0..i {
+                        let d = (o[i][0] - o[j][0]).hypot(o[i][1] - o[j][1]);
+                        assert!(d >= 3.9, "{shape:?} n={n}: slots {i},{j} {d} m apart");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn slot_rotates_with_the_leader() {
+        let (p, v, _) = slot(
+            &[-4.0, -4.0, 0.0],
+            [10.0, 10.0, 5.0],
+            [0.0, 1.0, 0.0],
+            [0.0; 3],
+            std::f64::consts::FRAC_PI_2,
+            0.1,
+        );
+        assert!((p[0] - 14.0).abs() < 1e-12 && (p[1] - 6.0).abs() < 1e-12);
+        assert!(
+            (v[0] - 0.4).abs() < 1e-12 && (v[1] - 1.4).abs() < 1e-12,
+            "{v:?}"
+        );
+    }
+}
