@@ -52,7 +52,7 @@ RESULTS = HERE / "results" / "core.json"
 
 def benchmark_scenario() -> str:
     """The paper scenario as self-contained TOML, with the ``[disturbance]`` table removed."""
-    return set_table(shoal.World("paper").scenario_toml, "disturbance")
+    return set_table(shoal.World("paper", controllers="external").scenario_toml, "disturbance")
 
 
 def constant_actions(num_envs: int, num_vehicles: int, seed: int = 7) -> np.ndarray:

@@ -372,6 +372,18 @@ class _Plant:
         self.r_g, self.r_b = vec(r_g), vec(r_b)
         self.inertia, self.m_inv, self.d_lin = mat(inertia), mat(m_inv), mat(d_lin)
         self.added_mass, self.d_quad = vec(added), vec(d_quad)
+        # Fixed fins, padded to the largest count with zero lift: positions and unit normals
+        # (F, 3, 1, V), lift constants (F, 1, V).
+        n_fins = max((len(p.get("fins", [])) for p in params), default=0)
+        self.fin_pos = np.zeros((n_fins, 3, 1, len(params)))
+        self.fin_normal = np.zeros((n_fins, 3, 1, len(params)))
+        self.fin_lift = np.zeros((n_fins, 1, len(params)))
+        for v, p in enumerate(params):
+            for f, fin in enumerate(p.get("fins", [])):
+                normal = np.array(fin["normal"], dtype=np.float64)
+                self.fin_pos[f, :, 0, v] = fin["position"]
+                self.fin_normal[f, :, 0, v] = normal / np.linalg.norm(normal)
+                self.fin_lift[f, 0, v] = fin["lift_constant"]
         # Restoring-force combinations: W − B and the moments r_g W − r_b B.
         self.net_weight = self.weight - self.buoyancy
         self.moment_arm = (self.r_g[:, 0] * self.weight - self.r_b[:, 0] * self.buoyancy)[
@@ -579,6 +591,13 @@ class ReferenceWorld:
         # D(ν_r) ν_r = D_lin ν_r + d_quad ∘ |ν_r| ∘ ν_r
         nu_r = np.concatenate((v_r, omega))
         damping = _matvec(p.d_lin, nu_r) + p.d_quad * np.abs(nu_r) * nu_r
+        # Fins: F = −c |u_a| w_n n at r_f, from the local flow v_r + ω × r_f.
+        for f in range(p.fin_lift.shape[0]):
+            v_f = v_r + _cross(omega, p.fin_pos[f])
+            w_n = np.sum(v_f * p.fin_normal[f], axis=0)
+            force = p.fin_lift[f] * np.abs(v_f[0]) * w_n * p.fin_normal[f]
+            damping[:3] += force
+            damping[3:] += _cross(p.fin_pos[f], force)
         # g(η), Fossen eq. 4.6
         wb = p.net_weight
         xm, ym, zm = p.moment_arm

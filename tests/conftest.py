@@ -9,7 +9,7 @@ import shoal
 
 @pytest.fixture
 def paper() -> shoal.World:
-    world = shoal.World("paper", num_envs=2)
+    world = shoal.World("paper", num_envs=2, controllers="external")
     world.reset(seed=0)
     return world
 

@@ -78,7 +78,7 @@ def test_non_finite_actions_name_the_element(paper: shoal.World, bad: float) -> 
 
 def test_fortran_ordered_and_float32_actions_are_read_in_logical_order() -> None:
     rng = np.random.default_rng(1)
-    ref, fort, f32 = (shoal.World("paper", 2) for _ in range(3))
+    ref, fort, f32 = (shoal.World("paper", 2, controllers="external") for _ in range(3))
     for w in (ref, fort, f32):
         w.reset(seed=4)
     for _ in range(5):
@@ -90,19 +90,22 @@ def test_fortran_ordered_and_float32_actions_are_read_in_logical_order() -> None
         assert not np.asfortranarray(a).flags.c_contiguous
     np.testing.assert_array_equal(s_ref["position"], s_fort["position"])
     np.testing.assert_array_equal(s_ref["position"], s_f32["position"])
-    strided = shoal.World("paper", 2)
+    strided = shoal.World("paper", 2, controllers="external")
     strided.reset(seed=4)
     big = np.zeros((2, 3, 12))
     view = big[:, :, ::2]
     assert not view.flags.c_contiguous
     s1 = strided.step(view)
-    s2 = shoal.World("paper", 2)
+    s2 = shoal.World("paper", 2, controllers="external")
     s2.reset(seed=4)
     np.testing.assert_array_equal(s1["position"], s2.step(np.zeros((2, 3, 6)))["position"])
 
 
 def test_actions_are_clipped_to_the_limit() -> None:
-    a, b = shoal.World("paper", 1), shoal.World("paper", 1)
+    a, b = (
+        shoal.World("paper", 1, controllers="external"),
+        shoal.World("paper", 1, controllers="external"),
+    )
     a.reset(seed=0)
     b.reset(seed=0)
     big = np.full((1, 3, 6), 1e6)
@@ -149,12 +152,12 @@ def test_same_seed_same_trajectory_any_batch_size_and_threads() -> None:
     acts = [rng.uniform(-20, 20, (64, 3, 6)) for _ in range(20)]
     out = {}
     for n, threads in [(64, 1), (64, 2), (64, None)]:
-        w = shoal.World("paper", n, threads=threads)
+        w = shoal.World("paper", n, threads=threads, controllers="external")
         w.reset(seed=100)
         for a in acts:
             s = w.step(a)
         out[(n, threads)] = s["position"]
-    single = shoal.World("paper", 1)
+    single = shoal.World("paper", 1, controllers="external")
     single.reset(seed=105)
     for a in acts:
         s1 = single.step(np.ascontiguousarray(a[5:6]))
@@ -165,7 +168,7 @@ def test_same_seed_same_trajectory_any_batch_size_and_threads() -> None:
 
 def test_pickled_world_continues_exactly() -> None:
     rng = np.random.default_rng(3)
-    w = shoal.World("paper_thrusters", 3)
+    w = shoal.World("paper_thrusters", 3, controllers="external")
     w.reset(seed=8)
     for _ in range(7):
         w.step(random_actions(w, rng))
@@ -190,7 +193,7 @@ def test_reset_envs_resets_only_those(paper: shoal.World) -> None:
     s = paper.reset_envs([1], [1])
     assert s["time"][0] > 0
     assert s["time"][1] == 0
-    fresh = shoal.World("paper", 2)
+    fresh = shoal.World("paper", 2, controllers="external")
     fresh.reset(seed=0)
     np.testing.assert_array_equal(s["position"][1], fresh.state()["position"][1])
     with pytest.raises(ValueError, match="out of range"):
@@ -225,7 +228,7 @@ def test_scenario_errors_name_the_field(tmp_path) -> None:
     cases = {
         "physics_dt = 0.01": ("physics_dt = 0.0", "time.physics_dt"),
         "mass = 18.0": ("mass = -3.0", "vehicles[0].params.mass"),
-        "position = [16.0, 36.0, 5.0]": ("position = [16.0, 96.0, 5.0]", "vehicles[1].position"),
+        "position = [34.5, 15.0, 5.0]": ("position = [34.5, 95.0, 5.0]", "vehicles[1].position"),
         "layer_divisors = [1.0, 2.4, 4.0]": ("layer_divisors = [1.0, 0.0, 4.0]", "layer_divisors"),
         "peak_speed = 0.5": ("peak_sped = 0.5", "unknown field `peak_sped`"),
     }

@@ -32,7 +32,7 @@ layer_divisors = [1.0, 2.0]
 
 def scenario_text(preset: str, flow: str | None = None) -> str:
     """A preset's self-contained TOML without [disturbance], optionally with another [flow]."""
-    text = set_table(shoal.World(preset).scenario_toml, "disturbance")
+    text = set_table(shoal.World(preset, controllers="external").scenario_toml, "disturbance")
     if flow is not None:
         text = set_table(text, "flow", flow)
     return text

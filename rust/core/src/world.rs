@@ -309,6 +309,39 @@ impl World {
             .collect()
     }
 
+    /// Env `e`'s metrics since reset as JSON: per-follower summaries (named `follower_i`,
+    /// in vehicle order after the leader), separation, collisions, MPC statistics.
+    pub fn metrics_json(&self, e: usize) -> String {
+        let env = &self.envs[e];
+        let m = &env.metrics;
+        let t = self.time(e);
+        let dt = self.scenario.control_dt();
+        let followers: serde_json::Map<String, serde_json::Value> = m
+            .followers
+            .iter()
+            .enumerate()
+            .map(|(f, s)| {
+                (
+                    self.scenario.config.vehicles[f + 1].name.clone(),
+                    serde_json::to_value(s.summary(t, dt)).expect("summary serialises"),
+                )
+            })
+            .collect();
+        let mut micros = env.mpc_micros.clone();
+        micros.sort_by(f64::total_cmp);
+        let median = if micros.is_empty() { None } else { Some(micros[micros.len() / 2]) };
+        serde_json::json!({
+            "time": t,
+            "followers": followers,
+            "min_separation": if m.min_separation == f64::MAX { None } else { Some(m.min_separation) },
+            "collision_steps": m.collision_steps,
+            "mpc_solves": m.mpc_solves,
+            "mpc_fallbacks": m.mpc_fallbacks,
+            "mpc_median_solve_us": median,
+        })
+        .to_string()
+    }
+
     /// Water velocity (inertial, m/s) that env `e` sees at `p` and time `t`.
     pub fn flow_velocity(&self, e: usize, p: [f64; 3], t: f64) -> [f64; 3] {
         self.scenario.flow.velocity(p, t, &self.envs[e].gm)

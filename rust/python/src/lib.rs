@@ -11,13 +11,14 @@ use std::hash::{BuildHasher, Hasher};
 
 use numpy::ndarray::{Array1, Array3};
 use numpy::{
-    IntoPyArray, PyArray1, PyArrayDescrMethods, PyArrayMethods, PyReadonlyArray1, PyUntypedArray,
+    IntoPyArray, PyArray1, PyArray3, PyArrayDescrMethods, PyArrayMethods, PyReadonlyArray1, PyUntypedArray,
     PyUntypedArrayMethods,
 };
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 use shoal_core::scenario::{SCENARIO_PRESETS, VEHICLE_PRESETS};
+use shoal_core::control::ControllerKind;
 use shoal_core::{Scenario, World as CoreWorld};
 
 use crate::error::{ScenarioError, SimulationError, scenario_err, simulation_err};
@@ -103,7 +104,73 @@ fn read_f64_array(obj: &Bound<'_, PyAny>, name: &str, shape: &[usize]) -> PyResu
     )))
 }
 
+fn parse_kind(kind: &str) -> PyResult<ControllerKind> {
+    ControllerKind::parse(kind).ok_or_else(|| {
+        PyValueError::new_err(format!(
+            "unknown controller {kind:?}: expected one of adaptive_smc, adaptive_smc_mpc, \
+             traditional_smc, pid, external"
+        ))
+    })
+}
+
 impl World {
+    fn build(
+        sc: Scenario,
+        num_envs: usize,
+        threads: Option<usize>,
+        controllers: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
+        let inner = CoreWorld::new(sc, num_envs, threads).map_err(|e| simulation_err(&e))?;
+        let mut world = Self { inner };
+        match controllers {
+            None => {}
+            Some(c) if c.is_none() => {}
+            Some(c) => {
+                if let Ok(kind) = c.extract::<String>() {
+                    let kind = parse_kind(&kind)?;
+                    for v in 0..world.inner.num_vehicles() {
+                        world.inner.set_controller(v, kind).map_err(|e| simulation_err(&e))?;
+                    }
+                } else if let Ok(map) = c.cast::<PyDict>() {
+                    for (k, v) in map.iter() {
+                        let idx = world.vehicle_index(&k)?;
+                        let kind: String = v.extract().map_err(|_| {
+                            PyTypeError::new_err("controllers: values must be controller names")
+                        })?;
+                        world
+                            .inner
+                            .set_controller(idx, parse_kind(&kind)?)
+                            .map_err(|e| simulation_err(&e))?;
+                    }
+                } else {
+                    return Err(PyTypeError::new_err(
+                        "controllers must be a controller name or a dict {vehicle: controller}",
+                    ));
+                }
+            }
+        }
+        Ok(world)
+    }
+
+    fn vehicle_index(&self, vehicle: &Bound<'_, PyAny>) -> PyResult<usize> {
+        let names = self.vehicle_names();
+        if let Ok(name) = vehicle.extract::<String>() {
+            return names.iter().position(|n| *n == name).ok_or_else(|| {
+                PyValueError::new_err(format!("unknown vehicle {name:?}: vehicles are {names:?}"))
+            });
+        }
+        let i: usize = vehicle
+            .extract()
+            .map_err(|_| PyTypeError::new_err("vehicle must be a name or an index"))?;
+        if i >= names.len() {
+            return Err(PyValueError::new_err(format!(
+                "vehicle index {i} out of range (num_vehicles = {})",
+                names.len()
+            )));
+        }
+        Ok(i)
+    }
+
     fn observation<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let w = &self.inner;
         let (e, n) = (w.num_envs(), w.num_vehicles());
@@ -141,22 +208,109 @@ impl World {
 
 #[pymethods]
 impl World {
-    /// World(scenario="paper", num_envs=1, *, threads=None)
+    /// World(scenario="paper", num_envs=1, *, threads=None, controllers=None)
     #[new]
-    #[pyo3(signature = (scenario = "paper", num_envs = 1, *, threads = None))]
-    fn new(scenario: &str, num_envs: usize, threads: Option<usize>) -> PyResult<Self> {
+    #[pyo3(signature = (scenario = "paper", num_envs = 1, *, threads = None, controllers = None))]
+    fn new(
+        scenario: &str,
+        num_envs: usize,
+        threads: Option<usize>,
+        controllers: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
         let sc = Scenario::load(scenario).map_err(|e| scenario_err(&e))?;
-        let inner = CoreWorld::new(sc, num_envs, threads).map_err(|e| simulation_err(&e))?;
-        Ok(Self { inner })
+        Self::build(sc, num_envs, threads, controllers)
     }
 
     /// Build a world from scenario TOML text.
     #[staticmethod]
-    #[pyo3(signature = (text, num_envs = 1, *, threads = None))]
-    fn from_toml(text: &str, num_envs: usize, threads: Option<usize>) -> PyResult<Self> {
+    #[pyo3(signature = (text, num_envs = 1, *, threads = None, controllers = None))]
+    fn from_toml(
+        text: &str,
+        num_envs: usize,
+        threads: Option<usize>,
+        controllers: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
         let sc = Scenario::from_toml(text, "TOML text", None).map_err(|e| scenario_err(&e))?;
-        let inner = CoreWorld::new(sc, num_envs, threads).map_err(|e| simulation_err(&e))?;
-        Ok(Self { inner })
+        Self::build(sc, num_envs, threads, controllers)
+    }
+
+    /// The controller flying each vehicle (`external` = actions from `step`).
+    #[getter]
+    fn controllers(&self) -> Vec<&'static str> {
+        self.inner.scenario().kinds.iter().map(|k| k.name()).collect()
+    }
+
+    /// Fly a vehicle (name or index) with a controller kind from now on.
+    fn set_controller(&mut self, vehicle: &Bound<'_, PyAny>, kind: &str) -> PyResult<()> {
+        let v = self.vehicle_index(vehicle)?;
+        let kind = parse_kind(kind)?;
+        self.inner.set_controller(v, kind).map_err(|e| simulation_err(&e))
+    }
+
+    /// What the adaptive SMC would command now for every vehicle, in the action space:
+    /// (num_envs, num_vehicles, action_dim). Available without stepping.
+    fn expert_action<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray3<f64>> {
+        let (e, n, a) = (self.inner.num_envs(), self.inner.num_vehicles(), self.inner.action_dim());
+        Array3::from_shape_vec((e, n, a), self.inner.expert_actions())
+            .expect("shape matches")
+            .into_pyarray(py)
+    }
+
+    /// Each vehicle's reference now: "eta", "eta_dot", "eta_ddot" (num_envs, num_vehicles, 6),
+    /// in inertial generalised coordinates [x y z φ θ ψ]; for followers, their slots.
+    fn references<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let (e, n) = (self.inner.num_envs(), self.inner.num_vehicles());
+        let envs = self.inner.envs();
+        let take = |f: &dyn Fn(&shoal_core::control::Reference) -> [f64; 6]| {
+            let v: Vec<f64> = envs.iter().flat_map(|en| en.refs.iter().flat_map(f)).collect();
+            Array3::from_shape_vec((e, n, 6), v).expect("shape matches")
+        };
+        let d = PyDict::new(py);
+        d.set_item("eta", take(&|r| r.eta).into_pyarray(py))?;
+        d.set_item("eta_dot", take(&|r| r.eta_dot).into_pyarray(py))?;
+        d.set_item("eta_ddot", take(&|r| r.eta_ddot).into_pyarray(py))?;
+        Ok(d)
+    }
+
+    /// What the analytic controllers did at the last step: "sigma", "u1", "u2"
+    /// (num_envs, num_vehicles, 6) per DOF, "command" (…, action_dim), "mpc_solved" and
+    /// "mpc_micros" (num_envs, num_vehicles). Zeros for external vehicles.
+    fn control_info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let (e, n, a) = (self.inner.num_envs(), self.inner.num_vehicles(), self.inner.action_dim());
+        let envs = self.inner.envs();
+        let take = |f: &dyn Fn(&shoal_core::control::ControlOutput) -> [f64; 6], k: usize| {
+            let v: Vec<f64> = envs
+                .iter()
+                .flat_map(|en| en.diag.iter().flat_map(|d| f(d)[..k].to_vec()))
+                .collect();
+            Array3::from_shape_vec((e, n, k), v).expect("shape matches")
+        };
+        let d = PyDict::new(py);
+        d.set_item("sigma", take(&|o| o.sigma, 6).into_pyarray(py))?;
+        d.set_item("u1", take(&|o| o.u1, 6).into_pyarray(py))?;
+        d.set_item("u2", take(&|o| o.u2, 6).into_pyarray(py))?;
+        d.set_item("command", take(&|o| o.command, a).into_pyarray(py))?;
+        let solved: Vec<bool> = envs.iter().flat_map(|en| en.diag.iter().map(|o| o.mpc_solved)).collect();
+        let micros: Vec<f64> = envs.iter().flat_map(|en| en.diag.iter().map(|o| o.mpc_micros)).collect();
+        d.set_item(
+            "mpc_solved",
+            numpy::ndarray::Array2::from_shape_vec((e, n), solved).expect("shape").into_pyarray(py),
+        )?;
+        d.set_item(
+            "mpc_micros",
+            numpy::ndarray::Array2::from_shape_vec((e, n), micros).expect("shape").into_pyarray(py),
+        )?;
+        Ok(d)
+    }
+
+    /// The formation metrics of env `env` since its reset (formulas in docs/control.md): per
+    /// follower the Table-2 error statistics, formation-keeping score, convergence time,
+    /// control effort and chattering index; min separation, collisions, MPC solves.
+    #[pyo3(signature = (env = 0))]
+    fn metrics<'py>(&self, py: Python<'py>, env: usize) -> PyResult<Bound<'py, PyAny>> {
+        self.check_env(env)?;
+        let json = self.inner.metrics_json(env);
+        py.import("json")?.call_method1("loads", (json,))
     }
 
     #[getter]
