@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from shoal._core import World
+from shoal.episode import Recording
 
 
 def _grid(world: World, step: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -106,6 +107,111 @@ def trajectories(world: World, positions: NDArray[np.float64], path: Path, title
     ax2.set_aspect("equal")
     ax2.legend()
     fig.suptitle(title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+LEFT = 1  # vehicle index of the left follower (follower_0)
+AXIS_NAMES = ("x", "y", "z")
+
+
+def formation_3d(world: World, rec: Recording, path: Path, every: float = 15.0) -> Path:
+    """Paper Fig. 7: the formation's 3-D trajectory, with the triangle drawn every `every` s."""
+    fig = plt.figure(figsize=(8, 6.5))
+    ax = fig.add_subplot(projection="3d")
+    p = rec.position
+    for i, name in enumerate(world.vehicle_names):
+        ax.plot(p[:, i, 0], p[:, i, 1], p[:, i, 2], label=name, linewidth=1.2)
+    ref = rec.reference[:, 0, :3]
+    ax.plot(ref[:, 0], ref[:, 1], ref[:, 2], "k--", linewidth=0.7, label="leader path")
+    step = max(1, round(every / max(rec.time[1] - rec.time[0], 1e-9)))
+    for k in range(0, len(rec.time), step):
+        tri = np.vstack([p[k], p[k, :1]])
+        ax.plot(tri[:, 0], tri[:, 1], tri[:, 2], color="0.4", linewidth=0.6)
+    ax.invert_zaxis()
+    ax.set_xlabel("x north (m)")
+    ax.set_ylabel("y east (m)")
+    ax.set_zlabel("depth (m)")
+    ax.legend(loc="upper left")
+    ax.set_title("Formation tracking a helix in the layered flow (paper Fig. 7)")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def control_inputs(rec: Recording, path: Path) -> Path:
+    """Paper Fig. 8–10: u1 (super-twisting) and u2 (adaptive) per axis, left follower."""
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
+    t = rec.time[1:]
+    for i, ax in enumerate(axes):
+        ax.plot(t, rec.u1[1:, LEFT, i], label="u1 = −λ|σ|^ρ sign σ", linewidth=0.9)
+        ax.plot(t, rec.u2[1:, LEFT, i], label="u2 = f̃ − Kσ", linewidth=0.9)
+        ax.set_ylabel(f"{AXIS_NAMES[i]} (N)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right")
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle("Controller inputs of the left follower, x / y / z (paper Fig. 8–10)")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def phase_portraits(rec: Recording, path: Path) -> Path:
+    """Paper Fig. 11: phase trajectories e vs ė per axis, left follower."""
+    e = rec.position_error[:, LEFT]
+    de = rec.velocity_error[:, LEFT]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
+    for i, ax in enumerate(axes):
+        ax.plot(e[:, i], de[:, i], linewidth=0.8)
+        ax.plot(e[0, i], de[0, i], "o", label="start")
+        ax.plot(0, 0, "k+", markersize=12)
+        ax.set_xlabel(f"e_{AXIS_NAMES[i]} (m)")
+        ax.set_ylabel(f"ė_{AXIS_NAMES[i]} (m/s)")
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    fig.suptitle("Phase trajectories of the left follower (paper Fig. 11)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def tracking_errors(proposed: Recording, traditional: Recording, path: Path) -> Path:
+    """Paper Fig. 12: position and velocity errors, adaptive vs traditional SMC, left follower."""
+    fig, axes = plt.subplots(3, 2, figsize=(12, 8), sharex=True)
+    for rec, label in ((traditional, "traditional SMC"), (proposed, "adaptive super-twisting SMC")):
+        e, de = rec.position_error[:, LEFT], rec.velocity_error[:, LEFT]
+        for i in range(3):
+            axes[i, 0].plot(rec.time, e[:, i], label=label, linewidth=0.9)
+            axes[i, 1].plot(rec.time, de[:, i], label=label, linewidth=0.9)
+    for i in range(3):
+        axes[i, 0].set_ylabel(f"e_{AXIS_NAMES[i]} (m)")
+        axes[i, 1].set_ylabel(f"ė_{AXIS_NAMES[i]} (m/s)")
+        for j in range(2):
+            axes[i, j].grid(alpha=0.3)
+    axes[0, 0].legend()
+    axes[-1, 0].set_xlabel("time (s)")
+    axes[-1, 1].set_xlabel("time (s)")
+    fig.suptitle("Tracking errors of the left follower: proposed vs traditional (paper Fig. 12)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def mpc_comparison(smc: Recording, mpc: Recording, path: Path) -> Path:
+    """Commands of the left follower with the adaptive SMC alone and inside the MPC shell."""
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
+    for rec, label in ((smc, "adaptive SMC"), (mpc, "adaptive SMC + MPC")):
+        for i, ax in enumerate(axes):
+            ax.plot(rec.time[1:], rec.command[1:, LEFT, i], label=label, linewidth=0.8)
+    for i, ax in enumerate(axes):
+        ax.set_ylabel(f"τ_{'XYZ'[i]} command (N)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right")
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle("Left follower's surge/sway/heave commands: SMC alone vs MPC shell")
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -493,7 +493,10 @@ mod tests {
         // M_fin = −x_f · Z_fin = 0.4 · (−2 · 9.8688 · u · w).
         let nu = [1.43, 0.0, 0.1, 0.0, 0.0, 0.0];
         let m_fin = -(model.bias(&nu, &att)[4] - finless.bias(&nu, &att)[4]);
-        assert!((m_fin - 0.4 * (-2.0 * 9.8688 * 1.43 * 0.1)).abs() < 1e-9, "{m_fin}");
+        assert!(
+            (m_fin - 0.4 * (-2.0 * 9.8688 * 1.43 * 0.1)).abs() < 1e-9,
+            "{m_fin}"
+        );
     }
 
     #[test]

@@ -329,7 +329,11 @@ impl World {
             .collect();
         let mut micros = env.mpc_micros.clone();
         micros.sort_by(f64::total_cmp);
-        let median = if micros.is_empty() { None } else { Some(micros[micros.len() / 2]) };
+        let median = if micros.is_empty() {
+            None
+        } else {
+            Some(micros[micros.len() / 2])
+        };
         serde_json::json!({
             "time": t,
             "followers": followers,

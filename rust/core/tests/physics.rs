@@ -94,7 +94,10 @@ fn lauv_fins_stabilise_the_hull_and_without_them_it_porpoises() {
     assert!(late < 0.8, "bounded: {late}");
     // With its four tail fins the LAUV flies straight and level.
     let (early, late) = pitch_peaks(sc);
-    assert!(late <= early + 1e-9 && late < 1e-3, "with fins: {early} -> {late}");
+    assert!(
+        late <= early + 1e-9 && late < 1e-3,
+        "with fins: {early} -> {late}"
+    );
 }
 
 #[test]

@@ -11,14 +11,14 @@ use std::hash::{BuildHasher, Hasher};
 
 use numpy::ndarray::{Array1, Array3};
 use numpy::{
-    IntoPyArray, PyArray1, PyArray3, PyArrayDescrMethods, PyArrayMethods, PyReadonlyArray1, PyUntypedArray,
-    PyUntypedArrayMethods,
+    IntoPyArray, PyArray1, PyArray3, PyArrayDescrMethods, PyArrayMethods, PyReadonlyArray1,
+    PyUntypedArray, PyUntypedArrayMethods,
 };
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
-use shoal_core::scenario::{SCENARIO_PRESETS, VEHICLE_PRESETS};
 use shoal_core::control::ControllerKind;
+use shoal_core::scenario::{SCENARIO_PRESETS, VEHICLE_PRESETS};
 use shoal_core::{Scenario, World as CoreWorld};
 
 use crate::error::{ScenarioError, SimulationError, scenario_err, simulation_err};
@@ -129,7 +129,10 @@ impl World {
                 if let Ok(kind) = c.extract::<String>() {
                     let kind = parse_kind(&kind)?;
                     for v in 0..world.inner.num_vehicles() {
-                        world.inner.set_controller(v, kind).map_err(|e| simulation_err(&e))?;
+                        world
+                            .inner
+                            .set_controller(v, kind)
+                            .map_err(|e| simulation_err(&e))?;
                     }
                 } else if let Ok(map) = c.cast::<PyDict>() {
                     for (k, v) in map.iter() {
@@ -237,20 +240,31 @@ impl World {
     /// The controller flying each vehicle (`external` = actions from `step`).
     #[getter]
     fn controllers(&self) -> Vec<&'static str> {
-        self.inner.scenario().kinds.iter().map(|k| k.name()).collect()
+        self.inner
+            .scenario()
+            .kinds
+            .iter()
+            .map(|k| k.name())
+            .collect()
     }
 
     /// Fly a vehicle (name or index) with a controller kind from now on.
     fn set_controller(&mut self, vehicle: &Bound<'_, PyAny>, kind: &str) -> PyResult<()> {
         let v = self.vehicle_index(vehicle)?;
         let kind = parse_kind(kind)?;
-        self.inner.set_controller(v, kind).map_err(|e| simulation_err(&e))
+        self.inner
+            .set_controller(v, kind)
+            .map_err(|e| simulation_err(&e))
     }
 
     /// What the adaptive SMC would command now for every vehicle, in the action space:
     /// (num_envs, num_vehicles, action_dim). Available without stepping.
     fn expert_action<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray3<f64>> {
-        let (e, n, a) = (self.inner.num_envs(), self.inner.num_vehicles(), self.inner.action_dim());
+        let (e, n, a) = (
+            self.inner.num_envs(),
+            self.inner.num_vehicles(),
+            self.inner.action_dim(),
+        );
         Array3::from_shape_vec((e, n, a), self.inner.expert_actions())
             .expect("shape matches")
             .into_pyarray(py)
@@ -262,7 +276,10 @@ impl World {
         let (e, n) = (self.inner.num_envs(), self.inner.num_vehicles());
         let envs = self.inner.envs();
         let take = |f: &dyn Fn(&shoal_core::control::Reference) -> [f64; 6]| {
-            let v: Vec<f64> = envs.iter().flat_map(|en| en.refs.iter().flat_map(f)).collect();
+            let v: Vec<f64> = envs
+                .iter()
+                .flat_map(|en| en.refs.iter().flat_map(f))
+                .collect();
             Array3::from_shape_vec((e, n, 6), v).expect("shape matches")
         };
         let d = PyDict::new(py);
@@ -276,7 +293,11 @@ impl World {
     /// (num_envs, num_vehicles, 6) per DOF, "command" (…, action_dim), "mpc_solved" and
     /// "mpc_micros" (num_envs, num_vehicles). Zeros for external vehicles.
     fn control_info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let (e, n, a) = (self.inner.num_envs(), self.inner.num_vehicles(), self.inner.action_dim());
+        let (e, n, a) = (
+            self.inner.num_envs(),
+            self.inner.num_vehicles(),
+            self.inner.action_dim(),
+        );
         let envs = self.inner.envs();
         let take = |f: &dyn Fn(&shoal_core::control::ControlOutput) -> [f64; 6], k: usize| {
             let v: Vec<f64> = envs
@@ -290,15 +311,25 @@ impl World {
         d.set_item("u1", take(&|o| o.u1, 6).into_pyarray(py))?;
         d.set_item("u2", take(&|o| o.u2, 6).into_pyarray(py))?;
         d.set_item("command", take(&|o| o.command, a).into_pyarray(py))?;
-        let solved: Vec<bool> = envs.iter().flat_map(|en| en.diag.iter().map(|o| o.mpc_solved)).collect();
-        let micros: Vec<f64> = envs.iter().flat_map(|en| en.diag.iter().map(|o| o.mpc_micros)).collect();
+        let solved: Vec<bool> = envs
+            .iter()
+            .flat_map(|en| en.diag.iter().map(|o| o.mpc_solved))
+            .collect();
+        let micros: Vec<f64> = envs
+            .iter()
+            .flat_map(|en| en.diag.iter().map(|o| o.mpc_micros))
+            .collect();
         d.set_item(
             "mpc_solved",
-            numpy::ndarray::Array2::from_shape_vec((e, n), solved).expect("shape").into_pyarray(py),
+            numpy::ndarray::Array2::from_shape_vec((e, n), solved)
+                .expect("shape")
+                .into_pyarray(py),
         )?;
         d.set_item(
             "mpc_micros",
-            numpy::ndarray::Array2::from_shape_vec((e, n), micros).expect("shape").into_pyarray(py),
+            numpy::ndarray::Array2::from_shape_vec((e, n), micros)
+                .expect("shape")
+                .into_pyarray(py),
         )?;
         Ok(d)
     }

@@ -127,6 +127,9 @@ pub struct SmcGains {
     /// Saturation level σ₀ of u1, eq. 12.
     #[serde(default = "d_sigma0")]
     pub sigma0: f64,
+    /// Super-twisting integral gain W (eq. 13), normalised: −W·f_max·sign σ per second.
+    #[serde(default = "d_w")]
+    pub w: f64,
     /// K of the adaptive term u2 = f̃ − Kσ, eq. 20.
     #[serde(default = "d_k")]
     pub k: [f64; 6],
@@ -153,6 +156,9 @@ fn d_rho() -> f64 {
 fn d_sigma0() -> f64 {
     0.1
 }
+fn d_w() -> f64 {
+    0.3
+}
 fn d_k() -> [f64; 6] {
     [50.0, 50.0, 50.0, 0.5, 10.0, 10.0]
 }
@@ -173,6 +179,7 @@ impl Default for SmcGains {
             lambda: d_lambda(),
             rho: d_rho(),
             sigma0: d_sigma0(),
+            w: d_w(),
             k: d_k(),
             gamma: d_gamma(),
             f_max: d_fmax(),
@@ -248,7 +255,7 @@ pub struct MpcConfig {
     #[serde(default = "d_horizon")]
     pub horizon: usize,
     /// Weight of tracking the desired σ (error-rate) trajectory.
-    #[serde(default = "d_one")]
+    #[serde(default = "d_tracking")]
     pub tracking_weight: f64,
     /// Weight of the change between successive commands (per unit of the actuator limit).
     #[serde(default = "d_smooth")]
@@ -268,19 +275,19 @@ pub struct MpcConfig {
 }
 
 fn d_horizon() -> usize {
-    8
+    6
 }
-fn d_one() -> f64 {
-    1.0
+fn d_tracking() -> f64 {
+    1000.0
 }
 fn d_smooth() -> f64 {
-    40.0
+    1.0
 }
 fn d_ref() -> f64 {
-    1.0
+    0.1
 }
 fn d_decay() -> f64 {
-    1.0
+    0.3
 }
 fn d_sigma_max() -> [f64; 6] {
     [2.0, 2.0, 2.0, 2.0, 2.0, 2.0]
@@ -293,7 +300,7 @@ impl Default for MpcConfig {
     fn default() -> Self {
         Self {
             horizon: d_horizon(),
-            tracking_weight: d_one(),
+            tracking_weight: d_tracking(),
             smoothness_weight: d_smooth(),
             reference_weight: d_ref(),
             decay_time: d_decay(),
@@ -445,6 +452,7 @@ impl ControllerConfig {
             ));
         }
         check_arr("smc.sigma0", &[s.sigma0], false)?;
+        check_arr("smc.w", &[s.w], true)?;
         check_arr("traditional.surface", &self.traditional.surface, false)?;
         check_arr("traditional.switching", &self.traditional.switching, true)?;
         check_arr("pid.kp", &self.pid.kp, true)?;

@@ -11,13 +11,15 @@ pub fn super_twisting(lambda: f64, sigma: f64, rho: f64, sigma0: f64) -> f64 {
     -lambda * sigma.abs().min(sigma0).powf(rho) * sigma.signum() * f64::from(u8::from(sigma != 0.0))
 }
 
-/// One step of the adaptive law d/dt f̃ = −Γσ (eq. 21), bounded as eq. 13 bounds u2: beyond
+/// One step of the adaptive law: d/dt f̃ = −Γσ (eq. 21) plus the super-twisting integral
+/// −W sign σ (eq. 13, W normalised by the bound f_max), bounded as eq. 13 bounds u2: beyond
 /// f_max the estimate decays, d/dt f̃ = −f̃.
-pub fn adapt(f_est: f64, sigma: f64, gamma: f64, f_max: f64, dt: f64) -> f64 {
+pub fn adapt(f_est: f64, sigma: f64, gamma: f64, w: f64, f_max: f64, dt: f64) -> f64 {
     if f_est.abs() > f_max {
         f_est - f_est * dt.min(1.0)
     } else {
-        f_est - gamma * sigma * dt
+        let sign = if sigma == 0.0 { 0.0 } else { sigma.signum() };
+        f_est - (gamma * sigma + w * f_max * sign) * dt
     }
 }
 
@@ -79,7 +81,14 @@ impl AdaptiveSmc {
                 continue;
             }
             u1[i] = super_twisting(g.lambda[i], sigma[i], g.rho, g.sigma0);
-            state.f_est[i] = adapt(state.f_est[i], sigma[i], g.gamma[i], g.f_max[i], input.dt);
+            state.f_est[i] = adapt(
+                state.f_est[i],
+                sigma[i],
+                g.gamma[i],
+                g.w,
+                g.f_max[i],
+                input.dt,
+            );
             u2[i] = state.f_est[i] - g.k[i] * sigma[i];
         }
         let mut f = [0.0; 6];
@@ -188,11 +197,13 @@ mod tests {
     #[test]
     fn adaptive_law_integrates_minus_gamma_sigma_and_is_bounded() {
         // Sign: a positive σ (too fast / too far) drives f̃ down.
-        assert!(adapt(0.0, 0.2, 50.0, 60.0, 0.05) < 0.0);
-        assert!(adapt(0.0, -0.2, 50.0, 60.0, 0.05) > 0.0);
-        assert!((adapt(1.0, 0.2, 50.0, 60.0, 0.05) - (1.0 - 0.5)).abs() < 1e-12);
+        assert!(adapt(0.0, 0.2, 50.0, 0.3, 60.0, 0.05) < 0.0);
+        assert!(adapt(0.0, -0.2, 50.0, 0.3, 60.0, 0.05) > 0.0);
+        assert!((adapt(1.0, 0.2, 50.0, 0.0, 60.0, 0.05) - (1.0 - 0.5)).abs() < 1e-12);
+        // The super-twisting part: −W f_max sign σ per second.
+        assert!((adapt(1.0, 1e-9, 0.0, 0.3, 60.0, 0.05) - (1.0 - 0.9)).abs() < 1e-12);
         // Beyond the bound it decays towards zero whatever σ says.
-        let f = adapt(70.0, -1.0, 50.0, 60.0, 0.05);
+        let f = adapt(70.0, -1.0, 50.0, 0.3, 60.0, 0.05);
         assert!(f < 70.0 && f > 60.0);
     }
 }
