@@ -80,7 +80,7 @@ pub struct MeanderingJet {
     pub raster_cell: f64,
 }
 
-/// A constant current, optionally depth-layered.
+/// A constant current, optionally depth-layered, optionally switching abruptly once.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct UniformFlow {
@@ -88,6 +88,11 @@ pub struct UniformFlow {
     pub velocity: [f64; 3],
     #[serde(default)]
     pub layer_divisors: Vec<f64>,
+    /// An abrupt change: from `change_time` (s) on the current is `velocity_after`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub change_time: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity_after: Option<[f64; 3]>,
 }
 
 /// A spatially uniform, seeded Gauss–Markov (Ornstein–Uhlenbeck) current.
@@ -122,7 +127,11 @@ pub enum FlowConfig {
 #[derive(Debug, Clone)]
 enum Field {
     None,
-    Uniform([f64; 3]),
+    Uniform {
+        before: [f64; 3],
+        change_time: f64,
+        after: [f64; 3],
+    },
     Jet(JetField),
     GaussMarkov {
         mean: [f64; 3],
@@ -204,6 +213,8 @@ fn jet_at(xp: f64, yp: f64, b: f64, shift: f64, k: f64) -> (f64, f64, f64) {
 /// position queried at that time.
 #[derive(Debug, Clone, Copy)]
 pub struct FlowClock {
+    /// Time (s).
+    t: f64,
     /// Jet amplitude B(t').
     b: f64,
     /// Jet phase shift c·t'.
@@ -323,7 +334,28 @@ impl Flow {
             FlowConfig::None => (Field::None, &[]),
             FlowConfig::Uniform(u) => {
                 finite("flow.velocity", &u.velocity)?;
-                (Field::Uniform(u.velocity), &u.layer_divisors)
+                let (change_time, after) = match (u.change_time, u.velocity_after) {
+                    (None, None) => (f64::INFINITY, u.velocity),
+                    (Some(t), Some(v)) => {
+                        finite("flow.change_time", &[t])?;
+                        finite("flow.velocity_after", &v)?;
+                        (t, v)
+                    }
+                    _ => {
+                        return Err(ScenarioError::invalid(
+                            "flow.change_time",
+                            "give both change_time and velocity_after, or neither",
+                        ));
+                    }
+                };
+                (
+                    Field::Uniform {
+                        before: u.velocity,
+                        change_time,
+                        after,
+                    },
+                    &u.layer_divisors,
+                )
             }
             FlowConfig::GaussMarkov(g) => {
                 finite("flow.mean", &g.mean)?;
@@ -455,11 +487,16 @@ impl Flow {
             Field::Jet(j) => {
                 let tp = t * j.inv_t;
                 FlowClock {
+                    t,
                     b: j.b0 + j.e * (j.omega * tp + j.theta).cos(),
                     shift: j.c * tp,
                 }
             }
-            _ => FlowClock { b: 0.0, shift: 0.0 },
+            _ => FlowClock {
+                t,
+                b: 0.0,
+                shift: 0.0,
+            },
         }
     }
 
@@ -475,7 +512,17 @@ impl Flow {
     pub fn velocity_at(&self, p: [f64; 3], clock: &FlowClock, gm: &[f64; 3]) -> [f64; 3] {
         let base = match &self.field {
             Field::None => return [0.0; 3],
-            Field::Uniform(v) => *v,
+            Field::Uniform {
+                before,
+                change_time,
+                after,
+            } => {
+                if clock.t >= *change_time {
+                    *after
+                } else {
+                    *before
+                }
+            }
             Field::GaussMarkov { .. } => *gm,
             Field::Jet(j) => {
                 let (mut x, mut y) = (p[0], p[1]);
@@ -786,6 +833,8 @@ mod tests {
         let cfg = FlowConfig::Uniform(UniformFlow {
             velocity: [0.1, 0.0, 0.0],
             layer_divisors: vec![1.0, 0.0],
+            change_time: None,
+            velocity_after: None,
         });
         let err = Flow::new(&cfg, [0.0; 3], [1.0; 3]).unwrap_err();
         assert!(err.to_string().contains("layer_divisors[1]"), "{err}");

@@ -27,6 +27,10 @@ pub const SCENARIO_PRESETS: &[(&str, &str)] = &[
         "still_water",
         include_str!("../../../scenarios/still_water.toml"),
     ),
+    (
+        "current_step",
+        include_str!("../../../scenarios/current_step.toml"),
+    ),
 ];
 
 /// Vehicle presets shipped with Shoal: (name, TOML text).
