@@ -27,7 +27,6 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-
 import shoal
 from shoal.cli import PAPER_TABLE2
 from shoal.episode import Recording, record
@@ -80,16 +79,27 @@ def main() -> int:
     print(f"{'axis':<6}{'pos max':>16}{'pos RMSE':>16}{'trad. RMSE':>12}")
     for i, axis in enumerate(AXES):
         ref = PAPER_TABLE2[axis]
-        print(f"{axis:<6}{a['position_max'][i]:9.3f} ({ref['position_max']:.2f})"
-              f"{a['position_rmse'][i]:9.3f} ({ref['position_rmse']:.2f})"
-              f"{t['position_rmse'][i]:12.3f}")  # fmt: skip
-        checks.append((f"max |e_{axis}| after 11 s ≤ 0.10 m", a["position_max"][i] <= 0.10,
-                       f"{a['position_max'][i]:.3f} m"))  # fmt: skip
+        print(
+            f"{axis:<6}{a['position_max'][i]:9.3f} ({ref['position_max']:.2f})"
+            f"{a['position_rmse'][i]:9.3f} ({ref['position_rmse']:.2f})"
+            f"{t['position_rmse'][i]:12.3f}"
+        )
+        checks.append(
+            (
+                f"max |e_{axis}| after 11 s ≤ 0.10 m",
+                a["position_max"][i] <= 0.10,
+                f"{a['position_max'][i]:.3f} m",
+            )
+        )
         ratio = a["position_rmse"][i] / ref["position_rmse"]
         checks.append((f"RMSE e_{axis} within 2× of Table 2", ratio <= 2.0, f"{ratio:.2f}×"))
-        checks.append((f"adaptive beats traditional on RMSE e_{axis}",
-                       a["position_rmse"][i] < t["position_rmse"][i],
-                       f"{a['position_rmse'][i]:.3f} vs {t['position_rmse'][i]:.3f}"))  # fmt: skip
+        checks.append(
+            (
+                f"adaptive beats traditional on RMSE e_{axis}",
+                a["position_rmse"][i] < t["position_rmse"][i],
+                f"{a['position_rmse'][i]:.3f} vs {t['position_rmse'][i]:.3f}",
+            )
+        )
     ratio = t["chattering_index"] / max(a["chattering_index"], 1e-9)
     checks.append(("chattering ≥ 5× lower than traditional", ratio >= 5.0, f"{ratio:.1f}×"))
 
@@ -98,8 +108,9 @@ def main() -> int:
     out["paper_thrusters"] = m
     for name, f in m["followers"].items():
         d = f["mean_distance_after"]
-        checks.append((f"thrusters: {name} mean slot error after convergence ≤ 0.5 m",
-                       d <= 0.5, f"{d:.3f} m"))  # fmt: skip
+        checks.append(
+            (f"thrusters: {name} mean slot error after convergence ≤ 0.5 m", d <= 0.5, f"{d:.3f} m")
+        )
 
     # 3. Abrupt change of current: SMC vs MPC shell in the 20 s after the change.
     change = tomllib.loads(shoal.preset_toml("current_step"))["flow"]["change_time"]
@@ -116,30 +127,46 @@ def main() -> int:
     out["current_step"] = step_runs
     s, p = step_runs["adaptive_smc"]["after_change"], step_runs["adaptive_smc_mpc"]["after_change"]
     for f in range(2):
-        checks.append((f"step: MPC lowers follower_{f} peak command",
-                       p[f]["peak_command"] < s[f]["peak_command"],
-                       f"{p[f]['peak_command']:.1f} vs {s[f]['peak_command']:.1f} N"))  # fmt: skip
-        checks.append((f"step: MPC lowers follower_{f} chattering",
-                       p[f]["chattering_index"] < s[f]["chattering_index"],
-                       f"{p[f]['chattering_index']:.1f} vs {s[f]['chattering_index']:.1f} N/s"))  # fmt: skip
+        checks.append(
+            (
+                f"step: MPC lowers follower_{f} peak command",
+                p[f]["peak_command"] < s[f]["peak_command"],
+                f"{p[f]['peak_command']:.1f} vs {s[f]['peak_command']:.1f} N",
+            )
+        )
+        checks.append(
+            (
+                f"step: MPC lowers follower_{f} chattering",
+                p[f]["chattering_index"] < s[f]["chattering_index"],
+                f"{p[f]['chattering_index']:.1f} vs {s[f]['chattering_index']:.1f} N/s",
+            )
+        )
         similar = p[f]["slot_rmse_m"] <= 1.5 * s[f]["slot_rmse_m"] + 0.02
-        checks.append((f"step: similar tracking error follower_{f}", similar,
-                       f"{p[f]['slot_rmse_m']:.3f} vs {s[f]['slot_rmse_m']:.3f} m"))  # fmt: skip
+        checks.append(
+            (
+                f"step: similar tracking error follower_{f}",
+                similar,
+                f"{p[f]['slot_rmse_m']:.3f} vs {s[f]['slot_rmse_m']:.3f} m",
+            )
+        )
     med = step_runs["adaptive_smc_mpc"]["mpc_median_solve_us"]
     checks.append(("MPC median solve ≤ 100 µs (aim)", med <= 100.0, f"{med:.0f} µs"))
 
     # 4. Robustness to ±30 % model error.
-    base = shoal.preset_toml("paper")
     robust = {}
     for err in (-0.3, 0.3):
-        text = 'base = "paper"\n[controller]\nmodel_error = %r\n' % err
+        text = f'base = "paper"\n[controller]\nmodel_error = {err!r}\n'
         _, _, m = fly("paper", "adaptive_smc", text=text, steps=steps)
         f = m["followers"]["follower_0"]
         robust[str(err)] = f
-        checks.append((f"model error {err:+.0%}: converges (max |e| after 11 s ≤ 0.25 m)",
-                       max(f["position_max"]) <= 0.25, f"{max(f['position_max']):.3f} m"))  # fmt: skip
+        checks.append(
+            (
+                f"model error {err:+.0%}: converges (max |e| after 11 s ≤ 0.25 m)",
+                max(f["position_max"]) <= 0.25,
+                f"{max(f['position_max']):.3f} m",
+            )
+        )
     out["robustness"] = robust
-    del base
 
     # Figure: the commands around the change.
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)

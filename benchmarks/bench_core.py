@@ -363,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
         "benchmark": "core",
         "unit": "vehicle-steps per second (one RK4 physics step of one vehicle, flow included)",
         "scenario": "paper preset without [disturbance]",
-        "timestamp": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "timestamp": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "quick": args.quick,
         "machine": machine,
         "crosscheck": check,

@@ -14,11 +14,11 @@ import argparse
 import json
 import sys
 import time
+import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tomllib
 
 from shoal import ScenarioError, World, __version__, figures
 from shoal.episode import Recording, record
