@@ -32,11 +32,12 @@ test-rust:
 test-python: build
 	$(BIN)/python -m pytest
 
-lint: setup
+lint: build
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets --release -- -D warnings
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/python -m mypy.stubtest shoal._core
 
 fmt: setup
 	cargo fmt --all
@@ -45,6 +46,7 @@ fmt: setup
 
 bench: build
 	$(BIN)/python benchmarks/bench_core.py
+	$(BIN)/python benchmarks/bench_control.py
 
 clean:
 	rm -rf $(VENV) target out

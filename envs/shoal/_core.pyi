@@ -1,11 +1,24 @@
 """Type stubs of the compiled core, ``shoal._core`` (kept in step with rust/python/src/lib.rs)."""
 
-from collections.abc import Sequence
-from typing import Literal
+from collections.abc import Mapping, Sequence
+from typing import Any, Literal, final
 
 import numpy as np
 from numpy.typing import NDArray
 
+__all__ = [
+    "STATUS_NON_FINITE",
+    "STATUS_PITCH_SINGULARITY",
+    "STATUS_RUNNING",
+    "ScenarioError",
+    "SimulationError",
+    "World",
+    "__version__",
+    "_world_from_state",
+    "preset_toml",
+    "scenario_presets",
+    "vehicle_presets",
+]
 __version__: str
 STATUS_RUNNING: int
 STATUS_NON_FINITE: int
@@ -17,16 +30,35 @@ class ScenarioError(ValueError):
 class SimulationError(RuntimeError):
     """The world cannot carry out the request in its current state (e.g. step before reset)."""
 
-StateDict = dict[str, NDArray[np.float64] | NDArray[np.uint8]]
+_StateDict = dict[str, NDArray[np.float64] | NDArray[np.uint8]]
 
+@final
 class World:
     """A batch of ``num_envs`` independent worlds sharing one scenario."""
 
-    def __init__(
-        self, scenario: str = "paper", num_envs: int = 1, *, threads: int | None = None
-    ) -> None: ...
+    def __new__(
+        cls,
+        scenario: str = "paper",
+        num_envs: int = 1,
+        *,
+        threads: int | None = None,
+        controllers: str | Mapping[str | int, str] | None = None,
+    ) -> World: ...
     @staticmethod
-    def from_toml(text: str, num_envs: int = 1, *, threads: int | None = None) -> World: ...
+    def from_toml(
+        text: str,
+        num_envs: int = 1,
+        *,
+        threads: int | None = None,
+        controllers: str | Mapping[str | int, str] | None = None,
+    ) -> World: ...
+    @property
+    def controllers(self) -> list[str]: ...
+    def set_controller(self, vehicle: str | int, kind: str) -> None: ...
+    def expert_action(self) -> NDArray[np.float64]: ...
+    def references(self) -> dict[str, NDArray[np.float64]]: ...
+    def control_info(self) -> dict[str, NDArray[np.float64] | NDArray[np.bool_]]: ...
+    def metrics(self, env: int = 0) -> dict[str, Any]: ...
     @property
     def num_envs(self) -> int: ...
     @property
@@ -57,12 +89,12 @@ class World:
     def workspace(self) -> tuple[list[float], list[float]]: ...
     @property
     def seeds(self) -> list[int]: ...
-    def reset(self, seed: int | Sequence[int] | None = None) -> StateDict: ...
+    def reset(self, seed: int | Sequence[int] | None = None) -> _StateDict: ...
     def reset_envs(
         self, indices: Sequence[int], seeds: Sequence[int] | None = None
-    ) -> StateDict: ...
-    def step(self, actions: NDArray[np.float64] | NDArray[np.float32]) -> StateDict: ...
-    def state(self) -> StateDict: ...
+    ) -> _StateDict: ...
+    def step(self, actions: NDArray[np.float64] | NDArray[np.float32]) -> _StateDict: ...
+    def state(self) -> _StateDict: ...
     def set_vehicle_state(
         self,
         env: int,

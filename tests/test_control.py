@@ -1,0 +1,136 @@
+"""The controllers and the main job as a Python user meets them."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import shoal
+from shoal.cli import RUNS, main
+
+
+def test_default_controllers_and_overrides() -> None:
+    w = shoal.World("paper")
+    assert w.controllers == ["adaptive_smc"] * 3
+    w = shoal.World("paper", controllers={"follower_0": "external", 2: "pid"})
+    assert w.controllers == ["adaptive_smc", "external", "pid"]
+    w.set_controller("leader", "traditional_smc")
+    assert w.controllers[0] == "traditional_smc"
+    assert 'controller = "traditional_smc"' in w.scenario_toml
+    assert shoal.World("still_water").controllers == ["external"]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "exc", "match"),
+    [
+        ({"controllers": "smc"}, ValueError, "unknown controller"),
+        ({"controllers": {"follower_9": "pid"}}, ValueError, "unknown vehicle"),
+        ({"controllers": {"follower_0": 3}}, TypeError, "controller names"),
+        ({"controllers": 5}, TypeError, "controller name or a dict"),
+        ({"controllers": {7: "pid"}}, ValueError, "out of range"),
+    ],
+)
+def test_bad_controller_arguments(kwargs: dict, exc: type[Exception], match: str) -> None:
+    with pytest.raises(exc, match=match):
+        shoal.World("paper", **kwargs)
+
+
+def test_expert_action_drives_an_external_follower_like_the_smc() -> None:
+    ext = shoal.World("paper", controllers={"follower_0": "external"})
+    own = shoal.World("paper")
+    ext.reset(seed=3)
+    own.reset(seed=3)
+    for _ in range(100):
+        expert = ext.expert_action()
+        assert expert.shape == (1, 3, 6)
+        s_ext = ext.step(expert)
+        s_own = own.step(np.zeros((1, 3, 6)))
+    np.testing.assert_array_equal(s_ext["position"], s_own["position"])
+    # The expert is available without stepping and does not change the world.
+    before = ext.state()
+    a1, a2 = ext.expert_action(), ext.expert_action()
+    np.testing.assert_array_equal(a1, a2)
+    np.testing.assert_array_equal(before["position"], ext.state()["position"])
+
+
+def test_references_control_info_and_metrics() -> None:
+    w = shoal.World("paper", 2)
+    w.reset(seed=0)
+    for _ in range(150):
+        w.step(np.zeros((2, 3, 6)))
+    refs = w.references()
+    assert refs["eta"].shape == (2, 3, 6)
+    # Follower slots sit 4 m behind and 4 m to the side of the leader's path point.
+    d = np.linalg.norm(refs["eta"][0, 1, :3] - refs["eta"][0, 0, :3])
+    assert math.isclose(d, 4 * math.sqrt(2), rel_tol=1e-9)
+    info = w.control_info()
+    assert info["sigma"].shape == (2, 3, 6) and info["command"].shape == (2, 3, 6)
+    assert np.all(np.abs(info["command"]) <= w.action_limit + 1e-12)
+    m = w.metrics(1)
+    f0 = m["followers"]["follower_0"]
+    assert 0.0 < f0["formation_score"] <= 1.0
+    assert len(f0["position_rmse"]) == 3
+    assert m["collision_steps"] == 0 and m["min_separation"] > 1.0
+    with pytest.raises(ValueError, match="out of range"):
+        w.metrics(2)
+
+
+def test_formation_score_is_exp_of_the_squared_slot_distance() -> None:
+    # Hand check from the recorded series: mean over samples of exp(−(e/ℓ)²), ℓ = 1 m.
+    from shoal.episode import record
+
+    w = shoal.World("paper")
+    w.reset(seed=1)
+    rec = record(w, 60)
+    e = np.linalg.norm(rec.position_error[:, 1], axis=1)
+    expected = np.mean(np.exp(-(e**2)))
+    got = w.metrics()["followers"]["follower_0"]["formation_score"]
+    assert math.isclose(got, expected, rel_tol=1e-9)
+
+
+def test_shoal_run_writes_results_matching_the_schema(tmp_path, capsys) -> None:
+    out = tmp_path / "run"
+    assert main(["run", "paper", "--out", str(out), "--steps", "150"]) == 0
+    printed = capsys.readouterr().out
+    assert "Left follower" in printed and "traditional_smc" in printed
+    results = json.loads((out / "results.json").read_text())
+    assert results["schema"] == "shoal.results/1"
+    for kind in RUNS:
+        r = results[kind]
+        for key in ("formation_score", "chattering_index", "control_effort"):
+            assert isinstance(r[key], float) and math.isfinite(r[key])
+        assert r["convergence_time_s"] is None or r["convergence_time_s"] >= 0.0
+        assert set(r["followers"]) == {"follower_0", "follower_1"}
+        for f in r["followers"].values():
+            for kind_err in ("position_error", "velocity_error"):
+                for axis in "xyz":
+                    stats = f[kind_err][axis]
+                    assert set(stats) == {"min", "max", "rmse"}
+                    assert 0.0 <= stats["min"] <= stats["max"]
+                    assert stats["rmse"] >= 0.0
+    assert results["adaptive_smc_mpc"]["mpc"]["solves"] == 300
+    for name in (
+        "flow_2d.png",
+        "flow_3d.png",
+        "formation_3d.png",
+        "control_inputs.png",
+        "phase_portraits.png",
+        "tracking_errors.png",
+        "mpc_vs_smc.png",
+    ):
+        assert (out / name).stat().st_size > 10_000, name
+
+
+def test_shoal_command_reports_bad_scenarios(tmp_path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "shoal", "run", "no_such", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 2
+    assert "not a preset" in proc.stderr
