@@ -62,6 +62,17 @@ fn lauv_trim_at_8_34_newton_is_1_43_mps() {
     let v = w.vehicles()[0];
     assert!((v.nu[0] - u_eq).abs() < 1e-6, "{} vs {u_eq}", v.nu[0]);
     assert!(v.nu[1..].iter().all(|x| x.abs() < 1e-12), "{:?}", v.nu);
+    // The preset as shipped (1 N positively buoyant): the small upward heave velocity trims the
+    // hull a few degrees nose down (Munk moment against fins and restoring), and the surge
+    // speed still settles within the da Silva band.
+    let mut w = World::new(Scenario::load("still_water").unwrap(), 1, None).unwrap();
+    w.reset(&[0]).unwrap();
+    run(&mut w, &[8.34, 0.0, 0.0, 0.0, 0.0, 0.0], 600);
+    let u60 = w.vehicles()[0].nu[0];
+    run(&mut w, &[8.34, 0.0, 0.0, 0.0, 0.0, 0.0], 100);
+    let u70 = w.vehicles()[0].nu[0];
+    assert!((u70 - 1.43).abs() <= 0.02, "surge speed {u70}");
+    assert!((u70 - u60).abs() < 1e-4, "settled: {u60} → {u70}");
 }
 
 fn pitch_peaks(sc: Scenario) -> (f64, f64) {
