@@ -45,6 +45,32 @@ __all__ = [
 ]
 
 
+def _register() -> None:
+    """Register the environments with Gymnasium and PettingZoo (done on import)."""
+    import gymnasium
+    import pettingzoo
+
+    variants = {
+        "shoal/Formation-v0": {},
+        "shoal/FormationResidual-v0": {"action_mode": "residual"},
+        "shoal/FormationThrusters-v0": {"scenario": "paper_thrusters"},
+        "shoal/FormationCurrentStep-v0": {"scenario": "current_step"},
+    }
+    for env_id, kwargs in variants.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(
+                env_id,
+                entry_point="shoal.gym_env:FormationEnv",
+                vector_entry_point="shoal.gym_env:FormationVectorEnv",
+                kwargs=kwargs,
+            )
+    if "shoal/formation-v0" not in pettingzoo.parallel_registry:
+        pettingzoo.register("parallel", "shoal/formation-v0", "shoal.formation_v0:parallel_env")
+
+
+_register()
+
+
 def flow_velocity(
     x: ArrayLike,
     y: ArrayLike,

@@ -1,0 +1,326 @@
+"""The batched formation task every environment adapter shares.
+
+`FormationTask` wraps one :class:`shoal.World` of ``num_envs`` envs and turns it into a
+multi-agent learning problem for the *learned* followers: normalised actions in, body-frame
+observations, rewards, terminations and infos out — all as arrays of shape
+``(num_envs, num_learned, …)``. The Gymnasium env, the native vector env, the PettingZoo env and
+the SB3 VecEnv are thin layers over it, so they cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from shoal._core import World
+
+F32 = np.float32
+ANALYTIC = ("adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid")
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the reward terms (see the env docs)."""
+
+    formation: float = 1.0
+    effort: float = 0.01
+    smoothness: float = 0.01
+    collision: float = 10.0
+
+
+def _rotation(att: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Body → inertial rotation matrices for attitudes (..., 3) → (..., 3, 3)."""
+    phi, theta, psi = att[..., 0], att[..., 1], att[..., 2]
+    cf, sf, ct, st, cp, sp = (
+        np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta), np.cos(psi), np.sin(psi)
+    )  # fmt: skip
+    return np.stack(
+        [
+            np.stack([cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st], -1),
+            np.stack([sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf], -1),
+            np.stack([-st, ct * sf, ct * cf], -1),
+        ],
+        -2,
+    )
+
+
+def _wrap(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+class FormationTask:
+    """Learned followers of a formation scenario, batched over ``num_envs`` envs.
+
+    Arguments are documented in the environment classes (``FormationEnv``); every one is a
+    keyword argument and unknown ones are an error there.
+    """
+
+    def __init__(
+        self,
+        *,
+        scenario: str = "paper",
+        num_envs: int = 1,
+        learned: Sequence[str] | str = ("follower_0",),
+        others: str = "adaptive_smc",
+        action_mode: str = "absolute",
+        residual_scale: float = 0.5,
+        max_episode_steps: int | None = None,
+        observation_noise: float = 0.0,
+        leader_delay: int = 0,
+        start_offset: float = 0.0,
+        reward_weights: RewardWeights | None = None,
+        threads: int | None = None,
+    ) -> None:
+        if action_mode not in ("absolute", "residual"):
+            raise ValueError(f"action_mode must be 'absolute' or 'residual', got {action_mode!r}")
+        if others not in ANALYTIC:
+            raise ValueError(f"others must be one of {ANALYTIC}, got {others!r}")
+        for name, value in (
+            ("residual_scale", residual_scale),
+            ("observation_noise", observation_noise),
+            ("start_offset", start_offset),
+        ):
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number ≥ 0, got {value!r}")
+        if not (isinstance(leader_delay, int) and leader_delay >= 0):
+            raise ValueError(f"leader_delay must be an int ≥ 0, got {leader_delay!r}")
+        self.world = World(scenario, num_envs, threads=threads)
+        names = self.world.vehicle_names
+        followers = names[1:]
+        if not followers:
+            raise ValueError(f"scenario {scenario!r} has no followers to learn")
+        learned = list(followers) if learned == "all" else list(learned)
+        if isinstance(learned, str) or not learned:
+            raise ValueError("learned must be 'all' or a non-empty list of follower names")
+        for name in learned:
+            if name not in followers:
+                raise ValueError(f"learned follower {name!r} is not one of {followers}")
+        if len(set(learned)) != len(learned):
+            raise ValueError(f"learned followers repeat: {learned}")
+        for name in followers:
+            self.world.set_controller(name, "external" if name in learned else others)
+        self.learned = learned
+        self.learned_idx = np.array([names.index(n) for n in learned])
+        self.num_envs = num_envs
+        self.num_learned = len(learned)
+        self.action_mode = action_mode
+        self.residual_scale = float(residual_scale)
+        self.limit = self.world.action_limit
+        self.action_dim = self.world.action_dim
+        default_steps = round(self.world.duration / self.world.control_dt)
+        self.max_episode_steps = default_steps if max_episode_steps is None else max_episode_steps
+        if not (isinstance(self.max_episode_steps, int) and self.max_episode_steps >= 1):
+            raise ValueError(f"max_episode_steps must be an int ≥ 1, got {max_episode_steps!r}")
+        self.observation_noise = float(observation_noise)
+        self.leader_delay = leader_delay
+        self.start_offset = float(start_offset)
+        self.weights = reward_weights or RewardWeights()
+        import tomllib
+
+        cfg = tomllib.loads(self.world.scenario_toml)
+        metrics = cfg.get("metrics", {})
+        self.score_length = float(metrics.get("score_length", 1.0))
+        self.collision_distance = float(metrics.get("collision_distance", 1.0))
+        lo, hi = self.world.workspace
+        self.ws_lo, self.ws_hi = np.array(lo), np.array(hi)
+        self.obs_dim = 24 + self.action_dim
+        bound = np.concatenate(
+            [
+                np.full(6, 100.0),  # slot position / velocity error
+                np.ones(6),  # sin / cos of roll, pitch, heading error
+                np.full(6, 10.0),  # body velocity
+                np.full(3, 10.0),  # leader velocity
+                np.ones(self.action_dim),  # previous action
+                [200.0, 1.0, 1.0],  # range and bearing to the nearest teammate
+            ]
+        ).astype(F32)
+        self.obs_high = bound
+        self.obs_low = -bound
+        self.obs_low[-3] = 0.0
+        self.steps = np.zeros(num_envs, dtype=np.int64)
+        self.prev_action = np.zeros((num_envs, self.num_learned, self.action_dim))
+        self.rngs: list[np.random.Generator] = [np.random.default_rng(0)] * num_envs
+        self.leader_history: list[list[NDArray[np.float64]]] = [[] for _ in range(num_envs)]
+        self.state: dict[str, NDArray[Any]] = {}
+
+    # -- reset / step -----------------------------------------------------------------------
+
+    def reset(self, seeds: Sequence[int], envs: Sequence[int] | None = None) -> None:
+        """Reset all envs (``envs=None``) or the given ones, env e with ``seeds[i]``."""
+        if envs is None:
+            envs = list(range(self.num_envs))
+            self.state = self.world.reset(seed=list(seeds))
+        else:
+            self.state = self.world.reset_envs(list(envs), list(seeds))
+        for e, seed in zip(envs, seeds, strict=True):
+            self.rngs[e] = np.random.default_rng(seed)
+            self.steps[e] = 0
+            self.prev_action[e] = 0.0
+            self.leader_history[e] = []
+        if self.start_offset > 0:
+            changed = False
+            for e in envs:
+                for v in self.learned_idx:
+                    off = self.rngs[e].uniform(-self.start_offset, self.start_offset, 3)
+                    p = self.state["position"][e, v] + off
+                    p = np.clip(p, self.ws_lo, self.ws_hi)
+                    self.world.set_vehicle_state(
+                        int(e), int(v), p.tolist(), self.state["attitude"][e, v].tolist(),
+                        self.state["body_velocity"][e, v].tolist(),
+                    )  # fmt: skip
+                    changed = True
+            if changed:
+                self.state = self.world.state()
+        for e in envs:
+            self._push_leader(e)
+
+    def physical_action(self, action: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Normalised actions (num_envs, num_learned, A) → commands for the whole world."""
+        full = np.zeros((self.num_envs, self.world.num_vehicles, self.action_dim))
+        scaled = np.clip(action, -1.0, 1.0) * self.limit
+        if self.action_mode == "residual":
+            expert = self.world.expert_action()[:, self.learned_idx]
+            scaled = np.clip(expert + self.residual_scale * scaled, -self.limit, self.limit)
+        full[:, self.learned_idx] = scaled
+        return full
+
+    def step(self, action: NDArray[np.float64]) -> None:
+        self.state = self.world.step(self.physical_action(action))
+        self.steps += 1
+        for e in range(self.num_envs):
+            self._push_leader(e)
+
+    def _push_leader(self, e: int) -> None:
+        hist = self.leader_history[e]
+        hist.append(self._inertial_velocity()[e, 0].copy())
+        del hist[: max(0, len(hist) - self.leader_delay - 1)]
+
+    # -- outputs ------------------------------------------------------------------------------
+
+    def _inertial_velocity(self) -> NDArray[np.float64]:
+        rot = _rotation(self.state["attitude"])
+        return np.einsum("evij,evj->evi", rot, self.state["body_velocity"][..., :3])
+
+    def observations(self) -> NDArray[np.float32]:
+        """(num_envs, num_learned, obs_dim) float32, clipped into the observation space."""
+        s = self.state
+        refs = self.world.references()
+        idx = self.learned_idx
+        att = s["attitude"][:, idx]
+        rot = _rotation(att)
+        rot_t = np.swapaxes(rot, -1, -2)
+        vel = self._inertial_velocity()
+        pos_err = s["position"][:, idx] - refs["eta"][:, idx, :3]
+        vel_err = vel[:, idx] - refs["eta_dot"][:, idx, :3]
+        if self.observation_noise > 0:
+            for e in range(self.num_envs):
+                pos_err[e] += self.rngs[e].normal(0, self.observation_noise, pos_err[e].shape)
+                vel_err[e] += self.rngs[e].normal(0, self.observation_noise, vel_err[e].shape)
+        body_pos_err = np.einsum("elij,elj->eli", rot_t, pos_err)
+        body_vel_err = np.einsum("elij,elj->eli", rot_t, vel_err)
+        heading_err = _wrap(att[..., 2] - refs["eta"][:, idx, 5])
+        angles = np.stack([att[..., 0], att[..., 1], heading_err], -1)
+        trig = np.concatenate([np.sin(angles), np.cos(angles)], -1)
+        leader_vel = np.stack([h[0] for h in self.leader_history])  # delayed
+        leader_body = np.einsum("elij,ej->eli", rot_t, leader_vel)
+        # Nearest teammate: range and horizontal bearing in the body frame.
+        pos = s["position"]
+        rel = pos[:, None, :, :] - pos[:, idx, None, :]  # (E, L, V, 3)
+        dist = np.linalg.norm(rel, axis=-1)
+        for li, v in enumerate(idx):
+            dist[:, li, v] = np.inf
+        nearest = np.argmin(dist, axis=-1)
+        rng = np.take_along_axis(dist, nearest[..., None], -1)[..., 0]
+        rel_n = np.take_along_axis(rel, nearest[..., None, None], 2)[:, :, 0]
+        rel_body = np.einsum("elij,elj->eli", rot_t, rel_n)
+        bearing = np.arctan2(rel_body[..., 1], rel_body[..., 0])
+        obs = np.concatenate(
+            [
+                body_pos_err,
+                body_vel_err,
+                trig,
+                s["body_velocity"][:, idx],
+                leader_body,
+                self.prev_action,
+                np.stack([rng, np.sin(bearing), np.cos(bearing)], -1),
+            ],
+            -1,
+        )
+        return np.clip(obs, self.obs_low, self.obs_high).astype(F32)
+
+    def slot_distance(self) -> NDArray[np.float64]:
+        refs = self.world.references()
+        idx = self.learned_idx
+        return np.linalg.norm(self.state["position"][:, idx] - refs["eta"][:, idx, :3], axis=-1)
+
+    def outcome(self, action: NDArray[np.float64]) -> dict[str, NDArray[Any]]:
+        """Rewards, terminations, truncations and info arrays after a step with `action`."""
+        a = np.clip(action, -1.0, 1.0)
+        d = self.slot_distance()
+        w = self.weights
+        formation = w.formation * np.exp(-((d / self.score_length) ** 2))
+        effort = -w.effort * np.mean(a**2, axis=-1)
+        smooth = -w.smoothness * np.mean((a - self.prev_action) ** 2, axis=-1)
+        pos = self.state["position"]
+        pair = np.linalg.norm(pos[:, :, None] - pos[:, None, :], axis=-1)
+        n = pos.shape[1]
+        pair[:, np.arange(n), np.arange(n)] = np.inf
+        collision = (pair < self.collision_distance).any(axis=(1, 2))
+        outside = ((pos < self.ws_lo) | (pos > self.ws_hi)).any(axis=(1, 2))
+        diverged = self.state["status"] != 0
+        coll = -w.collision * collision[:, None].astype(np.float64) * np.ones_like(d)
+        reward = formation + effort + smooth + coll
+        terminated = collision | outside | diverged
+        truncated = (self.steps >= self.max_episode_steps) & ~terminated
+        self.prev_action = a.copy()
+        return {
+            "reward": reward,
+            "terminated": terminated,
+            "truncated": truncated,
+            "reward_formation": formation,
+            "reward_effort": effort,
+            "reward_smoothness": smooth,
+            "reward_collision": coll,
+            "slot_distance": d,
+            "collision": collision,
+            "out_of_workspace": outside,
+            "diverged": diverged,
+        }
+
+    def expert_actions(self) -> NDArray[np.float32]:
+        """What the adaptive SMC would command now, normalised to the action space
+        (num_envs, num_learned, A); in residual mode the expert's residual is zero."""
+        if self.action_mode == "residual":
+            return np.zeros((self.num_envs, self.num_learned, self.action_dim), dtype=F32)
+        expert = self.world.expert_action()[:, self.learned_idx] / self.limit
+        return np.clip(expert, -1.0, 1.0).astype(F32)
+
+    def infos(self, out: dict[str, NDArray[Any]] | None) -> list[list[dict[str, Any]]]:
+        """Fresh info dicts, ``[env][learned follower]``: the expert action, the slot distance,
+        the reward components and the episode-end flags (after a step)."""
+        expert = self.expert_actions()
+        dist = self.slot_distance()
+        time = self.state["time"]
+        result = []
+        for e in range(self.num_envs):
+            row = []
+            for li in range(self.num_learned):
+                info: dict[str, Any] = {
+                    "expert_action": expert[e, li].copy(),
+                    "slot_distance": float(dist[e, li]),
+                    "time": float(time[e]),
+                }
+                if out is not None:
+                    for key in ("reward_formation", "reward_effort", "reward_smoothness",
+                                "reward_collision"):  # fmt: skip
+                        info[key] = float(out[key][e, li])
+                    for key in ("collision", "out_of_workspace", "diverged"):
+                        info[key] = bool(out[key][e])
+                row.append(info)
+            result.append(row)
+        return result
