@@ -37,7 +37,7 @@ class Renderer:
         s = self.size
         col = (y - self.lo[1]) / (self.hi[1] - self.lo[1]) * (s - 1)
         row = (1.0 - (x - self.lo[0]) / (self.hi[0] - self.lo[0])) * (s - 1)
-        return int(round(row)), int(round(col))
+        return round(row), round(col)
 
     def _dot(self, img: NDArray[np.uint8], rc: tuple[int, int], r: int, color) -> None:
         rr, cc = np.ogrid[-r : r + 1, -r : r + 1]
