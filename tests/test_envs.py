@@ -334,3 +334,23 @@ def test_shoal_import_registers_everything() -> None:
     assert all(i in gymnasium.registry for i in IDS)
     assert gymnasium.registry["shoal/Formation-v0"].vector_entry_point is not None
     assert shoal.World is not None
+
+
+def test_randomisation_knobs_are_seeded_per_episode() -> None:
+    kwargs = {"start_offset": 1.0, "path_shift": 3.0, "flow_speed": (0.5, 1.5),
+              "disturbance_scale": (0.0, 1.0), "model_error": (0.1, 0.3)}  # fmt: skip
+    env = FormationEnv(**kwargs)
+    o1, _ = env.reset(seed=0)
+    o2, _ = env.reset(seed=0)
+    o3, _ = env.reset(seed=1)
+    np.testing.assert_array_equal(o1, o2)
+    assert not np.array_equal(o1, o3)
+    # The native vector env draws the same episodes as the single envs.
+    vec = FormationVectorEnv(num_envs=2, **kwargs)
+    obs, _ = vec.reset(seed=0)
+    np.testing.assert_array_equal(obs[0], o1)
+    np.testing.assert_array_equal(obs[1], o3)
+    with pytest.raises(ValueError, match="pair"):
+        FormationEnv(flow_speed=(0.5,))
+    with pytest.raises(shoal.ScenarioError, match=r"randomize\.flow_speed"):
+        FormationEnv(flow_speed=(1.5, 0.5))

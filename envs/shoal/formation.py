@@ -9,7 +9,9 @@ the SB3 VecEnv are thin layers over it, so they cannot drift apart.
 
 from __future__ import annotations
 
+import json
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -73,6 +75,10 @@ class FormationTask:
         observation_noise: float = 0.0,
         leader_delay: int = 0,
         start_offset: float = 0.0,
+        path_shift: float = 0.0,
+        flow_speed: tuple[float, float] | None = None,
+        disturbance_scale: tuple[float, float] | None = None,
+        model_error: tuple[float, float] | None = None,
         reward_weights: RewardWeights | None = None,
         threads: int | None = None,
     ) -> None:
@@ -84,12 +90,35 @@ class FormationTask:
             ("residual_scale", residual_scale),
             ("observation_noise", observation_noise),
             ("start_offset", start_offset),
+            ("path_shift", path_shift),
         ):
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number ≥ 0, got {value!r}")
         if not (isinstance(leader_delay, int) and leader_delay >= 0):
             raise ValueError(f"leader_delay must be an int ≥ 0, got {leader_delay!r}")
-        self.world = World(scenario, num_envs, threads=threads)
+        randomize = {
+            "start_offset": float(start_offset),
+            "path_shift": float(path_shift),
+            "flow_speed": flow_speed,
+            "disturbance": disturbance_scale,
+            "model_error": model_error,
+        }
+        lines = []
+        for key, value in randomize.items():
+            if value is None or value == 0.0:
+                continue
+            if isinstance(value, tuple | list):
+                if len(value) != 2 or not all(isinstance(x, int | float) for x in value):
+                    raise ValueError(f"{key} must be a (low, high) pair, got {value!r}")
+                value = [float(x) for x in value]
+            lines.append(f"{key} = {json.dumps(value)}")
+        if lines:
+            # Per-episode randomisation is data: a scenario that starts from the chosen one.
+            base = os.path.abspath(scenario) if os.path.isfile(scenario) else scenario
+            text = f"base = {json.dumps(base)}\n[randomize]\n" + "\n".join(lines) + "\n"
+            self.world = World.from_toml(text, num_envs, threads=threads)
+        else:
+            self.world = World(scenario, num_envs, threads=threads)
         names = self.world.vehicle_names
         followers = names[1:]
         if not followers:
@@ -118,7 +147,6 @@ class FormationTask:
             raise ValueError(f"max_episode_steps must be an int ≥ 1, got {max_episode_steps!r}")
         self.observation_noise = float(observation_noise)
         self.leader_delay = leader_delay
-        self.start_offset = float(start_offset)
         self.weights = reward_weights or RewardWeights()
         import tomllib
 
@@ -162,20 +190,6 @@ class FormationTask:
             self.steps[e] = 0
             self.prev_action[e] = 0.0
             self.leader_history[e] = []
-        if self.start_offset > 0:
-            changed = False
-            for e in envs:
-                for v in self.learned_idx:
-                    off = self.rngs[e].uniform(-self.start_offset, self.start_offset, 3)
-                    p = self.state["position"][e, v] + off
-                    p = np.clip(p, self.ws_lo, self.ws_hi)
-                    self.world.set_vehicle_state(
-                        int(e), int(v), p.tolist(), self.state["attitude"][e, v].tolist(),
-                        self.state["body_velocity"][e, v].tolist(),
-                    )  # fmt: skip
-                    changed = True
-            if changed:
-                self.state = self.world.state()
         for e in envs:
             self._push_leader(e)
 

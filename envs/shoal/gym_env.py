@@ -40,7 +40,8 @@ def _task_kwargs(kwargs: dict[str, Any], allowed: set[str]) -> dict[str, Any]:
 
 TASK_ARGS = {
     "scenario", "learned", "others", "action_mode", "residual_scale", "max_episode_steps",
-    "observation_noise", "leader_delay", "start_offset", "reward_weights", "threads",
+    "observation_noise", "leader_delay", "start_offset", "path_shift", "flow_speed",
+    "disturbance_scale", "model_error", "reward_weights", "threads",
 }  # fmt: skip
 
 
@@ -80,8 +81,11 @@ class FormationEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]], EzPickle):
     The components are in ``info`` (``reward_formation`` …).
 
     ## Starting State
-    The scenario's start poses; ``start_offset`` adds a seeded uniform offset (m, per axis) to
-    the learned follower's start position.
+    The scenario's start poses. Randomisation, drawn per episode from the env's seed:
+    ``start_offset`` (m, ± per axis, every follower's start), ``path_shift`` (m, ± horizontal
+    shift of the leader's path, the slots and the starts), ``flow_speed`` (a (low, high) range
+    of a multiplier of the current), ``disturbance_scale`` (range of a multiplier of the
+    disturbance), ``model_error`` (range of the analytic controllers' model error).
 
     ## Episode End
     Terminated on a collision (two vehicles closer than 1 m), a vehicle leaving the workspace,
@@ -99,7 +103,11 @@ class FormationEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]], EzPickle):
     | max_episode_steps | scenario duration | truncation |
     | observation_noise | 0.0 | std of Gaussian noise on the slot errors (m, m/s) |
     | leader_delay | 0 | steps of delay of the leader's velocity message |
-    | start_offset | 0.0 | seeded start-position randomisation (m) |
+    | start_offset | 0.0 | per-episode start-position offset, ± m per axis |
+    | path_shift | 0.0 | per-episode horizontal shift of the path, ± m |
+    | flow_speed | None | per-episode current multiplier range, e.g. (0.5, 1.5) |
+    | disturbance_scale | None | per-episode disturbance multiplier range |
+    | model_error | None | per-episode model-error range of the analytic controllers |
     | reward_weights | RewardWeights() | formation, effort, smoothness, collision |
     | render_mode | None | "rgb_array" or "human" |
 

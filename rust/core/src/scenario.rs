@@ -180,6 +180,70 @@ pub struct ScenarioConfig {
     pub controller: ControllerConfig,
     #[serde(default)]
     pub metrics: MetricsConfig,
+    /// Per-episode randomisation, drawn from each env's seeded stream at reset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub randomize: Option<RandomizeConfig>,
+}
+
+/// The `[randomize]` section: what changes from episode to episode (drawn at reset from the
+/// env's own RNG stream, after the disturbance and current draws).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct RandomizeConfig {
+    /// Range of a multiplier of the water velocity (every flow kind).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub flow_speed: Option<[f64; 2]>,
+    /// Range of a multiplier of the disturbance amplitudes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub disturbance: Option<[f64; 2]>,
+    /// Range of the controllers' nominal-model error (replaces `controller.model_error`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_error: Option<[f64; 2]>,
+    /// Uniform offset (m, per axis, ±) added to each follower's start position.
+    #[serde(default)]
+    pub start_offset: f64,
+    /// Uniform horizontal shift (m, ±, per axis) of the leader's path, the slots and every
+    /// start position.
+    #[serde(default)]
+    pub path_shift: f64,
+}
+
+impl RandomizeConfig {
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        for (name, r) in [
+            ("flow_speed", self.flow_speed),
+            ("disturbance", self.disturbance),
+        ] {
+            if let Some([lo, hi]) = r {
+                if !(lo.is_finite() && hi.is_finite() && lo >= 0.0 && hi >= lo) {
+                    return Err(ScenarioError::invalid(
+                        format!("randomize.{name}"),
+                        format!("must be [lo, hi] with 0 ≤ lo ≤ hi, got [{lo}, {hi}]"),
+                    ));
+                }
+            }
+        }
+        if let Some([lo, hi]) = self.model_error {
+            if !(lo > -0.9 && hi < 0.9 && hi >= lo) {
+                return Err(ScenarioError::invalid(
+                    "randomize.model_error",
+                    format!("must be [lo, hi] within (−0.9, 0.9), got [{lo}, {hi}]"),
+                ));
+            }
+        }
+        for (name, v) in [
+            ("start_offset", self.start_offset),
+            ("path_shift", self.path_shift),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(ScenarioError::invalid(
+                    format!("randomize.{name}"),
+                    format!("must be finite and ≥ 0 m, got {v}"),
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// A validated scenario, ready to be stepped.
@@ -373,6 +437,9 @@ impl Scenario {
         }
         config.controller.validate()?;
         config.metrics.validate()?;
+        if let Some(r) = &config.randomize {
+            r.validate()?;
+        }
         let path = config.path.as_ref().map(LeaderPath::new).transpose()?;
         let n_followers = config.vehicles.len() - 1;
         let offsets = match &config.formation {

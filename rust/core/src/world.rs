@@ -20,6 +20,7 @@ use crate::kinematics::Attitude;
 use crate::metrics::{EnvMetrics, Sample};
 use crate::scenario::Scenario;
 use crate::vehicle::VehicleModel;
+use rand::RngExt;
 
 /// Below this many vehicle physics steps per call the batch is stepped on the calling thread.
 pub const PARALLEL_MIN_WORK: usize = 512;
@@ -49,6 +50,35 @@ pub enum Status {
     PitchSingularity = 2,
 }
 
+/// The randomised parameters of one episode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Episode {
+    pub flow_scale: f64,
+    pub path_shift: [f64; 2],
+    /// The controllers' model error, when randomised.
+    pub model_error: Option<f64>,
+}
+
+impl Default for Episode {
+    fn default() -> Self {
+        Self {
+            flow_scale: 1.0,
+            path_shift: [0.0; 2],
+            model_error: None,
+        }
+    }
+}
+
+/// Nominal models of a scenario's vehicles for a given model error.
+fn nominal_models(sc: &Scenario, error: f64) -> Vec<VehicleModel> {
+    let mut cfg = sc.config.controller.clone();
+    cfg.model_error = error;
+    sc.models
+        .iter()
+        .map(|m| VehicleModel::new(cfg.nominal_params(&m.params), "nominal").expect("valid"))
+        .collect()
+}
+
 /// Per-env bookkeeping: clock, RNG stream, flow and disturbance state.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EnvState {
@@ -75,6 +105,11 @@ pub struct EnvState {
     /// The command applied over the last control step (V × action_dim).
     pub previous: Vec<f64>,
     pub metrics: EnvMetrics,
+    /// This episode's randomisation (identity without a `[randomize]` section).
+    pub episode: Episode,
+    /// Nominal models for a randomised model error (rebuilt, not pickled).
+    #[serde(skip)]
+    nominal: Option<Vec<VehicleModel>>,
     /// Controller outputs of the last control step, per vehicle (not pickled).
     #[serde(skip)]
     pub diag: Vec<ControlOutput>,
@@ -189,9 +224,38 @@ impl World {
             }
         }
         let gm = sc.flow.gm_initial(&mut rng);
+        let mut episode = Episode::default();
+        let mut offsets = vec![[0.0; 3]; n];
+        if let Some(r) = &sc.config.randomize {
+            let mut uniform = |lo: f64, hi: f64| lo + (hi - lo) * rng.random::<f64>();
+            if let Some([lo, hi]) = r.flow_speed {
+                episode.flow_scale = uniform(lo, hi);
+            }
+            if let Some([lo, hi]) = r.disturbance {
+                let s = uniform(lo, hi);
+                for (k, x) in disturbance.iter_mut().enumerate() {
+                    if k % 3 == 0 {
+                        *x *= s; // amplitudes
+                    }
+                }
+            }
+            if let Some([lo, hi]) = r.model_error {
+                episode.model_error = Some(uniform(lo, hi));
+            }
+            let p = r.path_shift;
+            episode.path_shift = [uniform(-p, p), uniform(-p, p)];
+            for off in offsets.iter_mut().skip(1) {
+                let o = r.start_offset;
+                *off = [uniform(-o, o), uniform(-o, o), uniform(-o, o)];
+            }
+        }
+        let (lo, hi) = (sc.config.workspace.min, sc.config.workspace.max);
         for (i, spec) in sc.config.vehicles.iter().enumerate() {
             let mut eta = [0.0; 6];
-            eta[..3].copy_from_slice(&spec.position);
+            for k in 0..3 {
+                let shift = if k < 2 { episode.path_shift[k] } else { 0.0 };
+                eta[k] = (spec.position[k] + shift + offsets[i][k]).clamp(lo[k], hi[k]);
+            }
             eta[3..].copy_from_slice(&spec.attitude);
             self.vehicles[e * n + i] = VehicleState {
                 eta,
@@ -216,6 +280,8 @@ impl World {
             refs: vec![Reference::default(); n],
             previous: vec![0.0; n * na],
             metrics: EnvMetrics::new(sc.offsets.len()),
+            nominal: episode.model_error.map(|err| nominal_models(sc, err)),
+            episode,
             diag: vec![ControlOutput::default(); n],
             expert_diag: vec![ControlOutput::default(); n],
             mpc_micros: Vec::new(),
@@ -348,7 +414,9 @@ impl World {
 
     /// Water velocity (inertial, m/s) that env `e` sees at `p` and time `t`.
     pub fn flow_velocity(&self, e: usize, p: [f64; 3], t: f64) -> [f64; 3] {
-        self.scenario.flow.velocity(p, t, &self.envs[e].gm)
+        let s = self.envs[e].episode.flow_scale;
+        let v = self.scenario.flow.velocity(p, t, &self.envs[e].gm);
+        [v[0] * s, v[1] * s, v[2] * s]
     }
 
     /// Disturbance force (inertial, N) on vehicle `v` of env `e` at time `t`.
@@ -460,6 +528,10 @@ impl World {
             env.commands = vec![0.0; n * na];
             env.diag = vec![ControlOutput::default(); n];
             env.expert_diag = vec![ControlOutput::default(); n];
+            env.nominal = env
+                .episode
+                .model_error
+                .map(|err| nominal_models(&world.scenario, err));
             // Recompute the expert's diagnostics (its committed state is in the snapshot).
             if env.status == Status::Running {
                 let vs = &world.vehicles[e * n..(e + 1) * n];
@@ -493,7 +565,7 @@ fn step_env(sc: &Scenario, env: &mut EnvState, vehicles: &mut [VehicleState], ac
             kind => {
                 let law = sc.controllers.get(kind).expect("analytic kind");
                 let input = ControlInput {
-                    model: &sc.nominal[v],
+                    model: env.nominal.as_ref().map_or(&sc.nominal[v], |m| &m[v]),
                     actuator: &sc.actuator,
                     eta: &vehicles[v].eta,
                     nu: &vehicles[v].nu,
@@ -532,7 +604,16 @@ fn step_env(sc: &Scenario, env: &mut EnvState, vehicles: &mut [VehicleState], ac
                 let s = &env.disturbance[i * dist_len..(i + 1) * dist_len];
                 [d.force(s, t), d.force(s, t + 0.5 * dt), d.force(s, t + dt)]
             });
-            if let Err(status) = rk4(&sc.models[i], sc, v, &clocks, dt, &env.gm, dist) {
+            if let Err(status) = rk4(
+                &sc.models[i],
+                sc,
+                v,
+                &clocks,
+                dt,
+                &env.gm,
+                env.episode.flow_scale,
+                dist,
+            ) {
                 env.status = status;
                 env.failed_vehicle = Some(i);
                 env.commands = commands;
@@ -578,11 +659,19 @@ fn inertial_rates(v: &VehicleState) -> ([f64; 3], f64) {
 /// The references of every vehicle at the env's current time: the leader follows the path
 /// (or holds its start pose), followers their slots on the formation's anchor (or hold their
 /// start poses).
-fn references(sc: &Scenario, t: f64, vehicles: &[VehicleState], out: &mut [Reference]) {
+fn references(
+    sc: &Scenario,
+    t: f64,
+    shift: [f64; 2],
+    vehicles: &[VehicleState],
+    out: &mut [Reference],
+) {
     let start = |v: usize| {
         let spec = &sc.config.vehicles[v];
         let mut eta = [0.0; 6];
         eta[..3].copy_from_slice(&spec.position);
+        eta[0] += shift[0];
+        eta[1] += shift[1];
         eta[5] = spec.attitude[2];
         Reference {
             eta,
@@ -597,6 +686,8 @@ fn references(sc: &Scenario, t: f64, vehicles: &[VehicleState], out: &mut [Refer
             leader_acc = q.acceleration;
             let mut r = Reference::default();
             r.eta[..3].copy_from_slice(&q.position);
+            r.eta[0] += shift[0];
+            r.eta[1] += shift[1];
             r.eta_dot[..3].copy_from_slice(&q.velocity);
             r.eta_ddot[..3].copy_from_slice(&q.acceleration);
             r.eta[5] = psi;
@@ -658,7 +749,7 @@ fn observe_expert(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState]) 
         let slot = v * na..(v + 1) * na;
         env.shadow_next[v] = env.shadow[v].clone();
         let input = ControlInput {
-            model: &sc.nominal[v],
+            model: env.nominal.as_ref().map_or(&sc.nominal[v], |m| &m[v]),
             actuator: &sc.actuator,
             eta: &vehicles[v].eta,
             nu: &vehicles[v].nu,
@@ -679,7 +770,7 @@ fn observe_expert(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState]) 
 fn observe(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState]) {
     let t = env.step as f64 * sc.physics_dt();
     let mut refs = std::mem::take(&mut env.refs);
-    references(sc, t, vehicles, &mut refs);
+    references(sc, t, env.episode.path_shift, vehicles, &mut refs);
     env.refs = refs;
     observe_expert(sc, env, vehicles);
     if !sc.offsets.is_empty() {
@@ -752,6 +843,7 @@ fn rk4(
     clocks: &[FlowClock; 3],
     dt: f64,
     gm: &[f64; 3],
+    flow_scale: f64,
     dist: Option<[[f64; 3]; 3]>,
 ) -> Result<(), Status> {
     let d = dist.unwrap_or([[0.0; 3]; 3]);
@@ -765,17 +857,14 @@ fn rk4(
     let (eta, nu, tau) = (v.eta, v.nu, v.tau);
     let flow = &sc.flow;
     let pos = |e: &[f64; 6]| [e[0], e[1], e[2]];
+    let flow_at = |p: [f64; 3], c: &FlowClock| {
+        let v = flow.velocity_at(p, c, gm);
+        [v[0] * flow_scale, v[1] * flow_scale, v[2] * flow_scale]
+    };
     let h = 0.5 * dt;
-    let (e1, n1) = derivative(
-        model,
-        &eta,
-        &nu,
-        &tau,
-        flow.velocity_at(pos(&eta), &clocks[0], gm),
-        d[0],
-    )?;
+    let (e1, n1) = derivative(model, &eta, &nu, &tau, flow_at(pos(&eta), &clocks[0]), d[0])?;
     let eta2 = add(&eta, &e1, h);
-    let vc2 = flow.velocity_at(pos(&eta2), &clocks[1], gm);
+    let vc2 = flow_at(pos(&eta2), &clocks[1]);
     let (e2, n2) = derivative(model, &eta2, &add(&nu, &n1, h), &tau, vc2, d[1])?;
     let eta3 = add(&eta, &e2, h);
     // Stages 2 and 3 share their time; in a rasterised field they usually share the cell too.
@@ -783,11 +872,11 @@ fn rk4(
     let vc3 = if cell2.is_some() && cell2 == flow.raster_cell(pos(&eta3)) {
         vc2
     } else {
-        flow.velocity_at(pos(&eta3), &clocks[1], gm)
+        flow_at(pos(&eta3), &clocks[1])
     };
     let (e3, n3) = derivative(model, &eta3, &add(&nu, &n2, h), &tau, vc3, d[1])?;
     let eta4 = add(&eta, &e3, dt);
-    let vc4 = flow.velocity_at(pos(&eta4), &clocks[2], gm);
+    let vc4 = flow_at(pos(&eta4), &clocks[2]);
     let (e4, n4) = derivative(model, &eta4, &add(&nu, &n3, dt), &tau, vc4, d[2])?;
     let w = dt / 6.0;
     let mut new_eta = eta;

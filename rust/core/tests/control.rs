@@ -211,3 +211,57 @@ fn sliding_surface_and_reference_acceleration_follow_eq_15_16() {
     }
     assert_eq!(st.integral[0], 1.0);
 }
+
+#[test]
+fn randomisation_is_seeded_per_env_and_changes_the_episode() {
+    let text = r#"
+base = "paper"
+[randomize]
+flow_speed = [0.5, 1.5]
+disturbance = [0.0, 1.0]
+model_error = [0.0, 0.3]
+start_offset = 1.0
+path_shift = 5.0
+"#;
+    let sc = scenario(text);
+    let run = |seeds: &[u64]| {
+        let mut w = World::new(sc.clone(), seeds.len(), None).unwrap();
+        w.reset(seeds).unwrap();
+        let zeros = vec![0.0; seeds.len() * w.num_vehicles() * w.action_dim()];
+        for _ in 0..50 {
+            w.step(&zeros).unwrap();
+        }
+        w
+    };
+    let a = run(&[1, 2]);
+    let b = run(&[2]);
+    // Env 1 of a batch equals a single env with the same seed.
+    assert_eq!(&a.vehicles()[3..], b.vehicles());
+    let (e0, e1) = (&a.envs()[0].episode, &a.envs()[1].episode);
+    assert_ne!(e0, e1);
+    assert!((0.5..=1.5).contains(&e0.flow_scale));
+    assert!(e0.path_shift.iter().all(|s| s.abs() <= 5.0));
+    assert!(e0.model_error.is_some_and(|m| (0.0..=0.3).contains(&m)));
+    // The flow query sees the episode's scale; the reference the episode's path shift.
+    let plain = World::new(Scenario::load("paper").unwrap(), 1, None).unwrap();
+    let p = [40.5, 40.5, 2.0];
+    let (u, v) = (a.flow_velocity(0, p, 3.0), plain.flow_velocity(0, p, 3.0));
+    assert!((u[0] - e0.flow_scale * v[0]).abs() < 1e-12);
+    // The randomised controllers still fly the formation.
+    let w = fly(sc, ControllerKind::AdaptiveSmc, 40.0);
+    for v in 1..3 {
+        assert!(
+            slot_distance(&w, v) < 0.2,
+            "follower {v}: {}",
+            slot_distance(&w, v)
+        );
+    }
+    // Pickling keeps the episode (and its nominal models).
+    let again = World::from_state_json(
+        Scenario::from_toml(&a.scenario().to_toml(), "again", None).unwrap(),
+        &a.state_json(),
+        None,
+    )
+    .unwrap();
+    assert_eq!(again.expert_actions(), a.expert_actions());
+}
