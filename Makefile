@@ -47,6 +47,7 @@ fmt: setup
 bench: build
 	$(BIN)/python benchmarks/bench_core.py
 	$(BIN)/python benchmarks/bench_control.py
+	$(BIN)/python benchmarks/bench_envs.py
 
 clean:
 	rm -rf $(VENV) target out

@@ -354,3 +354,14 @@ def test_randomisation_knobs_are_seeded_per_episode() -> None:
         FormationEnv(flow_speed=(0.5,))
     with pytest.raises(shoal.ScenarioError, match=r"randomize\.flow_speed"):
         FormationEnv(flow_speed=(1.5, 0.5))
+
+
+def test_the_supersuit_route_keeps_working() -> None:
+    ss = pytest.importorskip("supersuit")
+    from stable_baselines3 import PPO
+
+    vec = ss.pettingzoo_env_to_vec_env_v1(formation_v0.parallel_env())
+    vec = ss.concat_vec_envs_v1(vec, 2, num_cpus=0, base_class="stable_baselines3")
+    obs = vec.reset()
+    assert obs.shape == (4, 30)
+    PPO("MlpPolicy", vec, n_steps=64, batch_size=64, n_epochs=1, device="cpu").learn(128)

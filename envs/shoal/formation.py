@@ -190,8 +190,21 @@ class FormationTask:
             self.steps[e] = 0
             self.prev_action[e] = 0.0
             self.leader_history[e] = []
+        self._refresh()
         for e in envs:
-            self._push_leader(e)
+            self.leader_history[e] = [self._vel[e, 0].copy()] * (self.leader_delay + 1)
+
+    def _refresh(self) -> None:
+        """Cache what every output needs once per reset / step."""
+        self._refs = self.world.references()
+        rot = _rotation(self.state["attitude"])
+        self._rot = rot
+        self._vel = np.einsum("evij,evj->evi", rot, self.state["body_velocity"][..., :3])
+        idx = self.learned_idx
+        self._dist = np.linalg.norm(
+            self.state["position"][:, idx] - self._refs["eta"][:, idx, :3], axis=-1
+        )
+        self._expert: NDArray[np.float64] | None = None
 
     def physical_action(self, action: NDArray[np.float64]) -> NDArray[np.float64]:
         """Normalised actions (num_envs, num_learned, A) → commands for the whole world."""
@@ -206,29 +219,23 @@ class FormationTask:
     def step(self, action: NDArray[np.float64]) -> None:
         self.state = self.world.step(self.physical_action(action))
         self.steps += 1
-        for e in range(self.num_envs):
-            self._push_leader(e)
-
-    def _push_leader(self, e: int) -> None:
-        hist = self.leader_history[e]
-        hist.append(self._inertial_velocity()[e, 0].copy())
-        del hist[: max(0, len(hist) - self.leader_delay - 1)]
+        self._refresh()
+        if self.leader_delay:
+            for e in range(self.num_envs):
+                hist = self.leader_history[e]
+                hist.append(self._vel[e, 0].copy())
+                del hist[0]
 
     # -- outputs ------------------------------------------------------------------------------
-
-    def _inertial_velocity(self) -> NDArray[np.float64]:
-        rot = _rotation(self.state["attitude"])
-        return np.einsum("evij,evj->evi", rot, self.state["body_velocity"][..., :3])
 
     def observations(self) -> NDArray[np.float32]:
         """(num_envs, num_learned, obs_dim) float32, clipped into the observation space."""
         s = self.state
-        refs = self.world.references()
+        refs = self._refs
         idx = self.learned_idx
         att = s["attitude"][:, idx]
-        rot = _rotation(att)
-        rot_t = np.swapaxes(rot, -1, -2)
-        vel = self._inertial_velocity()
+        rot_t = np.swapaxes(self._rot[:, idx], -1, -2)
+        vel = self._vel
         pos_err = s["position"][:, idx] - refs["eta"][:, idx, :3]
         vel_err = vel[:, idx] - refs["eta_dot"][:, idx, :3]
         if self.observation_noise > 0:
@@ -240,7 +247,10 @@ class FormationTask:
         heading_err = _wrap(att[..., 2] - refs["eta"][:, idx, 5])
         angles = np.stack([att[..., 0], att[..., 1], heading_err], -1)
         trig = np.concatenate([np.sin(angles), np.cos(angles)], -1)
-        leader_vel = np.stack([h[0] for h in self.leader_history])  # delayed
+        if self.leader_delay:
+            leader_vel = np.stack([h[0] for h in self.leader_history])  # delayed
+        else:
+            leader_vel = vel[:, 0]
         leader_body = np.einsum("elij,ej->eli", rot_t, leader_vel)
         # Nearest teammate: range and horizontal bearing in the body frame.
         pos = s["position"]
@@ -268,9 +278,8 @@ class FormationTask:
         return np.clip(obs, self.obs_low, self.obs_high).astype(F32)
 
     def slot_distance(self) -> NDArray[np.float64]:
-        refs = self.world.references()
-        idx = self.learned_idx
-        return np.linalg.norm(self.state["position"][:, idx] - refs["eta"][:, idx, :3], axis=-1)
+        """Distance of each learned follower to its slot (num_envs, num_learned)."""
+        return self._dist
 
     def outcome(self, action: NDArray[np.float64]) -> dict[str, NDArray[Any]]:
         """Rewards, terminations, truncations and info arrays after a step with `action`."""
@@ -311,8 +320,10 @@ class FormationTask:
         (num_envs, num_learned, A); in residual mode the expert's residual is zero."""
         if self.action_mode == "residual":
             return np.zeros((self.num_envs, self.num_learned, self.action_dim), dtype=F32)
-        expert = self.world.expert_action()[:, self.learned_idx] / self.limit
-        return np.clip(expert, -1.0, 1.0).astype(F32)
+        if self._expert is None:
+            expert = self.world.expert_action()[:, self.learned_idx] / self.limit
+            self._expert = np.clip(expert, -1.0, 1.0).astype(F32)
+        return self._expert.copy()
 
     def infos(self, out: dict[str, NDArray[Any]] | None) -> list[list[dict[str, Any]]]:
         """Fresh info dicts, ``[env][learned follower]``: the expert action, the slot distance,
