@@ -365,3 +365,48 @@ def test_the_supersuit_route_keeps_working() -> None:
     obs = vec.reset()
     assert obs.shape == (4, 30)
     PPO("MlpPolicy", vec, n_steps=64, batch_size=64, n_epochs=1, device="cpu").learn(128)
+
+
+def _reference_observations(task) -> np.ndarray:
+    """The observation table of docs/envs.md computed in numpy from the public state."""
+    from shoal.formation import _rotation
+
+    s, refs, idx = task.world.state(), task.world.references(), task.learned_idx
+    rot = _rotation(s["attitude"])
+    vel = np.einsum("evij,evj->evi", rot, s["body_velocity"][..., :3])
+    rot_t = np.swapaxes(rot[:, idx], -1, -2)
+    pos_err = s["position"][:, idx] - refs["eta"][:, idx, :3]
+    vel_err = vel[:, idx] - refs["eta_dot"][:, idx, :3]
+    att = s["attitude"][:, idx]
+    heading = (att[..., 2] - refs["eta"][:, idx, 5] + np.pi) % (2 * np.pi) - np.pi
+    angles = np.stack([att[..., 0], att[..., 1], heading], -1)
+    rel = s["position"][:, None, :, :] - s["position"][:, idx, None, :]
+    dist = np.linalg.norm(rel, axis=-1)
+    for li, v in enumerate(idx):
+        dist[:, li, v] = np.inf
+    near = np.argmin(dist, axis=-1)
+    rel_n = np.take_along_axis(rel, near[..., None, None], 2)[:, :, 0]
+    rb = np.einsum("elij,elj->eli", rot_t, rel_n)
+    bearing = np.arctan2(rb[..., 1], rb[..., 0])
+    obs = np.concatenate([
+        np.einsum("elij,elj->eli", rot_t, pos_err),
+        np.einsum("elij,elj->eli", rot_t, vel_err),
+        np.sin(angles), np.cos(angles),
+        s["body_velocity"][:, idx],
+        np.einsum("elij,ej->eli", rot_t, vel[:, 0]),
+        task.prev_action,
+        np.stack([np.take_along_axis(dist, near[..., None], -1)[..., 0],
+                  np.sin(bearing), np.cos(bearing)], -1),
+    ], -1)  # fmt: skip
+    return np.clip(obs, task.obs_low, task.obs_high).astype(np.float32)
+
+
+def test_observations_follow_the_documented_table() -> None:
+    env = formation_v0.parallel_env()
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        obs, *_ = env.step({a: rng.uniform(-1, 1, 6).astype(np.float32) for a in env.agents})
+        expected = _reference_observations(env.task)
+        got = np.stack([obs[a] for a in env.possible_agents])
+        np.testing.assert_allclose(got, expected[0], rtol=1e-5, atol=1e-5)

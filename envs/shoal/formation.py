@@ -191,20 +191,22 @@ class FormationTask:
             self.prev_action[e] = 0.0
             self.leader_history[e] = []
         self._refresh()
-        for e in envs:
-            self.leader_history[e] = [self._vel[e, 0].copy()] * (self.leader_delay + 1)
+        if self.leader_delay:
+            for e in envs:
+                self.leader_history[e] = [self._leader_vel[e].copy()] * (self.leader_delay + 1)
 
     def _refresh(self) -> None:
-        """Cache what every output needs once per reset / step."""
-        self._refs = self.world.references()
-        rot = _rotation(self.state["attitude"])
-        self._rot = rot
-        self._vel = np.einsum("evij,evj->evi", rot, self.state["body_velocity"][..., :3])
-        idx = self.learned_idx
-        self._dist = np.linalg.norm(
-            self.state["position"][:, idx] - self._refs["eta"][:, idx, :3], axis=-1
-        )
+        """Cache what every output needs, from one call into the core, per reset / step."""
+        out = self.world.learner_outputs(self.learned_idx.tolist(), self.collision_distance)
+        self._obs = out["obs"]
+        self._dist = out["slot_distance"]
+        self._collision = out["collision"]
+        self._outside = out["out_of_workspace"]
         self._expert: NDArray[np.float64] | None = None
+        if self.leader_delay:
+            att = self.state["attitude"][:, 0]
+            rot = _rotation(att)
+            self._leader_vel = np.einsum("eij,ej->ei", rot, self.state["body_velocity"][:, 0, :3])
 
     def physical_action(self, action: NDArray[np.float64]) -> NDArray[np.float64]:
         """Normalised actions (num_envs, num_learned, A) → commands for the whole world."""
@@ -223,58 +225,24 @@ class FormationTask:
         if self.leader_delay:
             for e in range(self.num_envs):
                 hist = self.leader_history[e]
-                hist.append(self._vel[e, 0].copy())
+                hist.append(self._leader_vel[e].copy())
                 del hist[0]
 
     # -- outputs ------------------------------------------------------------------------------
 
     def observations(self) -> NDArray[np.float32]:
         """(num_envs, num_learned, obs_dim) float32, clipped into the observation space."""
-        s = self.state
-        refs = self._refs
-        idx = self.learned_idx
-        att = s["attitude"][:, idx]
-        rot_t = np.swapaxes(self._rot[:, idx], -1, -2)
-        vel = self._vel
-        pos_err = s["position"][:, idx] - refs["eta"][:, idx, :3]
-        vel_err = vel[:, idx] - refs["eta_dot"][:, idx, :3]
+        obs = self._obs.copy()
+        a = self.action_dim
+        obs[..., 21 : 21 + a] = self.prev_action
         if self.observation_noise > 0:
             for e in range(self.num_envs):
-                pos_err[e] += self.rngs[e].normal(0, self.observation_noise, pos_err[e].shape)
-                vel_err[e] += self.rngs[e].normal(0, self.observation_noise, vel_err[e].shape)
-        body_pos_err = np.einsum("elij,elj->eli", rot_t, pos_err)
-        body_vel_err = np.einsum("elij,elj->eli", rot_t, vel_err)
-        heading_err = _wrap(att[..., 2] - refs["eta"][:, idx, 5])
-        angles = np.stack([att[..., 0], att[..., 1], heading_err], -1)
-        trig = np.concatenate([np.sin(angles), np.cos(angles)], -1)
+                obs[e, :, :6] += self.rngs[e].normal(0.0, self.observation_noise, (obs.shape[1], 6))
         if self.leader_delay:
-            leader_vel = np.stack([h[0] for h in self.leader_history])  # delayed
-        else:
-            leader_vel = vel[:, 0]
-        leader_body = np.einsum("elij,ej->eli", rot_t, leader_vel)
-        # Nearest teammate: range and horizontal bearing in the body frame.
-        pos = s["position"]
-        rel = pos[:, None, :, :] - pos[:, idx, None, :]  # (E, L, V, 3)
-        dist = np.linalg.norm(rel, axis=-1)
-        for li, v in enumerate(idx):
-            dist[:, li, v] = np.inf
-        nearest = np.argmin(dist, axis=-1)
-        rng = np.take_along_axis(dist, nearest[..., None], -1)[..., 0]
-        rel_n = np.take_along_axis(rel, nearest[..., None, None], 2)[:, :, 0]
-        rel_body = np.einsum("elij,elj->eli", rot_t, rel_n)
-        bearing = np.arctan2(rel_body[..., 1], rel_body[..., 0])
-        obs = np.concatenate(
-            [
-                body_pos_err,
-                body_vel_err,
-                trig,
-                s["body_velocity"][:, idx],
-                leader_body,
-                self.prev_action,
-                np.stack([rng, np.sin(bearing), np.cos(bearing)], -1),
-            ],
-            -1,
-        )
+            # Replace the leader velocity by the delayed message, in the follower's body frame.
+            delayed = np.stack([h[0] for h in self.leader_history])
+            rot_t = np.swapaxes(_rotation(self.state["attitude"][:, self.learned_idx]), -1, -2)
+            obs[..., 18:21] = np.einsum("elij,ej->eli", rot_t, delayed)
         return np.clip(obs, self.obs_low, self.obs_high).astype(F32)
 
     def slot_distance(self) -> NDArray[np.float64]:
@@ -289,12 +257,8 @@ class FormationTask:
         formation = w.formation * np.exp(-((d / self.score_length) ** 2))
         effort = -w.effort * np.mean(a**2, axis=-1)
         smooth = -w.smoothness * np.mean((a - self.prev_action) ** 2, axis=-1)
-        pos = self.state["position"]
-        pair = np.linalg.norm(pos[:, :, None] - pos[:, None, :], axis=-1)
-        n = pos.shape[1]
-        pair[:, np.arange(n), np.arange(n)] = np.inf
-        collision = (pair < self.collision_distance).any(axis=(1, 2))
-        outside = ((pos < self.ws_lo) | (pos > self.ws_hi)).any(axis=(1, 2))
+        collision = self._collision
+        outside = self._outside
         diverged = self.state["status"] != 0
         coll = -w.collision * collision[:, None].astype(np.float64) * np.ones_like(d)
         reward = formation + effort + smooth + coll

@@ -895,3 +895,104 @@ fn rk4(
     v.nu = new_nu;
     Ok(())
 }
+
+/// What the learning environments observe of one learned follower, besides its previous
+/// action: see `World::learner_outputs`.
+pub const LEARNER_OBS_BASE: usize = 24;
+
+impl World {
+    /// Observations and episode-end inputs of the learned followers `learned` (vehicle
+    /// indices) of every env, for the environment adapters (docs/envs.md):
+    /// `obs` is num_envs × learned × (24 + action_dim) with the previous-action block
+    /// (indices 21 .. 21 + action_dim) left zero for the caller; `distance` the slot distances
+    /// (num_envs × learned); `collision` and `outside` one flag per env.
+    pub fn learner_outputs(
+        &self,
+        learned: &[usize],
+        collision_distance: f64,
+    ) -> (Vec<f64>, Vec<f64>, Vec<bool>, Vec<bool>) {
+        let n = self.num_vehicles();
+        let na = self.action_dim();
+        let dim = LEARNER_OBS_BASE + na;
+        let (lo, hi) = (
+            self.scenario.config.workspace.min,
+            self.scenario.config.workspace.max,
+        );
+        let mut obs = vec![0.0; self.num_envs * learned.len() * dim];
+        let mut dist = vec![0.0; self.num_envs * learned.len()];
+        let mut collision = vec![false; self.num_envs];
+        let mut outside = vec![false; self.num_envs];
+        let mut vel = vec![[0.0; 3]; n];
+        let mut rots = vec![nalgebra::Matrix3::zeros(); n];
+        for (e, env) in self.envs.iter().enumerate() {
+            let vs = &self.vehicles[e * n..(e + 1) * n];
+            for (i, v) in vs.iter().enumerate() {
+                let att = Attitude::new(v.eta[3], v.eta[4], v.eta[5]);
+                rots[i] = att.rotation();
+                let w = rots[i] * Vector3::new(v.nu[0], v.nu[1], v.nu[2]);
+                vel[i] = [w.x, w.y, w.z];
+                outside[e] |= (0..3).any(|k| v.eta[k] < lo[k] || v.eta[k] > hi[k]);
+                for j in 0..i {
+                    let d = (0..3)
+                        .map(|k| (v.eta[k] - vs[j].eta[k]).powi(2))
+                        .sum::<f64>();
+                    collision[e] |= d.sqrt() < collision_distance;
+                }
+            }
+            for (li, &v) in learned.iter().enumerate() {
+                let me = &vs[v];
+                let r = &env.refs[v];
+                let rt = rots[v].transpose();
+                let pe = Vector3::new(
+                    me.eta[0] - r.eta[0],
+                    me.eta[1] - r.eta[1],
+                    me.eta[2] - r.eta[2],
+                );
+                let ve = Vector3::new(
+                    vel[v][0] - r.eta_dot[0],
+                    vel[v][1] - r.eta_dot[1],
+                    vel[v][2] - r.eta_dot[2],
+                );
+                dist[e * learned.len() + li] = pe.norm();
+                let bp = rt * pe;
+                let bv = rt * ve;
+                let lv = rt * Vector3::from(vel[0]);
+                let heading = crate::control::wrap(me.eta[5] - r.eta[5]);
+                let angles = [me.eta[3], me.eta[4], heading];
+                // Nearest teammate.
+                let mut best = (f64::INFINITY, Vector3::zeros());
+                for (j, other) in vs.iter().enumerate() {
+                    if j == v {
+                        continue;
+                    }
+                    let rel = Vector3::new(
+                        other.eta[0] - me.eta[0],
+                        other.eta[1] - me.eta[1],
+                        other.eta[2] - me.eta[2],
+                    );
+                    let d = rel.norm();
+                    if d < best.0 {
+                        best = (d, rel);
+                    }
+                }
+                let rb = rt * best.1;
+                let bearing = rb.y.atan2(rb.x);
+                let o =
+                    &mut obs[(e * learned.len() + li) * dim..(e * learned.len() + li + 1) * dim];
+                o[0..3].copy_from_slice(&[bp.x, bp.y, bp.z]);
+                o[3..6].copy_from_slice(&[bv.x, bv.y, bv.z]);
+                for k in 0..3 {
+                    o[6 + k] = angles[k].sin();
+                    o[9 + k] = angles[k].cos();
+                }
+                o[12..18].copy_from_slice(&me.nu);
+                o[18..21].copy_from_slice(&[lv.x, lv.y, lv.z]);
+                let tail = 21 + na;
+                o[tail] = if best.0.is_finite() { best.0 } else { 0.0 };
+                o[tail + 1] = bearing.sin();
+                o[tail + 2] = bearing.cos();
+            }
+        }
+        (obs, dist, collision, outside)
+    }
+}

@@ -334,6 +334,42 @@ impl World {
         Ok(d)
     }
 
+    /// Observations of the learned followers (vehicle indices), for the environments:
+    /// "obs" (num_envs, learned, 24 + action_dim) with the previous-action block zero,
+    /// "slot_distance" (num_envs, learned), "collision" and "out_of_workspace" (num_envs,).
+    fn learner_outputs<'py>(
+        &self,
+        py: Python<'py>,
+        learned: Vec<usize>,
+        collision_distance: f64,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let n = self.inner.num_vehicles();
+        if let Some(v) = learned.iter().find(|&&v| v >= n) {
+            return Err(PyValueError::new_err(format!(
+                "vehicle index {v} out of range"
+            )));
+        }
+        let (obs, dist, coll, out) = self.inner.learner_outputs(&learned, collision_distance);
+        let (e, l) = (self.inner.num_envs(), learned.len());
+        let dim = obs.len() / (e * l).max(1);
+        let d = PyDict::new(py);
+        d.set_item(
+            "obs",
+            Array3::from_shape_vec((e, l, dim), obs)
+                .expect("shape")
+                .into_pyarray(py),
+        )?;
+        d.set_item(
+            "slot_distance",
+            numpy::ndarray::Array2::from_shape_vec((e, l), dist)
+                .expect("shape")
+                .into_pyarray(py),
+        )?;
+        d.set_item("collision", Array1::from(coll).into_pyarray(py))?;
+        d.set_item("out_of_workspace", Array1::from(out).into_pyarray(py))?;
+        Ok(d)
+    }
+
     /// The formation metrics of env `env` since its reset (formulas in docs/control.md): per
     /// follower the Table-2 error statistics, formation-keeping score, convergence time,
     /// control effort and chattering index; min separation, collisions, MPC solves.
