@@ -410,3 +410,11 @@ def test_observations_follow_the_documented_table() -> None:
         expected = _reference_observations(env.task)
         got = np.stack([obs[a] for a in env.possible_agents])
         np.testing.assert_allclose(got, expected[0], rtol=1e-5, atol=1e-5)
+
+
+def test_human_render_mode_is_headless_safe() -> None:
+    env = gymnasium.make("shoal/Formation-v0", render_mode="human")
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(env.action_space.sample())
+    env.close()
