@@ -12,8 +12,9 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-$(VENV)/.deps: $(BIN)/python requirements-dev.txt
+$(VENV)/.deps: $(BIN)/python requirements-dev.txt agents/pyproject.toml
 	$(BIN)/python -m pip install --quiet -r requirements-dev.txt
+	$(BIN)/python -m pip install --quiet --no-deps -e agents
 	touch $@
 
 setup: $(VENV)/.deps

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -148,14 +149,10 @@ class FormationTask:
         self.observation_noise = float(observation_noise)
         self.leader_delay = leader_delay
         self.weights = reward_weights or RewardWeights()
-        import tomllib
-
         cfg = tomllib.loads(self.world.scenario_toml)
         metrics = cfg.get("metrics", {})
         self.score_length = float(metrics.get("score_length", 1.0))
         self.collision_distance = float(metrics.get("collision_distance", 1.0))
-        lo, hi = self.world.workspace
-        self.ws_lo, self.ws_hi = np.array(lo), np.array(hi)
         self.obs_dim = 24 + self.action_dim
         bound = np.concatenate(
             [

@@ -525,14 +525,13 @@ pub struct Surface {
     pub integral: [f64; 6],
     /// DOF slots the law acts on.
     pub active: [bool; 6],
-    /// Body acceleration that keeps the sliding variable constant (reference acceleration),
-    /// before the surface terms: ν̇ for ε̈ = 0 (callers add the surface corrections).
+    /// The vehicle's attitude (sines and cosines).
     pub att: Attitude,
     /// Maps generalised forces in the slot coordinates to the body wrench (J^T or I).
     pub to_body: [[f64; 6]; 6],
     /// Maps body rates to slot-coordinate rates (J or I).
     pub from_body: [[f64; 6]; 6],
-    /// The bias −J⁻¹J̇ν term in the slots' body-acceleration map, and the map itself:
+    /// The map from slot accelerations to the body acceleration and its bias (−J⁻¹J̇ν):
     /// ν̇ = accel_map · (slot accelerations) + accel_bias.
     pub accel_map: [[f64; 6]; 6],
     pub accel_bias: [f64; 6],

@@ -1,0 +1,64 @@
+"""``shoal-agents``: train, evaluate and compare follower policies against Shoal's SMC."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from shoal import ScenarioError
+
+from shoal_agents.evaluate import evaluate
+from shoal_agents.policies import load_policy
+from shoal_agents.train import ALGOS, train
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="shoal-agents", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("train", help="train a shared follower policy (PPO or SAC)")
+    p.add_argument("--algo", choices=ALGOS, default="ppo")
+    p.add_argument("--scenario", default="paper")
+    p.add_argument("--timesteps", type=int, default=100_000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--action-mode", choices=("absolute", "residual"), default="absolute")
+    p.add_argument("--config", default=None, help="hyperparameter TOML (default: packaged)")
+    p.add_argument("--eval-every", type=int, default=0, help="timesteps between evaluations")
+    e = sub.add_parser("evaluate", help="score a policy on held-out seeds")
+    e.add_argument("--policy", required=True,
+                   help="adaptive_smc, adaptive_smc_mpc, traditional_smc, pid, zero, random, "
+                        "or a model.zip")  # fmt: skip
+    e.add_argument("--scenario", default="paper")
+    e.add_argument("--episodes", type=int, default=5)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--steps", type=int, default=None, help="control steps per episode")
+    e.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "train":
+            cfg = train(algo=args.algo, scenario=args.scenario, timesteps=args.timesteps,
+                        seed=args.seed, out=args.out, action_mode=args.action_mode,
+                        config_path=args.config, eval_every=args.eval_every,
+                        progress=sys.stderr.isatty())  # fmt: skip
+            print(f"trained {args.algo} for {args.timesteps} steps in "
+                  f"{cfg['training_wall_time_s']:.1f} s → {args.out / 'model.zip'}")  # fmt: skip
+        else:
+            policy = load_policy(args.policy)
+            r = evaluate(policy, scenario=args.scenario, episodes=args.episodes,
+                         seed=args.seed, steps=args.steps)  # fmt: skip
+            print(f"{r.policy}: formation score {r.formation_score:.4f} ± "
+                  f"{r.formation_score_ci95:.4f} (95 % CI, {len(r.seeds)} episodes), "
+                  f"chattering {r.chattering_index:.1f} N/s, effort {r.control_effort:.0f} N²s, "
+                  f"episodes with collisions {r.collisions}")  # fmt: skip
+            if args.json is not None:
+                args.json.write_text(json.dumps(r.to_dict(), indent=2) + "\n")
+    except (ValueError, ScenarioError) as err:
+        print(f"shoal-agents: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

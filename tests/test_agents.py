@@ -1,0 +1,64 @@
+"""shoal-agents: evaluation against the core's metrics, training smoke test, CLI errors."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import shoal
+
+pytest.importorskip("stable_baselines3")
+from shoal_agents import evaluate, load_policy
+from shoal_agents.cli import main
+
+
+def test_evaluate_of_the_smc_equals_shoal_run_on_the_same_seed() -> None:
+    steps = 150
+    r = evaluate(load_policy("adaptive_smc"), episodes=2, seed=5, steps=steps)
+    for i, seed in enumerate((5, 6)):
+        world = shoal.World("paper")
+        world.reset(seed=seed)  # shoal run's default: every follower on adaptive_smc
+        for _ in range(steps):
+            world.step(np.zeros((1, 3, 6)))
+        expected = world.metrics(0)["followers"]
+        assert r.episodes[i]["followers"] == expected
+    assert r.seeds == [5, 6]
+    assert 0.0 < r.formation_score <= 1.0
+    assert math.isfinite(r.formation_score_ci95)
+
+
+def test_the_smc_beats_doing_nothing() -> None:
+    smc = evaluate(load_policy("adaptive_smc"), episodes=2, steps=200)
+    zero = evaluate(load_policy("zero"), episodes=2, steps=200)
+    rand = evaluate(load_policy("random"), episodes=2, steps=200)
+    assert smc.formation_score > 3 * max(zero.formation_score, rand.formation_score)
+
+
+def test_unknown_policy_is_a_clear_error(capsys) -> None:
+    with pytest.raises(ValueError, match="unknown policy"):
+        load_policy("smc")
+    assert main(["evaluate", "--policy", "nope.zip"]) == 2
+    assert "unknown policy" in capsys.readouterr().err
+
+
+def test_train_a_few_thousand_steps_then_evaluate_the_model(tmp_path) -> None:
+    out = tmp_path / "run"
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text('algo = "ppo"\nnum_envs = 2\nn_steps = 128\nbatch_size = 128\nn_epochs = 1\n'
+                   "net_arch = [32, 32]\n")  # fmt: skip
+    assert main(["train", "--algo", "ppo", "--timesteps", "2048", "--seed", "1",
+                 "--out", str(out), "--config", str(cfg)]) == 0  # fmt: skip
+    config = json.loads((out / "config.json").read_text())
+    assert config["timesteps"] == 2048
+    assert config["hyperparameters"]["n_steps"] == 128
+    assert "--seed 1" in config["reproduce"]
+    assert list((out / "tensorboard").rglob("events.out.tfevents.*"))
+    assert list((out / "checkpoints").glob("ppo_*.zip"))
+    report = tmp_path / "eval.json"
+    assert main(["evaluate", "--policy", str(out / "model.zip"), "--episodes", "2",
+                 "--steps", "50", "--json", str(report)]) == 0  # fmt: skip
+    result = json.loads(report.read_text())
+    assert 0.0 <= result["formation_score"] <= 1.0
+    assert len(result["episodes"]) == 2
