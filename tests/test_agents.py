@@ -62,3 +62,65 @@ def test_train_a_few_thousand_steps_then_evaluate_the_model(tmp_path) -> None:
     result = json.loads(report.read_text())
     assert 0.0 <= result["formation_score"] <= 1.0
     assert len(result["episodes"]) == 2
+
+
+def test_dataset_round_trips_and_replays_the_expert(tmp_path) -> None:
+    pytest.importorskip("minari")
+    from shoal.formation import FormationTask
+    from shoal_agents.dataset import load
+
+    out = tmp_path / "ds"
+    assert main(["dataset", "--controller", "adaptive_smc", "--episodes", "2", "--seed", "3",
+                 "--out", str(out)]) == 0  # fmt: skip
+    meta, eps = load(out)
+    assert meta["format"] == "shoal.multiagent/1"
+    assert meta["seeds"] == [3, 4]
+    assert meta["agents"] == ["follower_0", "follower_1"]
+    ep = eps[0]
+    t = len(ep["actions"])
+    assert ep["observations"].shape == (t + 1, 2, 30)
+    assert ep["actions"].shape == (t, 2, 6)
+    assert np.abs(ep["actions"]).max() <= 1.0
+    # Replaying the recorded actions on external followers reproduces the episode.
+    task = FormationTask(num_envs=1, learned="all")
+    task.reset([3])
+    for k in range(50):
+        np.testing.assert_allclose(task.observations()[0], ep["observations"][k], atol=1e-6)
+        action = ep["actions"][k].astype(np.float64)[None]
+        task.step(action)
+        task.outcome(action)
+    # Minari: loadable offline.
+    import os
+
+    import minari
+
+    os.environ["MINARI_DATASETS_PATH"] = str(out / "minari")
+    ds = minari.load_dataset("shoal/formation-adaptive-smc-v0", download=False)
+    assert ds.total_episodes == 2
+    first = next(iter(ds.iterate_episodes()))
+    assert first.actions.shape[1] == 6
+    assert np.abs(first.actions).max() <= 1.0
+
+
+def test_interrupted_dataset_write_leaves_nothing(tmp_path, monkeypatch) -> None:
+    from shoal_agents import dataset
+
+    def boom(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(dataset, "_minari", boom)
+    with pytest.raises(KeyboardInterrupt):
+        dataset.generate("adaptive_smc", 1, 0, tmp_path / "ds", workers=1)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bc_loss_decreases_and_the_policy_flies(tmp_path) -> None:
+    from shoal_agents.bc import train_bc
+    from shoal_agents.dataset import generate
+
+    generate("adaptive_smc", 2, 0, tmp_path / "ds", workers=1, minari_dataset=False)
+    r = train_bc(tmp_path / "ds", tmp_path / "bc.pt", epochs=5)
+    assert r["losses"][-1] < 0.5 * r["losses"][0]
+    policy = load_policy(str(tmp_path / "bc.pt"))
+    result = evaluate(policy, episodes=1, steps=50)
+    assert 0.0 <= result.formation_score <= 1.0

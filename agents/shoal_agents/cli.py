@@ -35,6 +35,18 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--steps", type=int, default=None, help="control steps per episode")
     e.add_argument("--json", type=Path, default=None)
+    d = sub.add_parser("dataset", help="expert dataset from an analytic controller")
+    d.add_argument("--controller", default="adaptive_smc")
+    d.add_argument("--scenario", default="paper")
+    d.add_argument("--episodes", type=int, default=10)
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--out", type=Path, required=True)
+    d.add_argument("--workers", type=int, default=2)
+    b = sub.add_parser("bc", help="behaviour-clone an MLP policy from a dataset")
+    b.add_argument("--dataset", type=Path, required=True)
+    b.add_argument("--out", type=Path, required=True)
+    b.add_argument("--epochs", type=int, default=30)
+    b.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     try:
         if args.command == "train":
@@ -44,6 +56,18 @@ def main(argv: list[str] | None = None) -> int:
                         progress=sys.stderr.isatty())  # fmt: skip
             print(f"trained {args.algo} for {args.timesteps} steps in "
                   f"{cfg['training_wall_time_s']:.1f} s → {args.out / 'model.zip'}")  # fmt: skip
+        elif args.command == "dataset":
+            from shoal_agents.dataset import generate
+
+            r = generate(args.controller, args.episodes, args.seed, args.out,
+                         scenario=args.scenario, workers=args.workers)  # fmt: skip
+            print(f"wrote {r['episodes']} episodes to {r['out']} (Minari id {r['minari_id']})")
+        elif args.command == "bc":
+            from shoal_agents.bc import train_bc
+
+            r = train_bc(args.dataset, args.out, epochs=args.epochs, seed=args.seed)
+            print(f"behaviour cloning on {r['samples']} samples: loss {r['losses'][0]:.4g} → "
+                  f"{r['losses'][-1]:.4g}; saved {r['out']}")  # fmt: skip
         else:
             policy = load_policy(args.policy)
             r = evaluate(policy, scenario=args.scenario, episodes=args.episodes,

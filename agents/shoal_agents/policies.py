@@ -44,11 +44,15 @@ def load_policy(spec: str, *, action_dim: int = 6, seed: int = 0) -> Policy:
             "random", act=lambda obs: rng.uniform(-1, 1, (len(obs), action_dim)).astype(np.float32)
         )
     path = Path(spec)
+    if path.suffix == ".pt" and path.is_file():
+        from shoal_agents.bc import bc_act
+
+        return Policy(f"bc:{path.name}", act=bc_act(path))
     if path.suffix == ".zip" and path.is_file():
         return Policy(path.stem if path.stem != "model" else str(path), act=_sb3_act(path))
     raise ValueError(
         f"unknown policy {spec!r}: expected one of {', '.join(ANALYTIC)}, zero, random, "
-        "or the path of an SB3 model.zip"
+        "the path of an SB3 model.zip, or a behaviour-cloned policy .pt"
     )
 
 
