@@ -124,3 +124,14 @@ def test_bc_loss_decreases_and_the_policy_flies(tmp_path) -> None:
     policy = load_policy(str(tmp_path / "bc.pt"))
     result = evaluate(policy, episodes=1, steps=50)
     assert 0.0 <= result.formation_score <= 1.0
+
+
+def test_leaderboard_writes_markdown_json_and_plot(tmp_path) -> None:
+    out = tmp_path / "lb"
+    assert main(["leaderboard", "--policies", "adaptive_smc", "zero", "--episodes", "2",
+                 "--steps", "60", "--out", str(out)]) == 0  # fmt: skip
+    table = (out / "leaderboard.md").read_text()
+    assert table.splitlines()[2].startswith("| adaptive_smc |")  # ranked first
+    data = json.loads((out / "leaderboard.json").read_text())
+    assert {r["policy"] for r in data["rows"]} == {"adaptive_smc", "zero"}
+    assert (out / "leaderboard.png").stat().st_size > 5_000

@@ -47,6 +47,12 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--out", type=Path, required=True)
     b.add_argument("--epochs", type=int, default=30)
     b.add_argument("--seed", type=int, default=0)
+    lb = sub.add_parser("leaderboard", help="compare policies on held-out seeds and flows")
+    default_policies = ["adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid", "zero"]
+    lb.add_argument("--policies", nargs="+", default=default_policies)
+    lb.add_argument("--episodes", type=int, default=5)
+    lb.add_argument("--steps", type=int, default=None)
+    lb.add_argument("--out", type=Path, default=Path("out/leaderboard"))
     args = parser.parse_args(argv)
     try:
         if args.command == "train":
@@ -62,6 +68,12 @@ def main(argv: list[str] | None = None) -> int:
             r = generate(args.controller, args.episodes, args.seed, args.out,
                          scenario=args.scenario, workers=args.workers)  # fmt: skip
             print(f"wrote {r['episodes']} episodes to {r['out']} (Minari id {r['minari_id']})")
+        elif args.command == "leaderboard":
+            from shoal_agents.leaderboard import leaderboard
+
+            r = leaderboard(args.policies, args.out, episodes=args.episodes, steps=args.steps)
+            print(r["table"], end="")
+            print(f"wrote {args.out}/leaderboard.md, .json and .png")
         elif args.command == "bc":
             from shoal_agents.bc import train_bc
 

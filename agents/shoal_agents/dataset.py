@@ -121,7 +121,7 @@ def generate(
         raise ValueError(f"controller must be one of {ANALYTIC}, got {controller!r}")
     if episodes < 1:
         raise ValueError(f"episodes must be ≥ 1, got {episodes}")
-    out = Path(out)
+    out = Path(out).resolve()
     if out.exists():
         raise ValueError(f"{out} exists: datasets are never overwritten")
     out.parent.mkdir(parents=True, exist_ok=True)
