@@ -121,6 +121,9 @@ def test_bc_loss_decreases_and_the_policy_flies(tmp_path) -> None:
     generate("adaptive_smc", 2, 0, tmp_path / "ds", workers=1, minari_dataset=False)
     r = train_bc(tmp_path / "ds", tmp_path / "bc.pt", epochs=5)
     assert r["losses"][-1] < 0.5 * r["losses"][0]
+    d = train_bc(tmp_path / "ds", tmp_path / "dagger.pt", epochs=2, dagger=1,
+                 dagger_episodes=1, dagger_epochs=1)  # fmt: skip
+    assert d["samples"] > r["samples"]  # learner states were added
     policy = load_policy(str(tmp_path / "bc.pt"))
     result = evaluate(policy, episodes=1, steps=50)
     assert 0.0 <= result.formation_score <= 1.0

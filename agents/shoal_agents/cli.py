@@ -47,6 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--out", type=Path, required=True)
     b.add_argument("--epochs", type=int, default=30)
     b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--dagger", type=int, default=0,
+                   help="DAgger rounds after cloning (labels from the adaptive SMC)")  # fmt: skip
     lb = sub.add_parser("leaderboard", help="compare policies on held-out seeds and flows")
     default_policies = ["adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid", "zero"]
     lb.add_argument("--policies", nargs="+", default=default_policies)
@@ -77,9 +79,13 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "bc":
             from shoal_agents.bc import train_bc
 
-            r = train_bc(args.dataset, args.out, epochs=args.epochs, seed=args.seed)
-            print(f"behaviour cloning on {r['samples']} samples: loss {r['losses'][0]:.4g} → "
-                  f"{r['losses'][-1]:.4g}; saved {r['out']}")  # fmt: skip
+            r = train_bc(args.dataset, args.out, epochs=args.epochs, seed=args.seed,
+                         dagger=args.dagger)  # fmt: skip
+            bc_loss = r["losses"][r["bc_epochs"] - 1]
+            print(
+                f"behaviour cloning: loss {r['losses'][0]:.4g} → {bc_loss:.4g}; "
+                f"{args.dagger} DAgger rounds, {r['samples']} samples; saved {r['out']}"
+            )
         else:
             policy = load_policy(args.policy)
             r = evaluate(policy, scenario=args.scenario, episodes=args.episodes,
