@@ -86,6 +86,8 @@ def test_dataset_round_trips_and_replays_the_expert(tmp_path) -> None:
     task.reset([3])
     for k in range(50):
         np.testing.assert_allclose(task.observations()[0], ep["observations"][k], atol=1e-6)
+        # The recorded action is the adaptive SMC's expert action in the replayed state.
+        np.testing.assert_allclose(task.expert_actions()[0], ep["actions"][k], atol=1e-6)
         action = ep["actions"][k].astype(np.float64)[None]
         task.step(action)
         task.outcome(action)

@@ -74,7 +74,7 @@ def leaderboard(
     ax.set_yticks(list(y), names)
     ax.set_xlim(0, 1)
     ax.set_xlabel("formation-keeping score (95 % CI)")
-    ax.legend(loc="lower right")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2)
     fig.tight_layout()
     fig.savefig(out / "leaderboard.png", dpi=110)
     plt.close(fig)
