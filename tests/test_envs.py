@@ -369,10 +369,10 @@ def test_the_supersuit_route_keeps_working() -> None:
 
 def _reference_observations(task) -> np.ndarray:
     """The observation table of docs/envs.md computed in numpy from the public state."""
-    from shoal.formation import _rotation
+    from shoal.kinematics import rotation_matrices
 
     s, refs, idx = task.world.state(), task.world.references(), task.learned_idx
-    rot = _rotation(s["attitude"])
+    rot = rotation_matrices(s["attitude"])
     vel = np.einsum("evij,evj->evi", rot, s["body_velocity"][..., :3])
     rot_t = np.swapaxes(rot[:, idx], -1, -2)
     pos_err = s["position"][:, idx] - refs["eta"][:, idx, :3]

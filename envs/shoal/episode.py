@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from shoal._core import World
+from shoal.kinematics import inertial_velocity
 
 Array = NDArray[np.float64]
 
@@ -41,22 +42,6 @@ class Recording:
         return self.velocity - self.reference_rate[..., :3]
 
 
-def _rotation(att: Array) -> Array:
-    """Body → inertial rotation matrices for attitudes (..., 3) → (..., 3, 3)."""
-    phi, theta, psi = att[..., 0], att[..., 1], att[..., 2]
-    cf, sf, ct, st, cp, sp = (
-        np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta), np.cos(psi), np.sin(psi)
-    )  # fmt: skip
-    return np.stack(
-        [
-            np.stack([cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st], -1),
-            np.stack([sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf], -1),
-            np.stack([-st, ct * sf, ct * cf], -1),
-        ],
-        -2,
-    )
-
-
 def record(world: World, steps: int, actions: Array | None = None, desc: str = "") -> Recording:
     """Step env 0 of `world` (already reset) `steps` times and record it.
 
@@ -83,8 +68,7 @@ def record(world: World, steps: int, actions: Array | None = None, desc: str = "
         out["time"][k] = state["time"][0]
         out["position"][k] = state["position"][0]
         out["attitude"][k] = state["attitude"][0]
-        rot = _rotation(state["attitude"][0])
-        out["velocity"][k] = np.einsum("vij,vj->vi", rot, state["body_velocity"][0, :, :3])
+        out["velocity"][k] = inertial_velocity(state["attitude"][0], state["body_velocity"][0])
         refs = world.references()
         out["reference"][k] = refs["eta"][0]
         out["reference_rate"][k] = refs["eta_dot"][0]

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from shoal._core import World
+from shoal.kinematics import inertial_velocity, rotation_matrices
 
 F32 = np.float32
 ANALYTIC = ("adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid")
@@ -34,22 +35,6 @@ class RewardWeights:
     effort: float = 0.01
     smoothness: float = 0.01
     collision: float = 10.0
-
-
-def _rotation(att: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Body → inertial rotation matrices for attitudes (..., 3) → (..., 3, 3)."""
-    phi, theta, psi = att[..., 0], att[..., 1], att[..., 2]
-    cf, sf, ct, st, cp, sp = (
-        np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta), np.cos(psi), np.sin(psi)
-    )  # fmt: skip
-    return np.stack(
-        [
-            np.stack([cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st], -1),
-            np.stack([sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf], -1),
-            np.stack([-st, ct * sf, ct * cf], -1),
-        ],
-        -2,
-    )
 
 
 def _wrap(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -201,9 +186,9 @@ class FormationTask:
         self._outside = out["out_of_workspace"]
         self._expert: NDArray[np.float64] | None = None
         if self.leader_delay:
-            att = self.state["attitude"][:, 0]
-            rot = _rotation(att)
-            self._leader_vel = np.einsum("eij,ej->ei", rot, self.state["body_velocity"][:, 0, :3])
+            self._leader_vel = inertial_velocity(
+                self.state["attitude"][:, 0], self.state["body_velocity"][:, 0]
+            )
 
     def physical_action(self, action: NDArray[np.float64]) -> NDArray[np.float64]:
         """Normalised actions (num_envs, num_learned, A) → commands for the whole world."""
@@ -238,7 +223,9 @@ class FormationTask:
         if self.leader_delay:
             # Replace the leader velocity by the delayed message, in the follower's body frame.
             delayed = np.stack([h[0] for h in self.leader_history])
-            rot_t = np.swapaxes(_rotation(self.state["attitude"][:, self.learned_idx]), -1, -2)
+            rot_t = np.swapaxes(
+                rotation_matrices(self.state["attitude"][:, self.learned_idx]), -1, -2
+            )
             obs[..., 18:21] = np.einsum("elij,ej->eli", rot_t, delayed)
         return np.clip(obs, self.obs_low, self.obs_high).astype(F32)
 

@@ -30,7 +30,7 @@ from pettingzoo.utils import conversions
 
 from shoal.formation import FormationTask
 from shoal.gym_env import TASK_ARGS, _check_action, _task_kwargs
-from shoal.render import Renderer
+from shoal.render import HumanWindow, Renderer
 
 __all__ = ["env", "parallel_env", "raw_env"]
 
@@ -64,7 +64,7 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 (PettingZoo's naming)
         self._act_spaces = {a: act_space for a in self.possible_agents}
         self._rng = np.random.default_rng()
         self._renderer: Renderer | None = None
-        self._figure = None
+        self._window = HumanWindow("shoal formation_v0")
 
     def observation_space(self, agent: str) -> spaces.Box:
         return self._obs_spaces[agent]
@@ -125,23 +125,11 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 (PettingZoo's naming)
         frame = self._renderer.frame(self.task.state)
         if self.render_mode == "rgb_array":
             return frame
-        import matplotlib.pyplot as plt
-
-        if self._figure is None:
-            plt.ion()
-            self._figure = plt.figure("shoal formation_v0")
-            self._image = self._figure.gca().imshow(frame)
-        else:
-            self._image.set_data(frame)
-        plt.pause(1e-3)
+        self._window.show(frame)
         return None
 
     def close(self) -> None:
-        if self._figure is not None:
-            import matplotlib.pyplot as plt
-
-            plt.close(self._figure)
-            self._figure = None
+        self._window.close()
 
     def state(self) -> NDArray[np.float32]:
         """Global state: every learned follower's observation, concatenated."""

@@ -13,7 +13,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from numpy.typing import NDArray
 
 from shoal.formation import FormationTask, RewardWeights
-from shoal.render import Renderer
+from shoal.render import HumanWindow, Renderer
 
 
 def _check_action(action: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
@@ -132,7 +132,7 @@ class FormationEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]], EzPickle):
                                             dtype=np.float32)  # fmt: skip
         self.action_space = spaces.Box(-1.0, 1.0, (self.task.action_dim,), dtype=np.float32)
         self._renderer: Renderer | None = None
-        self._figure = None
+        self._window = HumanWindow("shoal")
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -168,24 +168,11 @@ class FormationEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]], EzPickle):
         frame = self._renderer.frame(self.task.state)
         if self.render_mode == "rgb_array":
             return frame
-        import matplotlib.pyplot as plt
-
-        if self._figure is None:
-            plt.ion()
-            self._figure = plt.figure("shoal")
-            self._image = self._figure.gca().imshow(frame)
-        else:
-            self._image.set_data(frame)
-        self._figure.canvas.draw_idle()
-        plt.pause(1e-3)
+        self._window.show(frame)
         return None
 
     def close(self) -> None:
-        if self._figure is not None:
-            import matplotlib.pyplot as plt
-
-            plt.close(self._figure)
-            self._figure = None
+        self._window.close()
 
 
 class FormationVectorEnv(VectorEnv):

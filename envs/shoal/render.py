@@ -88,3 +88,32 @@ class Renderer:
                     self._line(img, (r + dr, c + dc), (r - dc, c + dr), SLOT)
             self._dot(img, self._px(pos[i, 0], pos[i, 1]), 5, color)
         return img
+
+
+class HumanWindow:
+    """A matplotlib window showing frames (``render_mode="human"``). With a non-interactive
+    backend (headless) it draws into an off-screen figure and shows nothing."""
+
+    def __init__(self, title: str) -> None:
+        self.title = title
+        self._figure = None
+        self._image = None
+
+    def show(self, frame: NDArray[np.uint8]) -> None:
+        import matplotlib.pyplot as plt
+
+        if self._figure is None:
+            plt.ion()
+            self._figure = plt.figure(self.title)
+            self._image = self._figure.gca().imshow(frame)
+        else:
+            self._image.set_data(frame)
+        self._figure.canvas.draw_idle()
+        plt.pause(1e-3)
+
+    def close(self) -> None:
+        if self._figure is not None:
+            import matplotlib.pyplot as plt
+
+            plt.close(self._figure)
+            self._figure = None
