@@ -30,12 +30,12 @@ from pettingzoo.utils import conversions
 
 from shoal.formation import FormationTask
 from shoal.gym_env import TASK_ARGS, _check_action, _task_kwargs
-from shoal.render import HumanWindow, Renderer
+from shoal.render import TaskRendering
 
 __all__ = ["env", "parallel_env", "raw_env"]
 
 
-class raw_env(ParallelEnv, EzPickle):  # noqa: N801 (PettingZoo's naming)
+class raw_env(TaskRendering, ParallelEnv, EzPickle):  # noqa: N801 (PettingZoo's naming)
     metadata = {
         "name": "formation_v0",
         "render_modes": ["human", "rgb_array"],
@@ -63,8 +63,6 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 (PettingZoo's naming)
         self._obs_spaces = {a: obs_space for a in self.possible_agents}
         self._act_spaces = {a: act_space for a in self.possible_agents}
         self._rng = np.random.default_rng()
-        self._renderer: Renderer | None = None
-        self._window = HumanWindow("shoal formation_v0")
 
     def observation_space(self, agent: str) -> spaces.Box:
         return self._obs_spaces[agent]
@@ -116,20 +114,6 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 (PettingZoo's naming)
         if self.render_mode == "human":
             self.render()
         return result
-
-    def render(self) -> NDArray[np.uint8] | None:
-        if self.render_mode is None:
-            return None
-        if self._renderer is None:
-            self._renderer = Renderer(self.task.world, list(self.task.learned_idx))
-        frame = self._renderer.frame(self.task.state)
-        if self.render_mode == "rgb_array":
-            return frame
-        self._window.show(frame)
-        return None
-
-    def close(self) -> None:
-        self._window.close()
 
     def state(self) -> NDArray[np.float32]:
         """Global state: every learned follower's observation, concatenated."""

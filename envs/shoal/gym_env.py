@@ -13,7 +13,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from numpy.typing import NDArray
 
 from shoal.formation import FormationTask, RewardWeights
-from shoal.render import HumanWindow, Renderer
+from shoal.render import Renderer, TaskRendering
 
 
 def _check_action(action: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
@@ -45,7 +45,7 @@ TASK_ARGS = {
 }  # fmt: skip
 
 
-class FormationEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]], EzPickle):
+class FormationEnv(TaskRendering, gym.Env[NDArray[np.float32], NDArray[np.float32]], EzPickle):
     """One learned follower of an AUV formation, the others flown by the adaptive SMC.
 
     ## Description
@@ -131,8 +131,6 @@ class FormationEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]], EzPickle):
         self.observation_space = spaces.Box(self.task.obs_low, self.task.obs_high,
                                             dtype=np.float32)  # fmt: skip
         self.action_space = spaces.Box(-1.0, 1.0, (self.task.action_dim,), dtype=np.float32)
-        self._renderer: Renderer | None = None
-        self._window = HumanWindow("shoal")
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -158,21 +156,6 @@ class FormationEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]], EzPickle):
             self.render()
         return (obs, float(out["reward"][0, 0]), bool(out["terminated"][0]),
                 bool(out["truncated"][0]), info)  # fmt: skip
-
-    def render(self) -> NDArray[np.uint8] | None:
-        if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode")
-            return None
-        if self._renderer is None:
-            self._renderer = Renderer(self.task.world, list(self.task.learned_idx))
-        frame = self._renderer.frame(self.task.state)
-        if self.render_mode == "rgb_array":
-            return frame
-        self._window.show(frame)
-        return None
-
-    def close(self) -> None:
-        self._window.close()
 
 
 class FormationVectorEnv(VectorEnv):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import deque
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -117,3 +118,31 @@ class HumanWindow:
 
             plt.close(self._figure)
             self._figure = None
+
+
+class TaskRendering:
+    """``render()`` and ``close()`` for the environments built on a ``FormationTask``
+    (attributes ``task`` and ``render_mode``)."""
+
+    task: Any
+    render_mode: str | None
+    _renderer: Renderer | None = None
+    _window: HumanWindow | None = None
+
+    def render(self) -> NDArray[np.uint8] | None:
+        if self.render_mode is None:
+            return None
+        if self._renderer is None:
+            self._renderer = Renderer(self.task.world, list(self.task.learned_idx))
+        frame = self._renderer.frame(self.task.state)
+        if self.render_mode == "rgb_array":
+            return frame
+        if self._window is None:
+            self._window = HumanWindow(f"shoal {type(self).__name__}")
+        self._window.show(frame)
+        return None
+
+    def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
+            self._window = None

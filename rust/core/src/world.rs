@@ -564,15 +564,14 @@ fn step_env(sc: &Scenario, env: &mut EnvState, vehicles: &mut [VehicleState], ac
             }
             kind => {
                 let law = sc.controllers.get(kind).expect("analytic kind");
-                let input = ControlInput {
-                    model: env.nominal.as_ref().map_or(&sc.nominal[v], |m| &m[v]),
-                    actuator: &sc.actuator,
-                    eta: &vehicles[v].eta,
-                    nu: &vehicles[v].nu,
-                    reference: &env.refs[v],
-                    dt: sc.control_dt(),
-                    previous: &env.previous[slot.clone()],
-                };
+                let input = control_input(
+                    sc,
+                    env.nominal.as_deref(),
+                    &env.refs,
+                    &env.previous,
+                    vehicles,
+                    v,
+                );
                 let out = law.command(&input, &mut env.ctrl[v]);
                 commands[slot].copy_from_slice(&out.command[..na]);
                 if out.mpc_attempted {
@@ -741,6 +740,29 @@ fn references(
     }
 }
 
+/// What vehicle `v`'s controllers see: the env's nominal model (randomised or the scenario's),
+/// its state, reference and last command. One place, so the expert and the vehicle's own
+/// controller can never be fed differently.
+fn control_input<'a>(
+    sc: &'a Scenario,
+    nominal: Option<&'a [VehicleModel]>,
+    refs: &'a [Reference],
+    previous: &'a [f64],
+    vehicles: &'a [VehicleState],
+    v: usize,
+) -> ControlInput<'a> {
+    let na = sc.actuator.action_dim();
+    ControlInput {
+        model: nominal.map_or(&sc.nominal[v], |m| &m[v]),
+        actuator: &sc.actuator,
+        eta: &vehicles[v].eta,
+        nu: &vehicles[v].nu,
+        reference: &refs[v],
+        dt: sc.control_dt(),
+        previous: &previous[v * na..(v + 1) * na],
+    }
+}
+
 /// The adaptive SMC's command for every vehicle's current state (the expert action), from a
 /// copy of its committed memory; the copy is committed when the env next steps.
 fn observe_expert(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState]) {
@@ -748,15 +770,14 @@ fn observe_expert(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState]) 
     for v in 0..vehicles.len() {
         let slot = v * na..(v + 1) * na;
         env.shadow_next[v] = env.shadow[v].clone();
-        let input = ControlInput {
-            model: env.nominal.as_ref().map_or(&sc.nominal[v], |m| &m[v]),
-            actuator: &sc.actuator,
-            eta: &vehicles[v].eta,
-            nu: &vehicles[v].nu,
-            reference: &env.refs[v],
-            dt: sc.control_dt(),
-            previous: &env.previous[slot.clone()],
-        };
+        let input = control_input(
+            sc,
+            env.nominal.as_deref(),
+            &env.refs,
+            &env.previous,
+            vehicles,
+            v,
+        );
         let out = sc
             .controllers
             .adaptive
