@@ -1,0 +1,154 @@
+"""Ray for shoal-agents: connecting to a cluster, describing it, shipping files to its nodes.
+
+Every Ray backend (``train --backend rllib``, ``dataset --backend ray``, ``leaderboard
+--backend ray``, ``sweep``) connects through :func:`connect`:
+
+- ``address`` given (``--address``; ``auto``, ``HOST:PORT`` or ``ray://HOST:PORT``), else the
+  ``RAY_ADDRESS`` environment variable: that running cluster (``ray start --head`` on one
+  machine, ``ray start --address HEAD:6379`` on the others);
+- neither: a local Ray instance on this machine's CPUs, shut down afterwards;
+- Ray already initialised in this process (a test's ``ray.cluster_utils.Cluster``, a notebook):
+  used as it is and left running.
+
+Every node must have the same ``shoal`` and ``shoal-agents`` installed (the compiled core
+cannot be shipped by Ray's runtime environments). Files a task needs — a scenario TOML, a
+trained model — are shipped by value (:func:`pack_file`): the nodes need not share a
+filesystem.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import logging
+import os
+import shutil
+import tarfile
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+EXTRA = "pip install 'shoal-agents[ray]'"
+
+
+def require_ray() -> ModuleType:
+    """``import ray``, or a ``ValueError`` saying how to install it."""
+    try:
+        import ray
+    except ImportError as err:
+        raise ValueError(f"the Ray backends need Ray ({err}): {EXTRA}") from None
+    return ray
+
+
+@dataclass(frozen=True)
+class ClusterInfo:
+    """What :func:`connect` connected to."""
+
+    address: str | None  # None: a local instance started for this command
+    nodes: int
+    cpus: int
+    started_here: bool
+
+    def describe(self) -> str:
+        where = "local Ray" if self.address is None else f"Ray at {self.address}"
+        plural = "s" if self.nodes != 1 else ""
+        return f"{where}: {self.nodes} node{plural}, {self.cpus} CPUs"
+
+
+def _alive_nodes(ray: ModuleType) -> list[dict[str, Any]]:
+    return [n for n in ray.nodes() if n.get("Alive")]
+
+
+def cluster_info(address: str | None = None, started_here: bool = False) -> ClusterInfo:
+    """Nodes and CPUs of the cluster this process is connected to."""
+    ray = require_ray()
+    nodes = _alive_nodes(ray)
+    cpus = int(sum(n.get("Resources", {}).get("CPU", 0) for n in nodes))
+    return ClusterInfo(address, len(nodes), cpus, started_here)
+
+
+@contextlib.contextmanager
+def connect(address: str | None = None, *, num_cpus: int | None = None) -> Iterator[ClusterInfo]:
+    """Connect to Ray for the block (see the module docs); ``num_cpus`` caps a local instance.
+    Raises ``ValueError`` naming the address when there is no cluster there."""
+    ray = require_ray()
+    if ray.is_initialized():
+        yield cluster_info(address)
+        return
+    address = address or os.environ.get("RAY_ADDRESS") or None
+    kwargs: dict[str, Any] = {"logging_level": logging.WARNING, "include_dashboard": False}
+    if address is None:
+        kwargs["num_cpus"] = num_cpus
+    try:
+        ray.init(address=address, **kwargs)
+    except (ConnectionError, RuntimeError, ValueError) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ValueError(f"cannot connect to a Ray cluster at {address!r}: {first}") from None
+    try:
+        info = cluster_info(address, started_here=True)
+        log.info("%s", info.describe())
+        yield info
+    finally:
+        ray.shutdown()
+
+
+# ---- files shipped by value ------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PackedFile:
+    """A file or folder's bytes (a tar for a folder), shipped to whichever node runs a task."""
+
+    name: str
+    data: bytes
+    is_dir: bool
+
+    @property
+    def digest(self) -> str:
+        return hashlib.sha256(self.data).hexdigest()
+
+
+def pack_file(path: str | os.PathLike[str]) -> PackedFile:
+    """The bytes of ``path`` (a folder as an uncompressed tar)."""
+    p = Path(path)
+    if p.is_dir():
+        buf = io.BytesIO()
+        with tarfile.open(fileobj=buf, mode="w") as tar:
+            tar.add(p, arcname=p.name)
+        return PackedFile(p.name, buf.getvalue(), True)
+    return PackedFile(p.name, p.read_bytes(), False)
+
+
+_unpacked: dict[str, Path] = {}
+
+
+def unpack_file(packed: PackedFile) -> Path:
+    """Where ``packed`` is on this node: unpacked once per process into a private temporary
+    folder (removed when the process exits) and reused by later tasks."""
+    key = packed.digest
+    hit = _unpacked.get(key)
+    if hit is not None and hit.exists():
+        return hit
+    root = Path(tempfile.mkdtemp(prefix="shoal-agents-"))
+    import atexit
+
+    atexit.register(shutil.rmtree, root, True)
+    if packed.is_dir:
+        with tarfile.open(fileobj=io.BytesIO(packed.data), mode="r") as tar:
+            tar.extractall(root, filter="data")
+    else:
+        (root / packed.name).write_bytes(packed.data)
+    _unpacked[key] = root / packed.name
+    return root / packed.name
+
+
+def node_id() -> str:
+    """The Ray node this code runs on (inside a task or actor)."""
+    ray = require_ray()
+    return str(ray.get_runtime_context().get_node_id())

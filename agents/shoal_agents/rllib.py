@@ -1,0 +1,602 @@
+"""RLlib multi-agent PPO on the formation task: ``shoal-agents train --backend rllib``.
+
+The learned followers are RLlib agents; one policy (RLModule ``shared``) is shared by all of
+them, or one per follower (``policies="per_follower"``: module id = the follower's name). The
+followers not learned and the leader are flown by their controllers inside the Rust step.
+Env runners (``num_env_runners`` remote actors of 1 CPU each, ``num_envs_per_env_runner`` envs
+each) spread over whichever Ray cluster :func:`shoal_agents.cluster.connect` reaches; the
+learner runs in the driver process.
+
+Two env routes give the same episodes for the same seeds (tested):
+
+- ``native`` (default): :class:`FormationMultiAgentEnv`, an RLlib ``MultiAgentEnv`` straight
+  over ``FormationTask`` (no PettingZoo dicts of infos, no per-agent spaces lookups);
+- ``pettingzoo``: RLlib's ``ParallelPettingZooEnv`` over ``shoal.formation_v1.parallel_env``.
+  ``benchmarks/bench_ray.py`` measures both.
+
+What a run writes to ``out``: ``checkpoint/`` (the final algorithm, RLlib's
+``Algorithm.save_to_path`` layout plus ``shoal_agents.json``: the task and the policy mapping),
+``checkpoints/env_steps_N/`` (periodic), ``best_checkpoint/`` (with ``eval_every``: the best
+evaluation's), ``metrics.jsonl`` (one line per training iteration — env steps, agent steps,
+episode return, throughput — and one per evaluation with the formation score),
+``tensorboard/`` (the same numbers) and ``config.json``. ``resume=True`` continues from the
+latest checkpoint of ``out`` with the same task.
+
+``evaluate`` and ``leaderboard`` take a checkpoint folder like an SB3 ``model.zip``
+(:func:`load_rllib_policy`: the module's deterministic action, the distribution's mean).
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import logging
+import math
+import os
+import shutil
+import time
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import shoal
+from gymnasium import spaces
+from numpy.typing import NDArray
+from shoal.formation import FormationTask
+
+from shoal_agents import __version__
+from shoal_agents.cluster import connect, require_ray
+from shoal_agents.evaluate import evaluate, json_safe
+from shoal_agents.policies import Policy
+
+log = logging.getLogger(__name__)
+
+ENV_NAME = "shoal-formation"
+RECORD = "shoal_agents.json"
+RECORD_FORMAT = "shoal-agents.rllib/1"
+SHARED = "shared"
+ROUTES = ("native", "pettingzoo")
+POLICY_MODES = ("shared", "per_follower")
+CONFIG_KEYS = ("fcnet_hiddens", "fcnet_activation")  # RLModule model_config, not training()
+EVAL_SEED = 10_000  # as SB3 training's evaluations
+
+
+# ---- the environment ---------------------------------------------------------------------
+
+
+def _multi_agent_env_base() -> type:
+    require_ray()
+    try:
+        from ray.rllib.env.multi_agent_env import MultiAgentEnv
+    except ImportError as err:
+        raise ValueError(f"the RLlib backend needs ray[rllib] ({err}): "
+                         "pip install 'shoal-agents[ray]'") from None
+
+    return MultiAgentEnv
+
+
+class FormationMultiAgentEnv(_multi_agent_env_base()):  # type: ignore[misc]
+    """The learned followers of a formation as an RLlib ``MultiAgentEnv``, straight over
+    ``FormationTask(num_envs=1)``: observations, actions, rewards and episode ends of
+    ``shoal.formation_v1`` (all agents end together), the same episode for the same reset seed.
+    ``config``: ``FormationTask`` keyword arguments (``learned`` defaults to every follower)."""
+
+    def __init__(self, config: dict[str, Any] | None = None) -> None:
+        super().__init__()
+        kwargs = dict(config or {})
+        kwargs.setdefault("learned", "all")
+        self.task = FormationTask(num_envs=1, **kwargs)
+        self.possible_agents = list(self.task.learned)
+        self.agents = list(self.possible_agents)
+        obs = spaces.Box(self.task.obs_low, self.task.obs_high, dtype=np.float32)
+        act = spaces.Box(-1.0, 1.0, (self.task.action_dim,), dtype=np.float32)
+        self.observation_spaces = dict.fromkeys(self.possible_agents, obs)
+        self.action_spaces = dict.fromkeys(self.possible_agents, act)
+        self._rng = np.random.default_rng()
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, NDArray[np.float32]], dict[str, dict[str, Any]]]:
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        # The world seed as formation_v1.parallel_env draws it: the same episode.
+        self.task.reset([int(self._rng.integers(0, 2**63 - 1))])
+        self.agents = list(self.possible_agents)
+        obs = self.task.observations()[0]
+        return {a: obs[i] for i, a in enumerate(self.agents)}, {}
+
+    def step(self, action_dict: dict[str, Any]) -> tuple[dict[str, Any], ...]:
+        agents = self.agents
+        try:
+            a = np.stack([np.asarray(action_dict[ag], dtype=np.float64) for ag in agents])
+        except KeyError as err:
+            raise ValueError(f"actions missing for agent {err.args[0]!r}") from None
+        if a.shape != (len(agents), self.task.action_dim):
+            raise ValueError(f"each action must have shape ({self.task.action_dim},)")
+        self.task.step(np.clip(a, -1.0, 1.0)[None])
+        out = self.task.outcome(a[None])
+        obs = self.task.observations()[0]
+        term, trunc = bool(out["terminated"][0]), bool(out["truncated"][0])
+        rewards = out["reward"][0].tolist()
+        if term or trunc:
+            self.agents = []
+        return (
+            {ag: obs[i] for i, ag in enumerate(agents)},
+            {ag: rewards[i] for i, ag in enumerate(agents)},
+            {**dict.fromkeys(agents, term), "__all__": term},
+            {**dict.fromkeys(agents, trunc), "__all__": trunc},
+            {},
+        )
+
+
+def make_env(env_config: dict[str, Any]) -> Any:
+    """The env creator registered as ``shoal-formation``: ``{"route": "native" |
+    "pettingzoo", "task": FormationTask kwargs}``."""
+    cfg = dict(env_config)
+    route = cfg.get("route", "native")
+    task = dict(cfg.get("task", {}))
+    if route == "native":
+        return FormationMultiAgentEnv(task)
+    if route == "pettingzoo":
+        from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+        from shoal.formation_v1 import parallel_env
+
+        steps = task.pop("max_episode_steps", None)
+        return ParallelPettingZooEnv(parallel_env(max_cycles=steps, **task))
+    raise ValueError(f"env route must be one of {ROUTES}, got {route!r}")
+
+
+def _register_env() -> None:
+    from ray.tune.registry import register_env
+
+    register_env(ENV_NAME, make_env)
+
+
+def map_shared(agent_id: str, episode: Any = None, **kwargs: Any) -> str:
+    """Policy mapping: every learned follower → the shared module."""
+    return SHARED
+
+
+def map_per_follower(agent_id: str, episode: Any = None, **kwargs: Any) -> str:
+    """Policy mapping: each learned follower → its own module (named after it)."""
+    return agent_id
+
+
+# ---- configuration -----------------------------------------------------------------------
+
+
+def _training_kwargs() -> set[str]:
+    from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
+    from ray.rllib.algorithms.ppo import PPOConfig
+
+    names = set(inspect.signature(PPOConfig.training).parameters)
+    names |= set(inspect.signature(AlgorithmConfig.training).parameters)
+    return names - {"self", "kwargs"}
+
+
+def load_rllib_config(path: str | Path | None = None) -> dict[str, Any]:
+    """RLlib PPO hyperparameters: the packaged ``rllib_ppo.toml`` or a TOML of your own (the
+    keyword arguments of ``PPOConfig.training`` and the RLModule's ``fcnet_hiddens`` /
+    ``fcnet_activation``). ``ValueError`` naming the file and key otherwise."""
+    if path is None:
+        text = resources.files("shoal_agents").joinpath("configs/rllib_ppo.toml").read_text()
+        where = "the packaged rllib_ppo.toml"
+    else:
+        where = str(path)
+        try:
+            text = Path(path).read_text()
+        except OSError as err:
+            raise ValueError(f"cannot read config {path}: {err.strerror or err}") from None
+    try:
+        cfg = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"config {where} is not valid TOML: {err}") from None
+    cfg.pop("algo", None)
+    accepted = _training_kwargs() | set(CONFIG_KEYS)
+    for key in cfg:
+        if key not in accepted:
+            raise ValueError(f"config {where}: unknown key {key!r} for RLlib PPO (accepted: the "
+                             "keyword arguments of PPOConfig.training, fcnet_hiddens, "
+                             "fcnet_activation)")  # fmt: skip
+    return cfg
+
+
+def build_config(
+    task: dict[str, Any], hyper: dict[str, Any], *, seed: int, num_env_runners: int,
+    num_envs_per_env_runner: int, policies: str = "shared", route: str = "native",
+) -> Any:  # fmt: skip
+    """The ``PPOConfig`` of a run (no Ray connection needed to build it)."""
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
+    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+    if policies not in POLICY_MODES:
+        raise ValueError(f"policies must be one of {POLICY_MODES}, got {policies!r}")
+    if route not in ROUTES:
+        raise ValueError(f"env route must be one of {ROUTES}, got {route!r}")
+    probe = FormationTask(num_envs=1, **{"learned": "all", **task})  # ValueError early
+    agents = list(probe.learned)
+    model = {k: hyper[k] for k in CONFIG_KEYS if k in hyper}
+    model.setdefault("fcnet_hiddens", [128, 128])
+    training = {k: v for k, v in hyper.items() if k not in CONFIG_KEYS}
+    if "lambda" in training:  # the TOML may use RLlib's attribute name
+        training["lambda_"] = training.pop("lambda")
+    module_ids = [SHARED] if policies == "shared" else agents
+    mapping = map_shared if policies == "shared" else map_per_follower
+    specs = {m: RLModuleSpec(model_config=dict(model)) for m in module_ids}
+    return (
+        PPOConfig()
+        .environment(ENV_NAME, env_config={"route": route, "task": task})
+        .multi_agent(policies=set(module_ids), policy_mapping_fn=mapping)
+        .env_runners(num_env_runners=num_env_runners,
+                     num_envs_per_env_runner=num_envs_per_env_runner,
+                     num_cpus_per_env_runner=1)  # fmt: skip
+        .learners(num_learners=0)
+        .training(**training)
+        .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs=specs))
+        .debugging(seed=seed, log_level="ERROR")
+        .reporting(metrics_num_episodes_for_smoothing=20)
+    )
+
+
+# ---- training ----------------------------------------------------------------------------
+
+
+def _act_fn(modules: dict[str, Any], order: list[str]) -> Any:
+    """Deterministic actions (n, A) for observations (n, D), row i acted by ``order[i]``'s
+    module (every row by one module when ``order`` has one entry)."""
+    import torch
+
+    def one(module: Any, obs: NDArray[np.float32]) -> NDArray[np.float32]:
+        with torch.no_grad():
+            out = module.forward_inference({"obs": torch.as_tensor(obs, dtype=torch.float32)})
+            dist = module.get_inference_action_dist_cls().from_logits(out["action_dist_inputs"])
+            action = dist.to_deterministic().sample().numpy()
+        return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+    def act(obs: NDArray[np.float32]) -> NDArray[np.float32]:
+        obs = np.asarray(obs, dtype=np.float32)
+        if len(order) == 1:
+            return one(modules[order[0]], obs)
+        if len(obs) != len(order):
+            raise ValueError(f"this per-follower policy acts for {len(order)} followers "
+                             f"({', '.join(order)}), got {len(obs)} observations")  # fmt: skip
+        return np.concatenate([one(modules[m], obs[i : i + 1]) for i, m in enumerate(order)])
+
+    return act
+
+
+def _record(task: dict[str, Any], policies: str, agents: list[str], route: str, seed: int,
+            env_steps: int, agent_steps: int) -> dict[str, Any]:  # fmt: skip
+    return {
+        "format": RECORD_FORMAT,
+        "algo": "rllib-ppo",
+        "task": task,
+        "policies": policies,
+        "agents": agents,
+        "modules": [SHARED] if policies == "shared" else agents,
+        "env_route": route,
+        "seed": seed,
+        "env_steps": env_steps,
+        "agent_steps": agent_steps,
+        "shoal_version": shoal.__version__,
+        "shoal_agents_version": __version__,
+        "ray_version": require_ray().__version__,
+    }
+
+
+def _save(algo: Any, path: Path, record: dict[str, Any]) -> None:
+    """The algorithm's checkpoint at ``path``, replaced whole (written beside it, renamed)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    algo.save_to_path(str(tmp.resolve()))
+    (tmp / RECORD).write_text(json.dumps(record, indent=2) + "\n")
+    old = path.with_name(f".{path.name}.old")
+    if path.exists():
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(path, old)
+    os.replace(tmp, path)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def latest_checkpoint(out: Path) -> Path | None:
+    """The checkpoint of ``out`` with the most env steps (final or periodic), if any."""
+    found = []
+    for c in [out / "checkpoint", *sorted((out / "checkpoints").glob("env_steps_*"))]:
+        rec = read_record(c)
+        if rec is not None:
+            found.append((int(rec.get("env_steps", 0)), c))
+    return max(found)[1] if found else None
+
+
+def read_record(path: Path) -> dict[str, Any] | None:
+    """The ``shoal_agents.json`` record of an RLlib checkpoint folder, None if there is none."""
+    f = Path(path) / RECORD
+    if not f.is_file():
+        return None
+    try:
+        rec = json.loads(f.read_text())
+    except (OSError, ValueError) as err:
+        raise ValueError(f"{f} is unreadable: {err}") from None
+    return rec if isinstance(rec, dict) and rec.get("format") == RECORD_FORMAT else None
+
+
+def _get(result: dict[str, Any], *keys: str, default: float = math.nan) -> float:
+    d: Any = result
+    for k in keys:
+        if not isinstance(d, dict) or k not in d:
+            return default
+        d = d[k]
+    try:
+        return float(d)
+    except (TypeError, ValueError):
+        return default
+
+
+def train_rllib(
+    *, scenario: str, timesteps: int, seed: int, out: Path, action_mode: str = "absolute",
+    residual_scale: float | None = None, max_episode_steps: int | None = None,
+    config_path: str | Path | None = None, eval_every: int = 0, eval_episodes: int = 2,
+    address: str | None = None, num_env_runners: int = 2, num_envs_per_env_runner: int = 8,
+    policies: str = "shared", env_route: str = "native", resume: bool = False,
+    checkpoint_every: int | None = None, progress: bool = False,
+) -> dict[str, Any]:  # fmt: skip
+    """Train RLlib PPO for ``timesteps`` env steps (one env step = every learned follower
+    acting once; RLlib trains whole iterations, so the count reached is reported); returns the
+    ``config.json`` dict. See the module docs for what is written."""
+    for name, value, low in (("timesteps", timesteps, 1), ("eval_every", eval_every, 0),
+                             ("num_env_runners", num_env_runners, 0),
+                             ("num_envs_per_env_runner", num_envs_per_env_runner, 1),
+                             ("eval_episodes", eval_episodes, 1)):  # fmt: skip
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
+            raise ValueError(f"{name} must be an int ≥ {low}, got {value!r}")
+    hyper = load_rllib_config(config_path)
+    task: dict[str, Any] = {"scenario": scenario, "action_mode": action_mode}
+    if residual_scale is not None:
+        task["residual_scale"] = residual_scale
+    if max_episode_steps is not None:
+        task["max_episode_steps"] = max_episode_steps
+    out = Path(out)
+    start_from = latest_checkpoint(out) if resume else None
+    if resume and start_from is None:
+        raise ValueError(f"--resume: {out} holds no checkpoint of a shoal-agents RLlib run")
+    if start_from is not None:
+        rec = read_record(start_from) or {}
+        if rec.get("task") != task or rec.get("policies") != policies:
+            raise ValueError(f"--resume: {start_from} was trained on task {rec.get('task')} "
+                             f"with {rec.get('policies')} policies, not {task} with "
+                             f"{policies}")  # fmt: skip
+    elif (out / "checkpoint").exists():
+        raise ValueError(f"{out} already holds a trained run: --resume to continue it, or "
+                         "another --out")  # fmt: skip
+    config = build_config(task, hyper, seed=seed, num_env_runners=num_env_runners,
+                          num_envs_per_env_runner=num_envs_per_env_runner,
+                          policies=policies, route=env_route)  # fmt: skip
+    agents = list(FormationTask(num_envs=1, **{"learned": "all", **task}).learned)
+    out.mkdir(parents=True, exist_ok=True)
+    with connect(address) as cluster:
+        _register_env()
+        if num_env_runners > cluster.cpus:
+            log.warning("%d env runners of 1 CPU on %s: some will wait for a CPU",
+                        num_env_runners, cluster.describe())  # fmt: skip
+        algo = config.build_algo()
+        try:
+            return _train_loop(algo, cluster, task, hyper, agents, out, timesteps=timesteps,
+                               seed=seed, policies=policies, route=env_route,
+                               eval_every=eval_every, eval_episodes=eval_episodes,
+                               start_from=start_from, checkpoint_every=checkpoint_every,
+                               progress=progress, num_env_runners=num_env_runners,
+                               num_envs_per_env_runner=num_envs_per_env_runner,
+                               config_path=config_path)  # fmt: skip
+        finally:
+            algo.stop()
+
+
+def _train_loop(algo: Any, cluster: Any, task: dict[str, Any], hyper: dict[str, Any],
+                agents: list[str], out: Path, *, timesteps: int, seed: int, policies: str,
+                route: str, eval_every: int, eval_episodes: int, start_from: Path | None,
+                checkpoint_every: int | None, progress: bool, num_env_runners: int,
+                num_envs_per_env_runner: int,
+                config_path: str | Path | None) -> dict[str, Any]:  # fmt: skip
+    from torch.utils.tensorboard import SummaryWriter
+    from tqdm import tqdm
+
+    env_steps = agent_steps = 0
+    history: list[dict[str, Any]] = []
+    if start_from is not None:
+        algo.restore_from_path(str(start_from.resolve()))
+        rec = read_record(start_from) or {}
+        env_steps, agent_steps = int(rec.get("env_steps", 0)), int(rec.get("agent_steps", 0))
+        old = out / "config.json"
+        if old.is_file():
+            history = json.loads(old.read_text()).get("eval_history", [])
+        log.info("resumed from %s at %d env steps", start_from, env_steps)
+    modules = [SHARED] if policies == "shared" else agents
+    every = checkpoint_every or max(timesteps // 4, 1)
+    next_ckpt = (env_steps // every + 1) * every
+    next_eval = (env_steps // eval_every + 1) * eval_every if eval_every else math.inf
+    best: dict[str, Any] = {}
+    for h in history:
+        if not best or (h["position_rmse_ss"], -h["formation_score"]) < best["rank"]:
+            best = {**h, "rank": (h["position_rmse_ss"], -h["formation_score"])}
+    writer = SummaryWriter(str(out / "tensorboard"))
+    metrics_file = (out / "metrics.jsonl").open("a")
+    node_ids = _runner_nodes(algo)
+
+    def record() -> dict[str, Any]:
+        return _record(task, policies, agents, route, seed, env_steps, agent_steps)
+
+    def evaluate_now() -> dict[str, Any]:
+        act = _act_fn({m: algo.get_module(m) for m in modules},
+                      [SHARED] if policies == "shared" else agents)  # fmt: skip
+        policy = Policy(f"rllib@{env_steps}", act=act, task=task)
+        r = evaluate(policy, scenario=task["scenario"], episodes=eval_episodes, seed=EVAL_SEED)
+        entry = {"env_steps": env_steps, "agent_steps": agent_steps,
+                 "formation_score": r.formation_score,
+                 "formation_score_tight": r.formation_score_tight,
+                 "position_rmse_ss": r.position_rmse_ss, "max_error_after": r.max_error_after,
+                 "wall_time_s": time.perf_counter() - t0 + wall_before}  # fmt: skip
+        for k in ("formation_score", "formation_score_tight", "position_rmse_ss",
+                  "max_error_after"):  # fmt: skip
+            if math.isfinite(entry[k]):
+                writer.add_scalar(f"eval/{k}", entry[k], env_steps)
+        metrics_file.write(json.dumps(json_safe({"eval": entry})) + "\n")
+        metrics_file.flush()
+        history.append(entry)
+        rank = (entry["position_rmse_ss"], -entry["formation_score"])
+        if not best or rank < best["rank"]:
+            best.update(rank=rank, **entry)
+            _save(algo, out / "best_checkpoint", record())
+        log.info("evaluation at %d env steps: steady-state RMSE %.4g m, score %.4f", env_steps,
+                 entry["position_rmse_ss"], entry["formation_score"])  # fmt: skip
+        return entry
+
+    wall_before = 0.0
+    if start_from is not None and (out / "config.json").is_file():
+        wall_before = float(json.loads((out / "config.json").read_text())
+                            .get("training_wall_time_s", 0.0))  # fmt: skip
+    bar = tqdm(total=timesteps, initial=min(env_steps, timesteps), unit="env step",
+               desc=f"RLlib PPO on {cluster.describe()}, {num_env_runners} env runners",
+               disable=not progress)  # fmt: skip
+    t0 = time.perf_counter()
+    iteration = 0
+    try:
+        while env_steps < timesteps:
+            result = algo.train()
+            iteration += 1
+            n_env = int(_get(result, "env_runners", "num_env_steps_sampled", default=0))
+            n_agent = int(sum(v for v in (result.get("env_runners", {})
+                                          .get("num_agent_steps_sampled", {}) or {}).values()))  # fmt: skip
+            env_steps += n_env
+            agent_steps += n_agent
+            bar.update(min(env_steps, timesteps) - bar.n)
+            row = {
+                "iteration": iteration,
+                "env_steps": env_steps,
+                "agent_steps": agent_steps,
+                "episode_return_mean": _get(result, "env_runners", "episode_return_mean"),
+                "episode_len_mean": _get(result, "env_runners", "episode_len_mean"),
+                "episodes": int(_get(result, "env_runners", "num_episodes", default=0)),
+                "time_s": time.perf_counter() - t0 + wall_before,
+                "iteration_time_s": _get(result, "time_this_iter_s"),
+            }
+            row["env_steps_per_s"] = n_env / row["iteration_time_s"] if row[
+                "iteration_time_s"] > 0 else math.nan  # fmt: skip
+            metrics_file.write(json.dumps(json_safe(row)) + "\n")
+            metrics_file.flush()
+            for k in ("episode_return_mean", "episode_len_mean", "env_steps_per_s"):
+                if math.isfinite(row[k]):
+                    writer.add_scalar(f"rollout/{k}", row[k], env_steps)
+            if env_steps >= next_eval:
+                evaluate_now()
+                while next_eval <= env_steps:
+                    next_eval += eval_every
+            if env_steps >= next_ckpt and env_steps < timesteps:
+                _save(algo, out / "checkpoints" / f"env_steps_{env_steps:09d}", record())
+                while next_ckpt <= env_steps:
+                    next_ckpt += every
+        final_eval = evaluate_now() if eval_every else None
+    finally:
+        bar.close()
+        writer.close()
+        metrics_file.close()
+    wall = time.perf_counter() - t0 + wall_before
+    _save(algo, out / "checkpoint", record())
+    reproduce = (f"shoal-agents train --backend rllib --scenario {task['scenario']} "
+                 f"--timesteps {timesteps} --seed {seed} --out {out} --action-mode "
+                 f"{task['action_mode']} --num-env-runners {num_env_runners} "
+                 f"--num-envs-per-env-runner {num_envs_per_env_runner} --policies "
+                 f"{policies} --env-route {route}")  # fmt: skip
+    if "residual_scale" in task:
+        reproduce += f" --residual-scale {task['residual_scale']}"
+    if "max_episode_steps" in task:
+        reproduce += f" --episode-steps {task['max_episode_steps']}"
+    if config_path is not None:
+        reproduce += f" --config {config_path}"
+    if eval_every:
+        reproduce += f" --eval-every {eval_every} --eval-episodes {eval_episodes}"
+    config = {
+        "backend": "rllib",
+        "shoal_version": shoal.__version__,
+        "shoal_agents_version": __version__,
+        "ray_version": require_ray().__version__,
+        "algo": "ppo",
+        "scenario": task["scenario"],
+        "task": task,
+        "policies": policies,
+        "modules": modules,
+        "env_route": route,
+        "env_steps": env_steps,
+        "agent_steps": agent_steps,
+        "timesteps": env_steps,
+        "timesteps_requested": timesteps,
+        "seed": seed,
+        "num_env_runners": num_env_runners,
+        "num_envs_per_env_runner": num_envs_per_env_runner,
+        "env_runner_nodes": node_ids,
+        "cluster": {"nodes": cluster.nodes, "cpus": cluster.cpus, "address": cluster.address},
+        "hyperparameters": hyper,
+        "training_wall_time_s": wall,
+        "eval_history": history,
+        "final_evaluation": final_eval,
+        "best_checkpoint": None if not best else {k: v for k, v in best.items() if k != "rank"},
+        "reproduce": reproduce,
+    }
+    (out / "config.json").write_text(json.dumps(json_safe(config), indent=2) + "\n")
+    return config
+
+
+def _runner_nodes(algo: Any) -> list[str]:
+    """The Ray node of each remote env runner (the driver's node when there are none)."""
+    from shoal_agents.cluster import node_id
+
+    try:
+        group = algo.env_runner_group
+        if group.num_remote_env_runners() == 0:
+            return [node_id()]
+        return [str(n) for n in group.foreach_env_runner(lambda r: node_id(),
+                                                          local_env_runner=False)]  # fmt: skip
+    except Exception as err:  # diagnostics only
+        log.debug("env runner nodes unknown: %s", err)
+        return []
+
+
+# ---- checkpoints as policies -------------------------------------------------------------
+
+
+def is_rllib_checkpoint(path: str | os.PathLike[str]) -> bool:
+    p = Path(path)
+    return p.is_dir() and (p / RECORD).is_file()
+
+
+def load_rllib_policy(path: str | os.PathLike[str]) -> Policy:
+    """An RLlib checkpoint folder written by :func:`train_rllib` as a ``Policy`` (its task
+    from ``shoal_agents.json``; deterministic actions). ``ValueError`` naming the path
+    otherwise. Needs torch and ray[rllib], not a running cluster."""
+    p = Path(path)
+    rec = read_record(p)
+    if rec is None:
+        raise ValueError(f"{p} is not an RLlib checkpoint written by shoal-agents train "
+                         f"--backend rllib (no {RECORD})")  # fmt: skip
+    require_ray()
+    from ray.rllib.core.rl_module.rl_module import RLModule
+
+    modules = {}
+    for m in rec["modules"]:
+        where = p / "learner_group" / "learner" / "rl_module" / m
+        try:
+            modules[m] = RLModule.from_checkpoint(str(where.resolve()))
+        except Exception as err:
+            msg = str(err).splitlines()[0] if str(err) else type(err).__name__
+            raise ValueError(f"{p}: cannot load module {m!r} ({msg})") from None
+        modules[m].eval()
+    order = [SHARED] if rec["policies"] == "shared" else list(rec["agents"])
+    some = modules[rec["modules"][0]]
+    obs_dim = int(some.observation_space.shape[0])
+    action_dim = int(some.action_space.shape[0])
+    name = p.name if p.name not in ("checkpoint", "best_checkpoint") else str(p)
+    return Policy(name, act=_act_fn(modules, order), task=dict(rec.get("task", {})),
+                  obs_dim=obs_dim, action_dim=action_dim,
+                  task_source=str(p / RECORD))  # fmt: skip
