@@ -21,7 +21,10 @@ from shoal_agents import __version__
 log = logging.getLogger("shoal_agents")
 PROG = "shoal-agents"
 POLICY_HELP = ("adaptive_smc, adaptive_smc_mpc, traditional_smc, pid, zero, random, the path "
-               "of an SB3 model.zip written by train, or of a .pt written by bc")  # fmt: skip
+               "of an SB3 model.zip written by train, of an RLlib checkpoint folder written "
+               "by train --backend rllib, or of a .pt written by bc")  # fmt: skip
+ADDRESS_HELP = ("Ray cluster address (auto, HOST:PORT, ray://HOST:PORT); default: "
+                "$RAY_ADDRESS, else a local Ray on this machine")  # fmt: skip
 
 
 # ---- argument types: argparse turns their errors into a usage line and exit status 2 --------
@@ -74,6 +77,8 @@ def existing_path(text: str) -> Path:
 
 
 def _train(args: argparse.Namespace) -> int:
+    if args.backend == "rllib":
+        return _train_rllib(args)
     from shoal_agents.train import train
 
     cfg = train(algo=args.algo, scenario=args.scenario, timesteps=args.timesteps,
@@ -90,6 +95,32 @@ def _train(args: argparse.Namespace) -> int:
     if best:
         print(f"best evaluation at {best['timesteps']} timesteps (steady-state RMSE "
               f"{best['position_rmse_ss']:.4g} m) → {args.out / 'best_model.zip'}")  # fmt: skip
+    return 0
+
+
+def _train_rllib(args: argparse.Namespace) -> int:
+    if args.algo != "ppo":
+        raise ValueError(f"--backend rllib trains PPO; --algo {args.algo} is SB3's only")
+    from shoal_agents.rllib import train_rllib
+
+    cfg = train_rllib(scenario=args.scenario, timesteps=args.timesteps, seed=args.seed,
+                      out=args.out, action_mode=args.action_mode,
+                      residual_scale=args.residual_scale,
+                      max_episode_steps=args.episode_steps, config_path=args.config,
+                      eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+                      address=args.address, num_env_runners=args.num_env_runners,
+                      num_envs_per_env_runner=args.num_envs_per_env_runner,
+                      policies=args.policies, env_route=args.env_route, resume=args.resume,
+                      progress=sys.stderr.isatty())  # fmt: skip
+    c = cfg["cluster"]
+    print(f"trained RLlib PPO ({args.action_mode} actions, {args.scenario}, {args.policies} "
+          f"policy) for {cfg['env_steps']} env steps ({cfg['agent_steps']} agent steps; asked "
+          f"{cfg['timesteps_requested']}) in {cfg['training_wall_time_s']:.1f} s on "
+          f"{c['nodes']} node(s) / {c['cpus']} CPUs → {args.out / 'checkpoint'}")  # fmt: skip
+    final = cfg.get("final_evaluation")
+    if final:
+        print(f"final evaluation: steady-state RMSE {final['position_rmse_ss']:.4g} m, "
+              f"formation score {final['formation_score']:.4f}")  # fmt: skip
     return 0
 
 
@@ -133,11 +164,15 @@ def _dataset(args: argparse.Namespace) -> int:
     """The ``dataset`` command. Exit status: 0 written; 2 bad arguments or an I/O error (one
     line on stderr naming the target and the OS reason); 1 a worker died; 128 + the signal
     (130 SIGINT, 143 SIGTERM) when interrupted — the partial folder is removed either way."""
-    from shoal_agents.dataset import WorkerDiedError, generate
+    from shoal_agents.dataset import WorkerDiedError, generate, generate_ray
 
+    if args.backend == "ray":
+        return _dataset_ray(args, generate_ray)
+    if args.address is not None or args.episodes_per_shard is not None:
+        raise ValueError("--address and --episodes-per-shard are for --backend ray")
     try:
         r = generate(args.controller, args.episodes, args.seed, args.out,
-                     scenario=args.scenario, workers=args.workers)  # fmt: skip
+                     scenario=args.scenario, workers=args.workers or 2)  # fmt: skip
     except KeyboardInterrupt as err:
         signum = getattr(err, "signum", signal.SIGINT)
         print(f"{PROG}: interrupted by {signal.Signals(signum).name}; nothing written to "
@@ -158,6 +193,38 @@ def _dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def _dataset_ray(args: argparse.Namespace, generate_ray: Callable[..., dict[str, Any]]) -> int:
+    """``dataset --backend ray``: interrupted runs keep their finished shards (the same
+    command resumes them)."""
+    from shoal_agents.dataset import WorkerDiedError
+
+    try:
+        r = generate_ray(args.controller, args.episodes, args.seed, args.out,
+                         scenario=args.scenario, address=args.address, workers=args.workers,
+                         episodes_per_shard=args.episodes_per_shard)  # fmt: skip
+    except KeyboardInterrupt as err:
+        signum = getattr(err, "signum", signal.SIGINT)
+        name = signal.Signals(signum).name
+        print(f"{PROG}: interrupted by {name}; the finished shards are kept in {args.out}: "
+              "run the same command again to resume", file=sys.stderr)  # fmt: skip
+        return 128 + signum
+    except OSError as err:
+        print(f"{PROG}: {err}", file=sys.stderr)
+        return 2
+    except WorkerDiedError as err:
+        print(f"{PROG}: {err}", file=sys.stderr)
+        return 1
+    minari = f" (Minari id {r['minari_id']})" if r["minari_id"] else ""
+    if r["already_complete"]:
+        print(f"{r['out']} is complete: {r['episodes']} episodes verified{minari}")
+        return 0
+    kept = f", {r['kept']} kept from an interrupted run" if r["kept"] else ""
+    nodes = len(set(r["nodes"]))
+    print(f"wrote {r['episodes']} episodes to {r['out']}{minari}: {r['generated']} generated "
+          f"on {nodes} node(s){kept}")  # fmt: skip
+    return 0
+
+
 def _bc(args: argparse.Namespace) -> int:
     from shoal_agents.bc import train_bc
 
@@ -172,10 +239,34 @@ def _bc(args: argparse.Namespace) -> int:
 def _leaderboard(args: argparse.Namespace) -> int:
     from shoal_agents.leaderboard import leaderboard
 
+    if args.backend != "ray" and args.address is not None:
+        raise ValueError("--address is for --backend ray")
     r = leaderboard(args.policies, args.out, episodes=args.episodes, steps=args.steps,
-                    scenario=args.scenario)  # fmt: skip
+                    scenario=args.scenario, backend=args.backend,
+                    address=args.address)  # fmt: skip
     print(r["table"], end="")
     print(f"wrote {args.out}/leaderboard.md, .json and .png")
+    return 0
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from importlib import resources
+
+    if args.example:
+        print(resources.files("shoal_agents").joinpath("configs/sweep.toml").read_text(), end="")
+        return 0
+    if args.config is None or args.out is None:
+        raise ValueError("sweep needs --config and --out (or --example)")
+    from shoal_agents.sweep import sweep
+
+    r = sweep(args.config, args.out, address=args.address)
+    metric = r["metric"]
+    print(f"{len(r['trials'])} trials by {metric} ({r['mode']}), best first:")
+    for t in r["trials"]:
+        score = "failed: " + t["error"] if t["error"] else f"{metric} {t[metric]:.6g}"
+        swept = {k: t["config"].get(k) for k in r["space"]}
+        print(f"  {score}  {json.dumps(swept)}")
+    print(f"wrote {args.out}/sweep.json and best.toml (train --config {args.out}/best.toml)")
     return 0
 
 
@@ -210,14 +301,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "train",
-        help="train a shared follower policy (PPO or SAC)",
+        help="train a shared follower policy (SB3 PPO or SAC, or RLlib PPO on Ray)",
         description="Train a follower policy shared by every learned follower. "
         "The task (scenario, action mode) is saved with the model, so evaluate "
-        "and leaderboard fly it as it was trained. SB3 trains whole rollouts: "
-        "the count reported is the count trained.",
+        "and leaderboard fly it as it was trained. SB3 trains whole rollouts and "
+        "RLlib whole iterations: the count reported is the count trained. "
+        "--backend rllib: multi-agent PPO with env runners spread over a Ray "
+        "cluster; --timesteps counts env steps there (every learned follower acts "
+        "once per env step).",
         formatter_class=fmt,
     )
-    p.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
+    p.add_argument("--backend", choices=("sb3", "rllib"), default="sb3")
+    p.add_argument(
+        "--algo", choices=("ppo", "sac"), default="ppo", help="sb3: ppo or sac; rllib: ppo"
+    )
     p.add_argument("--scenario", default="paper", help="preset name or scenario TOML path")
     p.add_argument(
         "--timesteps",
@@ -250,7 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--config",
         type=existing_file,
         default=None,
-        help="hyperparameter TOML (default: the packaged one)",
+        help="hyperparameter TOML (default: the packaged one: ppo.toml, sac.toml, rllib_ppo.toml)",
     )
     p.add_argument(
         "--eval-every",
@@ -260,6 +357,31 @@ def build_parser() -> argparse.ArgumentParser:
         "model is saved as best_model.zip",
     )
     p.add_argument("--eval-episodes", type=positive_int, default=2, help="episodes per evaluation")
+    r = p.add_argument_group("rllib backend")
+    r.add_argument("--address", default=None, help=ADDRESS_HELP)
+    r.add_argument(
+        "--num-env-runners",
+        type=non_negative_int,
+        default=2,
+        help="remote env runners of 1 CPU each (0: sample in the driver)",
+    )
+    r.add_argument("--num-envs-per-env-runner", type=positive_int, default=8)
+    r.add_argument(
+        "--policies",
+        choices=("shared", "per_follower"),
+        default="shared",
+        help="one policy for every learned follower, or one per follower",
+    )
+    r.add_argument(
+        "--env-route",
+        choices=("native", "pettingzoo"),
+        default="native",
+        help="native: an RLlib MultiAgentEnv over the task; pettingzoo: RLlib's "
+        "ParallelPettingZooEnv over shoal.formation_v1",
+    )
+    r.add_argument(
+        "--resume", action="store_true", help="continue from the latest checkpoint in --out"
+    )
     p.set_defaults(run=_train)
 
     e = sub.add_parser(
@@ -306,8 +428,33 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument(
         "--seed", type=non_negative_int, default=0, help="environment seed of the first episode"
     )
-    d.add_argument("--out", type=Path, required=True, help="dataset folder (must not exist)")
-    d.add_argument("--workers", type=positive_int, default=2, help="episode processes")
+    d.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="dataset folder (must not exist; with --backend ray: or be this command's "
+        "interrupted run, which is resumed)",
+    )
+    d.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local: processes on this machine; ray: shards as Ray tasks over a cluster",
+    )
+    d.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        help="local: episode processes (default 2); ray: shards at once (default: the "
+        "cluster's CPUs)",
+    )
+    d.add_argument("--address", default=None, help=ADDRESS_HELP + " (--backend ray)")
+    d.add_argument(
+        "--episodes-per-shard",
+        type=positive_int,
+        default=None,
+        help="--backend ray: episodes per Ray task (default: up to 8, two shards per worker)",
+    )
     d.set_defaults(run=_dataset)
 
     b = sub.add_parser(
@@ -360,7 +507,29 @@ def build_parser() -> argparse.ArgumentParser:
         help="control steps per episode (default: the scenario's duration)",
     )
     lb.add_argument("--out", type=Path, default=Path("out/leaderboard"))
+    lb.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="ray: every (policy, flow set, seed) episode as a Ray task over a cluster "
+        "(the same numbers as local)",
+    )
+    lb.add_argument("--address", default=None, help=ADDRESS_HELP + " (--backend ray)")
     lb.set_defaults(run=_leaderboard)
+
+    sw = sub.add_parser(
+        "sweep",
+        help="hyperparameter sweep with Ray Tune, optimising the formation score",
+        description="Ray Tune over SB3 or RLlib hyperparameters: each trial trains, "
+        "is evaluated on held-out seeds and reports the formation score. Writes "
+        "sweep.json and best.toml (a train --config).",
+        formatter_class=fmt,
+    )
+    sw.add_argument("--config", type=existing_file, default=None, help="the sweep TOML")
+    sw.add_argument("--out", type=Path, default=None, help="sweep folder")
+    sw.add_argument("--address", default=None, help=ADDRESS_HELP)
+    sw.add_argument("--example", action="store_true", help="print the example sweep config")
+    sw.set_defaults(run=_sweep)
     return parser
 
 
@@ -375,7 +544,7 @@ def _configure_logging(verbose: bool, quiet: bool) -> None:
 
 def _uses_torch(args: argparse.Namespace) -> bool:
     specs = [getattr(args, "policy", None), *(getattr(args, "policies", None) or [])]
-    learned = any(str(s).endswith((".zip", ".pt")) for s in specs if s)
+    learned = any(str(s).endswith((".zip", ".pt")) or Path(str(s)).is_dir() for s in specs if s)
     return args.command in ("train", "bc") or learned
 
 

@@ -82,7 +82,12 @@ def connect(address: str | None = None, *, num_cpus: int | None = None) -> Itera
         yield cluster_info(address)
         return
     address = address or os.environ.get("RAY_ADDRESS") or None
-    kwargs: dict[str, Any] = {"logging_level": logging.WARNING, "include_dashboard": False}
+    kwargs: dict[str, Any] = {
+        "logging_level": logging.WARNING,
+        "include_dashboard": False,
+        # The workers' deprecation chatter (RLlib's own) is not the user's business.
+        "runtime_env": {"env_vars": {"PYTHONWARNINGS": "ignore::DeprecationWarning"}},
+    }
     if address is None:
         kwargs["num_cpus"] = num_cpus
     try:
@@ -91,6 +96,8 @@ def connect(address: str | None = None, *, num_cpus: int | None = None) -> Itera
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise ValueError(f"cannot connect to a Ray cluster at {address!r}: {first}") from None
     try:
+        for name in ("ray", "ray.tune", "ray.rllib"):
+            logging.getLogger(name).setLevel(logging.ERROR)
         info = cluster_info(address, started_here=True)
         log.info("%s", info.describe())
         yield info

@@ -224,26 +224,47 @@ def evaluate(
                  str(scenario))  # fmt: skip
     world = task.world if task is not None else World(scenario, 1)
     cfg = metrics_config(world)
-    rows = []
     seeds = [seed + i for i in range(episodes)]
-    for s in tqdm(seeds, desc=f"evaluate {policy.name}", disable=not sys.stderr.isatty()):
-        r = run_episode(policy, scenario, s, steps, task=task)
-        m, err = r["metrics"], r["errors"]
-        followers = m["followers"]
-        rows.append({
-            "seed": s,
-            "formation_score": float(np.mean([f["formation_score"] for f in followers.values()])),
-            "formation_score_tight": err["formation_score_tight"],
-            "position_rmse_ss": err["position_rmse_ss"],
-            "max_error_after": err["max_error_after"],
-            "chattering_index": float(np.mean([f["chattering_index"] for f in followers.values()])),
-            "control_effort": float(np.mean([f["control_effort"] for f in followers.values()])),
-            "collision_steps": int(m["collision_steps"]),
-            "ended_early": bool(r["ended_early"]),
-            "time": float(m["time"]),
-            "followers": followers,
-            "slot_errors": err["followers"],
-        })  # fmt: skip
+    rows = [
+        episode_row(policy, scenario, s, steps, task=task)
+        for s in tqdm(seeds, desc=f"evaluate {policy.name}", disable=not sys.stderr.isatty())
+    ]
+    return summarize(policy, scenario, seeds, rows, cfg, steps)
+
+
+def episode_row(
+    policy: Policy, scenario: str | os.PathLike[str], seed: int, steps: int | None = None,
+    *, task: FormationTask | None = None,
+) -> dict[str, Any]:  # fmt: skip
+    """One episode's row of an evaluation (world seed ``seed``): what ``summarize`` pools.
+    A row depends on the policy, the scenario, the seed and the steps only, so rows computed
+    anywhere (another process, another node) pool into the same result."""
+    if policy.reset is not None:
+        policy.reset(seed)
+    r = run_episode(policy, scenario, seed, steps, task=task)
+    m, err = r["metrics"], r["errors"]
+    followers = m["followers"]
+    return {
+        "seed": seed,
+        "formation_score": float(np.mean([f["formation_score"] for f in followers.values()])),
+        "formation_score_tight": err["formation_score_tight"],
+        "position_rmse_ss": err["position_rmse_ss"],
+        "max_error_after": err["max_error_after"],
+        "chattering_index": float(np.mean([f["chattering_index"] for f in followers.values()])),
+        "control_effort": float(np.mean([f["control_effort"] for f in followers.values()])),
+        "collision_steps": int(m["collision_steps"]),
+        "ended_early": bool(r["ended_early"]),
+        "time": float(m["time"]),
+        "followers": followers,
+        "slot_errors": err["followers"],
+    }
+
+
+def summarize(
+    policy: Policy, scenario: str | os.PathLike[str], seeds: list[int],
+    rows: list[dict[str, Any]], cfg: dict[str, float], steps: int | None,
+) -> EvaluationResult:  # fmt: skip
+    """Means and 95 % CIs over the episodes' rows (``episode_row``), in ``seeds`` order."""
     stat = {k: _mean_ci([r[k] for r in rows]) for k in ("formation_score",
             "formation_score_tight", "position_rmse_ss", "max_error_after")}  # fmt: skip
     if len(rows) == 1:  # one episode: no spread to estimate

@@ -19,7 +19,14 @@ from typing import Any
 
 from shoal.formation import scenario_base
 
-from shoal_agents.evaluate import EvaluationResult, evaluate, json_safe
+from shoal_agents.evaluate import (
+    EvaluationResult,
+    episode_row,
+    evaluate,
+    json_safe,
+    metrics_config,
+    summarize,
+)
 from shoal_agents.policies import Policy, load_policy
 
 # Conditions: the scenario as trained on, and an unseen set (per-episode randomisation of the
@@ -70,11 +77,19 @@ def rank_key(row: dict[str, Any]) -> tuple[float, float]:
 
 def leaderboard(
     policies: list[str], out: Path, *, episodes: int = 5, steps: int | None = None,
-    scenario: str = "paper",
+    scenario: str = "paper", backend: str = "local", address: str | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """Evaluate ``policies`` (names or paths, see ``load_policy``) on ``scenario`` and on the
     unseen flows; write ``leaderboard.md``, ``.json`` and ``.png`` to ``out``. Every policy is
-    loaded and checked before anything is written: a ``ValueError`` leaves ``out`` untouched."""
+    loaded and checked before anything is written: a ``ValueError`` leaves ``out`` untouched.
+
+    ``backend="ray"``: every (policy, flow set, seed) episode is a Ray task on the cluster
+    ``address`` (or ``RAY_ADDRESS``, or a local Ray) reaches, spread over its nodes; model
+    files and scenario files are shipped by value. An episode's numbers depend on the policy,
+    the scenario and the seed only, so the table is the local backend's, to the last digit
+    (tested)."""
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     if not policies:
         raise ValueError("no policies to compare")
     if not (isinstance(episodes, int) and episodes >= 1):
@@ -97,12 +112,18 @@ def leaderboard(
     unseen_text = f"base = {json.dumps(scenario_base(scenario))}\n{UNSEEN}"
     unseen = out / "unseen.toml"
     unseen.write_text(unseen_text)
+    conditions = (("scenario", scenario), ("unseen", os.fspath(unseen)))
     rows = []
-    for spec, policy in loaded:
+    if backend == "ray":
+        results, nodes = _ray_results(loaded, conditions, episodes, steps, address)
+    for k, (spec, policy) in enumerate(loaded):
         row: dict[str, Any] = {"policy": spec, "task": policy.task or None}
-        for cond, scen in (("scenario", scenario), ("unseen", os.fspath(unseen))):
-            r = evaluate(policy, scenario=scen, episodes=episodes, seed=HELD_OUT_SEED,
-                         steps=steps)  # fmt: skip
+        for cond, scen in conditions:
+            if backend == "ray":
+                r = results[k, cond]
+            else:
+                r = evaluate(policy, scenario=scen, episodes=episodes, seed=HELD_OUT_SEED,
+                             steps=steps)  # fmt: skip
             row[cond] = _row(r)
         rows.append(row)
     rows.sort(key=rank_key)
@@ -134,11 +155,109 @@ def leaderboard(
         "unseen_scenario": unseen_text,
         "ranked_by": "scenario.position_rmse_ss (lower first), then "
         "scenario.formation_score_tight (higher first)",
+        "backend": backend,
         "rows": rows,
     }
     (out / "leaderboard.json").write_text(json.dumps(json_safe(result), indent=2) + "\n")
     _plot(rows, out / "leaderboard.png", episodes)
-    return {"table": table, **result}
+    extra = {"episode_nodes": nodes} if backend == "ray" else {}
+    return {"table": table, **result, **extra}
+
+
+# ---- the Ray backend ---------------------------------------------------------------------
+
+_policies: dict[str, Policy] = {}
+_tasks: dict[tuple[str, str], Any] = {}
+
+
+def _policy_ref(spec: str) -> tuple[str, Any]:
+    """A policy as a task on another node gets it: a name, or the model's bytes."""
+    from shoal_agents.cluster import pack_file
+
+    path = Path(spec)
+    if path.exists() and spec not in ("adaptive_smc", "adaptive_smc_mpc", "traditional_smc",
+                                      "pid", "zero", "random"):  # fmt: skip
+        return ("file", pack_file(path))
+    return ("name", spec)
+
+
+def _policy_on_node(ref: tuple[str, Any]) -> tuple[str, Policy]:
+    from shoal_agents.cluster import unpack_file
+
+    kind, value = ref
+    key = value if kind == "name" else value.digest
+    if key not in _policies:
+        _policies[key] = load_policy(value if kind == "name" else str(unpack_file(value)))
+    return key, _policies[key]
+
+
+def _episode_task(policy_ref: tuple[str, Any], scenario_ref: tuple[str, str], seed: int,
+                  steps: int | None) -> tuple[dict[str, Any], str]:  # fmt: skip
+    """A Ray task: one evaluation episode's row (and the node that flew it)."""
+    from shoal_agents.cluster import node_id
+    from shoal_agents.dataset import scenario_on_node
+    from shoal_agents.evaluate import _make_task
+
+    key, policy = _policy_on_node(policy_ref)
+    scen = scenario_on_node(scenario_ref)
+    task = None
+    if not policy.is_analytic:
+        task = _tasks.get((key, scen))
+        if task is None:
+            task = _tasks[key, scen] = _make_task(policy, scen)
+    return episode_row(policy, scen, seed, steps, task=task), node_id()
+
+
+def _ray_results(
+    loaded: list[tuple[str, Policy]], conditions: tuple[tuple[str, str], ...], episodes: int,
+    steps: int | None, address: str | None,
+) -> tuple[dict[tuple[int, str], EvaluationResult], list[str]]:  # fmt: skip
+    """Every (policy, condition, seed) episode as a Ray task; the results as ``evaluate``'s."""
+    import sys
+
+    from shoal import World
+    from tqdm import tqdm
+
+    from shoal_agents.cluster import connect, require_ray
+    from shoal_agents.dataset import scenario_ref
+
+    ray = require_ray()
+    seeds = [HELD_OUT_SEED + i for i in range(episodes)]
+    scen_refs = {cond: scenario_ref(scen) for cond, scen in conditions}
+    cfgs = {cond: metrics_config(World(scen, 1)) for cond, scen in conditions}
+    rows: dict[tuple[int, str], list[Any]] = {}
+    nodes: list[str] = []
+    with connect(address) as cluster:
+        task = ray.remote(num_cpus=1, max_retries=2, scheduling_strategy="SPREAD")(_episode_task)
+        jobs = {}
+        for k, (spec, _) in enumerate(loaded):
+            ref = ray.put(_policy_ref(spec))
+            for cond, _scen in conditions:
+                rows[k, cond] = [None] * episodes
+                for i, s in enumerate(seeds):
+                    jobs[task.remote(ref, scen_refs[cond], s, steps)] = (k, cond, i)
+        bar = tqdm(total=len(jobs), unit="episode", desc=f"leaderboard on {cluster.describe()}",
+                   disable=not sys.stderr.isatty())  # fmt: skip
+        pending = list(jobs)
+        try:
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                for obj in ready:
+                    k, cond, i = jobs[obj]
+                    rows[k, cond][i], node = ray.get(obj)
+                    nodes.append(node)
+                    bar.update(1)
+        except BaseException:
+            for obj in pending:
+                ray.cancel(obj, force=True)
+            raise
+        finally:
+            bar.close()
+    results = {}
+    for k, (_, policy) in enumerate(loaded):
+        for cond, scen in conditions:
+            results[k, cond] = summarize(policy, scen, seeds, rows[k, cond], cfgs[cond], steps)
+    return results, nodes
 
 
 def _plot(rows: list[dict[str, Any]], path: Path, episodes: int) -> None:

@@ -1,6 +1,6 @@
 """Follower policies: the analytic controllers (flown inside the Rust step), trivial baselines,
-and learned policies (SB3 ``model.zip``, behaviour-cloned ``.pt``) acting on the environments'
-observations.
+and learned policies (SB3 ``model.zip``, RLlib checkpoint folders, behaviour-cloned ``.pt``)
+acting on the environments' observations.
 
 A learned policy carries the task it was trained on (``Policy.task``: the scenario, the action
 mode and the other keyword arguments of ``FormationTask`` that change what an observation or an
@@ -55,6 +55,8 @@ class Policy:
     obs_dim: int | None = None
     action_dim: int | None = None
     task_source: str = "none"
+    #: Called with each episode's world seed before it starts (a stateful policy's re-seed).
+    reset: Callable[[int], None] | None = None
 
     @property
     def is_analytic(self) -> bool:
@@ -101,13 +103,23 @@ def load_policy(spec: str, *, action_dim: int | None = None, seed: int = 0) -> P
             act=lambda obs: np.zeros((len(obs), _action_dim(obs, action_dim)), np.float32),
         )
     if spec == "random":
-        rng = np.random.default_rng(seed)
+        # Re-seeded at each episode from (seed, the episode's world seed): an episode's actions
+        # do not depend on the episodes evaluated before it, nor on where it runs.
+        rng = [np.random.default_rng(seed)]
 
         def act(obs: NDArray[np.float32]) -> NDArray[np.float32]:
-            return rng.uniform(-1, 1, (len(obs), _action_dim(obs, action_dim))).astype(np.float32)
+            shape = (len(obs), _action_dim(obs, action_dim))
+            return rng[0].uniform(-1, 1, shape).astype(np.float32)
 
-        return Policy("random", act=act)
+        def reset(episode_seed: int) -> None:
+            rng[0] = np.random.default_rng([seed, episode_seed])
+
+        return Policy("random", act=act, reset=reset)
     path = Path(spec)
+    if path.is_dir() and (path / "shoal_agents.json").is_file():
+        from shoal_agents.rllib import load_rllib_policy
+
+        return load_rllib_policy(path)
     if path.suffix in (".pt", ".zip") and not path.exists():
         raise ValueError(f"unknown policy {spec!r}: no such file")
     if path.suffix == ".pt" and path.is_file():
@@ -118,7 +130,8 @@ def load_policy(spec: str, *, action_dim: int | None = None, seed: int = 0) -> P
         return _load_sb3(path)
     raise ValueError(
         f"unknown policy {spec!r}: expected one of {', '.join(ANALYTIC + BASELINES)}, "
-        "the path of an SB3 model.zip, or a behaviour-cloned policy .pt"
+        "the path of an SB3 model.zip, of an RLlib checkpoint folder (train --backend "
+        "rllib), or of a behaviour-cloned policy .pt"
     )
 
 

@@ -71,8 +71,9 @@ def _multi_agent_env_base() -> type:
     try:
         from ray.rllib.env.multi_agent_env import MultiAgentEnv
     except ImportError as err:
-        raise ValueError(f"the RLlib backend needs ray[rllib] ({err}): "
-                         "pip install 'shoal-agents[ray]'") from None
+        raise ValueError(
+            f"the RLlib backend needs ray[rllib] ({err}): pip install 'shoal-agents[ray]'"
+        ) from None
 
     return MultiAgentEnv
 
@@ -230,9 +231,11 @@ def build_config(
         PPOConfig()
         .environment(ENV_NAME, env_config={"route": route, "task": task})
         .multi_agent(policies=set(module_ids), policy_mapping_fn=mapping)
-        .env_runners(num_env_runners=num_env_runners,
-                     num_envs_per_env_runner=num_envs_per_env_runner,
-                     num_cpus_per_env_runner=1)  # fmt: skip
+        .env_runners(
+            num_env_runners=num_env_runners,
+            num_envs_per_env_runner=num_envs_per_env_runner,
+            num_cpus_per_env_runner=1,
+        )
         .learners(num_learners=0)
         .training(**training)
         .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs=specs))
@@ -467,8 +470,8 @@ def _train_loop(algo: Any, cluster: Any, task: dict[str, Any], hyper: dict[str, 
             result = algo.train()
             iteration += 1
             n_env = int(_get(result, "env_runners", "num_env_steps_sampled", default=0))
-            n_agent = int(sum(v for v in (result.get("env_runners", {})
-                                          .get("num_agent_steps_sampled", {}) or {}).values()))  # fmt: skip
+            per_agent = result.get("env_runners", {}).get("num_agent_steps_sampled", {}) or {}
+            n_agent = int(sum(per_agent.values()))
             env_steps += n_env
             agent_steps += n_agent
             bar.update(min(env_steps, timesteps) - bar.n)
@@ -497,7 +500,10 @@ def _train_loop(algo: Any, cluster: Any, task: dict[str, Any], hyper: dict[str, 
                 _save(algo, out / "checkpoints" / f"env_steps_{env_steps:09d}", record())
                 while next_ckpt <= env_steps:
                     next_ckpt += every
-        final_eval = evaluate_now() if eval_every else None
+        final_eval = None
+        if eval_every:
+            done = history and history[-1]["env_steps"] == env_steps
+            final_eval = history[-1] if done else evaluate_now()
     finally:
         bar.close()
         writer.close()
@@ -584,14 +590,20 @@ def load_rllib_policy(path: str | os.PathLike[str]) -> Policy:
     from ray.rllib.core.rl_module.rl_module import RLModule
 
     modules = {}
-    for m in rec["modules"]:
-        where = p / "learner_group" / "learner" / "rl_module" / m
-        try:
-            modules[m] = RLModule.from_checkpoint(str(where.resolve()))
-        except Exception as err:
-            msg = str(err).splitlines()[0] if str(err) else type(err).__name__
-            raise ValueError(f"{p}: cannot load module {m!r} ({msg})") from None
-        modules[m].eval()
+    quiet = logging.getLogger("ray.rllib")
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)  # RLlib's own deprecation notice on every load
+    try:
+        for m in rec["modules"]:
+            where = p / "learner_group" / "learner" / "rl_module" / m
+            try:
+                modules[m] = RLModule.from_checkpoint(str(where.resolve()))
+            except Exception as err:
+                msg = str(err).splitlines()[0] if str(err) else type(err).__name__
+                raise ValueError(f"{p}: cannot load module {m!r} ({msg})") from None
+            modules[m].eval()
+    finally:
+        quiet.setLevel(level)
     order = [SHARED] if rec["policies"] == "shared" else list(rec["agents"])
     some = modules[rec["modules"][0]]
     obs_dim = int(some.observation_space.shape[0])
