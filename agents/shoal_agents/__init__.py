@@ -2,7 +2,9 @@
 and score any follower policy with the formation-keeping metrics of the core.
 
 The public names are imported on first use (PEP 562), so ``import shoal_agents`` and the CLI's
-start-up (re-run by every spawned dataset worker) stay light."""
+start-up (re-run by every spawned dataset worker) stay light. (The implementation module is
+``shoal_agents.evaluation``, not ``shoal_agents.evaluate``: importing a submodule of that name
+would rebind the package's ``evaluate`` to the module.)"""
 
 from __future__ import annotations
 
@@ -13,10 +15,10 @@ __version__ = "0.2.0"
 __all__ = ["EvaluationResult", "Policy", "__version__", "evaluate", "load_policy"]
 
 if TYPE_CHECKING:
-    from shoal_agents.evaluate import EvaluationResult, evaluate
+    from shoal_agents.evaluation import EvaluationResult, evaluate
     from shoal_agents.policies import Policy, load_policy
 
-_LAZY = {"EvaluationResult": "evaluate", "evaluate": "evaluate", "Policy": "policies",
+_LAZY = {"EvaluationResult": "evaluation", "evaluate": "evaluation", "Policy": "policies",
          "load_policy": "policies"}  # fmt: skip
 
 

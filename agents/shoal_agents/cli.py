@@ -125,7 +125,7 @@ def _train_rllib(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from shoal_agents.evaluate import evaluate
+    from shoal_agents.evaluation import evaluate
     from shoal_agents.policies import load_policy
 
     policy = load_policy(args.policy, seed=args.seed)

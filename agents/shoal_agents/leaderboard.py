@@ -19,7 +19,7 @@ from typing import Any
 
 from shoal.formation import scenario_base
 
-from shoal_agents.evaluate import (
+from shoal_agents.evaluation import (
     EvaluationResult,
     episode_row,
     evaluate,
@@ -196,7 +196,7 @@ def _episode_task(policy_ref: tuple[str, Any], scenario_ref: tuple[str, str], se
     """A Ray task: one evaluation episode's row (and the node that flew it)."""
     from shoal_agents.cluster import node_id
     from shoal_agents.dataset import scenario_on_node
-    from shoal_agents.evaluate import _make_task
+    from shoal_agents.evaluation import _make_task
 
     key, policy = _policy_on_node(policy_ref)
     scen = scenario_on_node(scenario_ref)

@@ -48,7 +48,7 @@ from shoal.formation import FormationTask
 
 from shoal_agents import __version__
 from shoal_agents.cluster import connect, require_ray
-from shoal_agents.evaluate import evaluate, json_safe
+from shoal_agents.evaluation import evaluate, json_safe
 from shoal_agents.policies import Policy
 
 log = logging.getLogger(__name__)

@@ -168,7 +168,7 @@ def _trial(config: dict[str, Any], setup: dict[str, Any]) -> None:
     import torch
     from ray import tune
 
-    from shoal_agents.evaluate import evaluate
+    from shoal_agents.evaluation import evaluate
     from shoal_agents.policies import load_policy
 
     torch.set_num_threads(1)

@@ -31,7 +31,7 @@ from typing import Any
 import shoal
 
 from shoal_agents import __version__
-from shoal_agents.evaluate import evaluate, json_safe
+from shoal_agents.evaluation import evaluate, json_safe
 from shoal_agents.policies import MODEL_FORMAT, MODEL_KEY, Policy
 
 log = logging.getLogger(__name__)

@@ -1,0 +1,292 @@
+"""shoal-agents on a real multi-node Ray cluster: two nodes of 1 CPU each on this machine
+(``ray.cluster_utils.Cluster``: a head and a worker node, each its own raylet). RLlib training,
+a sharded dataset and a two-policy leaderboard, each checked to have run on both nodes; the
+Ray backends give the local backends' numbers; the cluster is shut down and leaves no process
+behind."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("ray")
+pytest.importorskip("ray.rllib")
+import ray
+from ray.cluster_utils import Cluster
+from shoal_agents.cli import main
+from shoal_agents.dataset import generate, generate_ray, load, load_minari
+
+pytestmark = [
+    # Ray and RLlib warn about their own deprecations at import, init and build time.
+    pytest.mark.filterwarnings("ignore::DeprecationWarning"),
+    pytest.mark.filterwarnings("ignore::FutureWarning"),
+    pytest.mark.filterwarnings("ignore::ResourceWarning"),
+    pytest.mark.filterwarnings("ignore::UserWarning"),
+    pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning"),
+]
+
+TINY_RLLIB = ("train_batch_size_per_learner = 800\nminibatch_size = 200\nnum_epochs = 1\n"
+              "fcnet_hiddens = [32, 32]\n")  # fmt: skip
+TINY_PPO = ('algo = "ppo"\nnum_envs = 2\nn_steps = 64\nbatch_size = 128\nn_epochs = 1\n'
+            "net_arch = [32, 32]\n")  # fmt: skip
+
+
+def _session_processes(session: str) -> list[int]:
+    """Processes of this machine whose command line names the Ray session folder."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) == os.getpid():
+            continue
+        try:
+            cmd = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if session in cmd:
+            pids.append(int(entry))
+    return pids
+
+
+class _Cluster:
+    def __init__(self) -> None:
+        self.c = Cluster(initialize_head=True,
+                         head_node_args={"num_cpus": 1, "include_dashboard": False})  # fmt: skip
+        self.c.add_node(num_cpus=1)
+        self.c.wait_for_nodes()
+        self.address = self.c.address
+        self.session = self.c.head_node.get_session_dir_path()
+        quiet = {"env_vars": {"PYTHONWARNINGS": "ignore::DeprecationWarning"}}
+        ray.init(address=self.address, logging_level="ERROR", runtime_env=quiet)
+        self.nodes = {n["NodeID"] for n in ray.nodes() if n["Alive"]}
+        self.down = False
+
+    def shutdown(self) -> None:
+        if not self.down:
+            ray.shutdown()
+            self.c.shutdown()
+            self.down = True
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    c = _Cluster()
+    assert len(c.nodes) == 2
+    yield c
+    c.shutdown()
+
+
+@pytest.fixture(scope="module")
+def rllib_run(cluster, tmp_path_factory) -> Path:
+    """RLlib PPO for 1600 env steps, two env runners (one per node), then resumed to 3200."""
+    out = tmp_path_factory.mktemp("rllib") / "run"
+    cfg = out.parent / "tiny.toml"
+    cfg.write_text(TINY_RLLIB)
+    argv = ["train", "--backend", "rllib", "--timesteps", "1600", "--num-env-runners", "2",
+            "--num-envs-per-env-runner", "2", "--episode-steps", "100", "--config", str(cfg),
+            "--eval-every", "1600", "--eval-episodes", "1", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    return out
+
+
+def test_rllib_training_runs_its_env_runners_on_both_nodes(cluster, rllib_run) -> None:
+    cfg = json.loads((rllib_run / "config.json").read_text())
+    assert cfg["backend"] == "rllib" and cfg["policies"] == "shared"
+    assert cfg["env_steps"] >= 1600 and cfg["agent_steps"] == 2 * cfg["env_steps"]
+    assert set(cfg["env_runner_nodes"]) == cluster.nodes  # one runner on each node
+    assert cfg["cluster"] == {"nodes": 2, "cpus": 2, "address": None}
+    lines = [json.loads(x) for x in (rllib_run / "metrics.jsonl").read_text().splitlines()]
+    iters = [x for x in lines if "iteration" in x]
+    evals = [x["eval"] for x in lines if "eval" in x]
+    assert iters and all(x["env_steps_per_s"] > 0 for x in iters)
+    assert len(evals) == 1 and 0.0 <= evals[0]["formation_score"] <= 1.0
+    assert evals[0] == {k: v for k, v in cfg["final_evaluation"].items()}
+    assert any(
+        p.name.startswith("events.out.tfevents") for p in (rllib_run / "tensorboard").iterdir()
+    )
+    record = json.loads((rllib_run / "checkpoint" / "shoal_agents.json").read_text())
+    assert record["task"] == {"scenario": "paper", "action_mode": "absolute",
+                              "max_episode_steps": 100}  # fmt: skip
+    assert record["env_steps"] == cfg["env_steps"]
+    assert (rllib_run / "best_checkpoint" / "shoal_agents.json").is_file()
+
+
+def test_rllib_training_resumes_from_its_checkpoint(cluster, rllib_run, tmp_path) -> None:
+    before = json.loads((rllib_run / "config.json").read_text())
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY_RLLIB)
+    base = ["train", "--backend", "rllib", "--num-env-runners", "2",
+            "--num-envs-per-env-runner", "2", "--episode-steps", "100", "--config", str(cfg),
+            "--out", str(rllib_run)]  # fmt: skip
+    # Without --resume an existing run is not overwritten.
+    assert main([*base, "--timesteps", "3200"]) == 2
+    assert main([*base, "--timesteps", "3200", "--resume"]) == 0
+    after = json.loads((rllib_run / "config.json").read_text())
+    assert after["env_steps"] >= 3200 > before["env_steps"]
+    lines = [json.loads(x) for x in (rllib_run / "metrics.jsonl").read_text().splitlines()]
+    steps = [x["env_steps"] for x in lines if "iteration" in x]
+    assert steps == sorted(steps) and steps[-1] == after["env_steps"]  # continued, not restarted
+    assert after["eval_history"] == before["eval_history"]  # the run's history carried over
+    assert after["training_wall_time_s"] > before["training_wall_time_s"]
+    # A resume with another task is refused.
+    assert main([*base, "--timesteps", "4000", "--resume", "--action-mode", "residual"]) == 2
+
+
+def test_an_rllib_checkpoint_is_evaluated_like_an_sb3_model(cluster, rllib_run) -> None:
+    from shoal_agents import evaluate, load_policy
+
+    policy = load_policy(str(rllib_run / "checkpoint"))
+    assert policy.task["max_episode_steps"] == 100 and policy.action_dim == 3
+    r1 = evaluate(policy, episodes=1, seed=7, steps=60)
+    r2 = evaluate(load_policy(str(rllib_run / "checkpoint")), episodes=1, seed=7, steps=60)
+    assert r1.formation_score == r2.formation_score  # deterministic actions
+    assert 0.0 < r1.formation_score <= 1.0
+
+
+def test_dataset_shards_over_both_nodes_with_the_local_arrays(cluster, tmp_path) -> None:
+    local = tmp_path / "local"
+    generate("adaptive_smc", 4, 11, local, workers=1)
+    # The CLI in its own process, pointed at the cluster by --address.
+    out = tmp_path / "ray2"
+    cmd = [sys.executable, "-m", "shoal_agents", "dataset", "--backend", "ray", "--address",
+           cluster.address, "--episodes", "4", "--seed", "11", "--episodes-per-shard", "1",
+           "--out", str(out)]  # fmt: skip
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "4 generated on 2 node(s)" in p.stdout
+    one = tmp_path / "ray1"
+    generate_ray("adaptive_smc", 4, 11, one, workers=1, episodes_per_shard=3)
+    meta_l, eps_l = load(local)
+    for path in (out, one):
+        meta, eps = load(path)
+        assert meta["seeds"] == meta_l["seeds"] == [11, 12, 13, 14]
+        assert meta["world_seeds"] == meta_l["world_seeds"]
+        for a, b in zip(eps, eps_l, strict=True):
+            assert a.keys() == b.keys()
+            for k in a:
+                np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+        # The Minari view is each episode's follower_0, as in the local dataset.
+        _, views = load_minari(path)
+        for v, e in zip(views, eps, strict=True):
+            np.testing.assert_array_equal(v["actions"][:, 0], e["actions"][:, 0])
+    manifest = json.loads((out / "multiagent" / "manifest.json").read_text())
+    assert manifest["seeds"] == [11, 12, 13, 14] and manifest["versions"]["shoal"]
+    assert set(manifest["sha256"]) == set(manifest["files"])
+    assert set(manifest["run"]["shard_nodes"]) == cluster.nodes  # both nodes flew shards
+    assert manifest["run"]["cluster"] == {"nodes": 2, "cpus": 2}
+
+
+def test_dataset_resumes_keeping_verified_shards(cluster, tmp_path) -> None:
+    out = tmp_path / "ds"
+    first = generate_ray("traditional_smc", 4, 2, out, episodes_per_shard=1)
+    assert first["generated"] == 4
+    _, ref = load(out)
+    multi = out / "multiagent"
+    # An interrupted run's state: no manifest yet, one shard lost, one damaged on disk.
+    (multi / "manifest.json").unlink()
+    (multi / "episode_0001.npz").unlink()
+    damaged = multi / "episode_0002.npz"
+    damaged.write_bytes(b"\0" * damaged.stat().st_size)
+    with pytest.raises(ValueError, match="not a complete dataset"):
+        load(out)
+    again = generate_ray("traditional_smc", 4, 2, out, episodes_per_shard=1)
+    assert (again["kept"], again["generated"]) == (2, 2)
+    _, eps = load(out)
+    for a, b in zip(eps, ref, strict=True):
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    done = generate_ray("traditional_smc", 4, 2, out)  # complete: verified, left alone
+    assert done["already_complete"] and done["generated"] == 0
+    with pytest.raises(ValueError, match="other arguments"):
+        generate_ray("traditional_smc", 5, 2, out)
+    with pytest.raises(ValueError, match="never overwritten"):
+        generate_ray("traditional_smc", 4, 2, tmp_path)  # an existing folder of something else
+    # The damaged file is detected by load's checksums too.
+    damaged.write_bytes(b"\1" * damaged.stat().st_size)
+    with pytest.raises(ValueError, match="SHA-256"):
+        load(out)
+
+
+def test_leaderboard_on_the_cluster_equals_the_local_one(cluster, rllib_run, tmp_path) -> None:
+    from shoal_agents.leaderboard import leaderboard
+
+    policies = ["traditional_smc", str(rllib_run / "checkpoint")]
+    kw = {"episodes": 2, "steps": 80}
+    local = leaderboard(policies, tmp_path / "local", **kw)
+    remote = leaderboard(policies, tmp_path / "ray", backend="ray", **kw)
+    assert remote["rows"] == local["rows"]
+    assert remote["table"] == local["table"]
+    assert set(remote["episode_nodes"]) == cluster.nodes  # 2 policies × 2 flows × 2 seeds
+    assert len(remote["episode_nodes"]) == 8
+
+
+def test_sweep_on_the_cluster_optimises_the_formation_score(cluster, tmp_path) -> None:
+    pytest.importorskip("stable_baselines3")
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(
+        '[sweep]\nbackend = "sb3"\naction_mode = "residual"\ntimesteps = 256\n'
+        "episode_steps = 60\nnum_samples = 2\nmax_concurrent = 2\neval_episodes = 1\n"
+        "[fixed]\nnum_envs = 2\nn_steps = 64\nbatch_size = 128\nn_epochs = 1\n"
+        "net_arch = [16, 16]\n[space]\nlearning_rate = { loguniform = [1e-4, 1e-3] }\n"
+    )
+    assert main(["sweep", "--config", str(cfg), "--out", str(tmp_path / "sw")]) == 0
+    r = json.loads((tmp_path / "sw" / "sweep.json").read_text())
+    assert len(r["trials"]) == 2 and all(t["error"] is None for t in r["trials"])
+    scores = [t["formation_score"] for t in r["trials"]]
+    assert scores == sorted(scores, reverse=True) and r["best"] == r["trials"][0]
+    assert len({t["config"]["learning_rate"] for t in r["trials"]}) == 2
+    from shoal_agents.train import load_config
+
+    best = load_config("ppo", tmp_path / "sw" / "best.toml")
+    assert best["learning_rate"] == r["best"]["config"]["learning_rate"]
+
+
+def test_the_cluster_shuts_down_and_leaves_no_process(cluster) -> None:
+    assert _session_processes(cluster.session)  # the cluster's processes while it runs
+    cluster.shutdown()
+    deadline = time.monotonic() + 30
+    while (left := _session_processes(cluster.session)) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert not left, f"processes left by the cluster: {left}"
+    assert not ray.is_initialized()
+
+
+# ---- without a cluster -------------------------------------------------------------------
+
+
+def test_native_and_pettingzoo_routes_fly_the_same_episode() -> None:
+    from shoal_agents.rllib import make_env
+
+    task = {"scenario": "paper", "max_episode_steps": 30}
+    a = make_env({"route": "native", "task": task})
+    b = make_env({"route": "pettingzoo", "task": task})
+    oa, _ = a.reset(seed=5)
+    ob, _ = b.reset(seed=5)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        for k in oa:
+            np.testing.assert_array_equal(oa[k], ob[k])
+        act = {k: rng.uniform(-1, 1, 3).astype(np.float32) for k in oa}
+        oa, ra, ta, ua, _ = a.step(act)
+        ob, rb, tb, ub, _ = b.step(act)
+        assert ra == rb and ta == tb and ua == ub
+    assert ua["__all__"]  # truncated at max_episode_steps (30), like formation_v1
+
+
+def test_ray_backend_cli_errors_are_one_line(capsys, tmp_path) -> None:
+    for argv in (["train", "--backend", "rllib", "--algo", "sac", "--out", str(tmp_path)],
+                 ["dataset", "--address", "auto", "--out", str(tmp_path / "x")],
+                 ["leaderboard", "--address", "auto", "--out", str(tmp_path / "y")],
+                 ["sweep", "--out", str(tmp_path / "z")]):  # fmt: skip
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "Traceback" not in err[0], err
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[sweep]\nbackend = "sb3"\n[space]\nnot_a_ppo_key = { choice = [1, 2] }\n')
+    assert main(["sweep", "--config", str(bad), "--out", str(tmp_path / "w")]) == 2
+    assert "not_a_ppo_key" in capsys.readouterr().err
