@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -210,6 +211,34 @@ def test_dataset_resumes_keeping_verified_shards(cluster, tmp_path) -> None:
     damaged.write_bytes(b"\1" * damaged.stat().st_size)
     with pytest.raises(ValueError, match="SHA-256"):
         load(out)
+
+
+def test_an_interrupted_dataset_run_keeps_its_shards_and_resumes(cluster, tmp_path) -> None:
+    out = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "shoal_agents", "dataset", "--backend", "ray", "--address",
+           cluster.address, "--controller", "traditional_smc", "--episodes", "40",
+           "--episodes-per-shard", "1", "--workers", "1", "--out", str(out)]  # fmt: skip
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    journal = out / ".progress.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and p.poll() is None:
+        if journal.is_file() and len(journal.read_text().splitlines()) >= 3:  # 2 shards in
+            break
+        time.sleep(0.02)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()  # the cluster it connected to (an info line), the reason
+    assert "2 nodes, 2 CPUs" in lines[0] and len(lines) == 2, err
+    assert "interrupted by SIGINT; the finished shards are kept" in lines[1], err
+    kept = len(journal.read_text().splitlines()) - 1
+    assert 2 <= kept < 40
+    assert not (out / "multiagent" / "manifest.json").exists()
+    r = generate_ray("traditional_smc", 40, 0, out, episodes_per_shard=4)
+    assert (r["kept"], r["generated"]) == (kept, 40 - kept)
+    meta, eps = load(out)
+    assert meta["seeds"] == list(range(40)) and len(eps) == 40
 
 
 def test_leaderboard_on_the_cluster_equals_the_local_one(cluster, rllib_run, tmp_path) -> None:

@@ -111,7 +111,7 @@ def _train_rllib(args: argparse.Namespace) -> int:
                       address=args.address, num_env_runners=args.num_env_runners,
                       num_envs_per_env_runner=args.num_envs_per_env_runner,
                       policies=args.policies, env_route=args.env_route, resume=args.resume,
-                      progress=sys.stderr.isatty())  # fmt: skip
+                      stop_score=args.stop_score, progress=sys.stderr.isatty())  # fmt: skip
     c = cfg["cluster"]
     print(f"trained RLlib PPO ({args.action_mode} actions, {args.scenario}, {args.policies} "
           f"policy) for {cfg['env_steps']} env steps ({cfg['agent_steps']} agent steps; asked "
@@ -381,6 +381,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument(
         "--resume", action="store_true", help="continue from the latest checkpoint in --out"
+    )
+    r.add_argument(
+        "--stop-score",
+        type=non_negative_float,
+        default=None,
+        help="stop at the first evaluation whose formation score reaches this (needs --eval-every)",
     )
     p.set_defaults(run=_train)
 

@@ -345,10 +345,14 @@ def train_rllib(
     address: str | None = None, num_env_runners: int = 2, num_envs_per_env_runner: int = 8,
     policies: str = "shared", env_route: str = "native", resume: bool = False,
     checkpoint_every: int | None = None, progress: bool = False,
+    stop_score: float | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """Train RLlib PPO for ``timesteps`` env steps (one env step = every learned follower
     acting once; RLlib trains whole iterations, so the count reached is reported); returns the
-    ``config.json`` dict. See the module docs for what is written."""
+    ``config.json`` dict. See the module docs for what is written. ``stop_score``: stop at the
+    first evaluation (``eval_every``) whose formation score reaches it."""
+    if stop_score is not None and not eval_every:
+        raise ValueError("stop_score needs evaluations: set eval_every")
     for name, value, low in (("timesteps", timesteps, 1), ("eval_every", eval_every, 0),
                              ("num_env_runners", num_env_runners, 0),
                              ("num_envs_per_env_runner", num_envs_per_env_runner, 1),
@@ -392,7 +396,7 @@ def train_rllib(
                                start_from=start_from, checkpoint_every=checkpoint_every,
                                progress=progress, num_env_runners=num_env_runners,
                                num_envs_per_env_runner=num_envs_per_env_runner,
-                               config_path=config_path)  # fmt: skip
+                               config_path=config_path, stop_score=stop_score)  # fmt: skip
         finally:
             algo.stop()
 
@@ -401,8 +405,8 @@ def _train_loop(algo: Any, cluster: Any, task: dict[str, Any], hyper: dict[str, 
                 agents: list[str], out: Path, *, timesteps: int, seed: int, policies: str,
                 route: str, eval_every: int, eval_episodes: int, start_from: Path | None,
                 checkpoint_every: int | None, progress: bool, num_env_runners: int,
-                num_envs_per_env_runner: int,
-                config_path: str | Path | None) -> dict[str, Any]:  # fmt: skip
+                num_envs_per_env_runner: int, config_path: str | Path | None,
+                stop_score: float | None = None) -> dict[str, Any]:  # fmt: skip
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
 
@@ -493,9 +497,13 @@ def _train_loop(algo: Any, cluster: Any, task: dict[str, Any], hyper: dict[str, 
                 if math.isfinite(row[k]):
                     writer.add_scalar(f"rollout/{k}", row[k], env_steps)
             if env_steps >= next_eval:
-                evaluate_now()
+                entry = evaluate_now()
                 while next_eval <= env_steps:
                     next_eval += eval_every
+                if stop_score is not None and entry["formation_score"] >= stop_score:
+                    log.info("formation score %.6f ≥ %.6f: stopping", entry["formation_score"],
+                             stop_score)  # fmt: skip
+                    break
             if env_steps >= next_ckpt and env_steps < timesteps:
                 _save(algo, out / "checkpoints" / f"env_steps_{env_steps:09d}", record())
                 while next_ckpt <= env_steps:
@@ -547,6 +555,7 @@ def _train_loop(algo: Any, cluster: Any, task: dict[str, Any], hyper: dict[str, 
         "training_wall_time_s": wall,
         "eval_history": history,
         "final_evaluation": final_eval,
+        "stop_score": stop_score,
         "best_checkpoint": None if not best else {k: v for k, v in best.items() if k != "rank"},
         "reproduce": reproduce,
     }
