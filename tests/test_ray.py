@@ -311,10 +311,17 @@ def test_ray_backend_cli_errors_are_one_line(capsys, tmp_path) -> None:
     for argv in (["train", "--backend", "rllib", "--algo", "sac", "--out", str(tmp_path)],
                  ["dataset", "--address", "auto", "--out", str(tmp_path / "x")],
                  ["leaderboard", "--address", "auto", "--out", str(tmp_path / "y")],
-                 ["sweep", "--out", str(tmp_path / "z")]):  # fmt: skip
+                 ["sweep", "--out", str(tmp_path / "z")],
+                 ["dataset", "--backend", "ray", "--address", "127.0.0.1:1", "--out",
+                  str(tmp_path / "d")],
+                 ["train", "--backend", "rllib", "--address", "127.0.0.1:1", "--out",
+                  str(tmp_path / "t")]):  # fmt: skip
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "Traceback" not in err[0], err
+    # Nothing listens there: said at once, and nothing is created.
+    assert "cannot connect to a Ray cluster at '127.0.0.1:1'" in err[0]
+    assert not (tmp_path / "d").exists() and not (tmp_path / "t").exists()
     bad = tmp_path / "bad.toml"
     bad.write_text('[sweep]\nbackend = "sb3"\n[space]\nnot_a_ppo_key = { choice = [1, 2] }\n')
     assert main(["sweep", "--config", str(bad), "--out", str(tmp_path / "w")]) == 2

@@ -23,7 +23,7 @@ PROG = "shoal-agents"
 POLICY_HELP = ("adaptive_smc, adaptive_smc_mpc, traditional_smc, pid, zero, random, the path "
                "of an SB3 model.zip written by train, of an RLlib checkpoint folder written "
                "by train --backend rllib, or of a .pt written by bc")  # fmt: skip
-ADDRESS_HELP = ("Ray cluster address (auto, HOST:PORT, ray://HOST:PORT); default: "
+ADDRESS_HELP = ("Ray cluster address (auto or HOST:PORT); default: "
                 "$RAY_ADDRESS, else a local Ray on this machine")  # fmt: skip
 
 

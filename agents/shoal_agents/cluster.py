@@ -3,7 +3,7 @@
 Every Ray backend (``train --backend rllib``, ``dataset --backend ray``, ``leaderboard
 --backend ray``, ``sweep``) connects through :func:`connect`:
 
-- ``address`` given (``--address``; ``auto``, ``HOST:PORT`` or ``ray://HOST:PORT``), else the
+- ``address`` given (``--address``; ``auto`` or ``HOST:PORT``), else the
   ``RAY_ADDRESS`` environment variable: that running cluster (``ray start --head`` on one
   machine, ``ray start --address HEAD:6379`` on the others);
 - neither: a local Ray instance on this machine's CPUs, shut down afterwards;
@@ -82,6 +82,8 @@ def connect(address: str | None = None, *, num_cpus: int | None = None) -> Itera
         yield cluster_info(address)
         return
     address = address or os.environ.get("RAY_ADDRESS") or None
+    if address is not None:
+        _probe(address)
     kwargs: dict[str, Any] = {
         "logging_level": logging.WARNING,
         "include_dashboard": False,
@@ -103,6 +105,25 @@ def connect(address: str | None = None, *, num_cpus: int | None = None) -> Itera
         yield info
     finally:
         ray.shutdown()
+
+
+def _probe(address: str, timeout: float = 5.0) -> None:
+    """A ``ValueError`` at once if nothing accepts connections at ``HOST:PORT`` (Ray itself
+    retries such an address for minutes). Other forms (``auto``) are left to Ray."""
+    import socket
+
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or not host or "/" in host:
+        return
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as err:
+        why = err.strerror or type(err).__name__
+        raise ValueError(
+            f"cannot connect to a Ray cluster at {address!r}: {why} (is `ray start "
+            "--head` running there?)"
+        ) from None
 
 
 # ---- files shipped by value ------------------------------------------------------------------

@@ -760,12 +760,18 @@ def generate_ray(
                             raise NotADirectoryError(errno.ENOTDIR, f"{parent} is not a "
                                                      "directory")  # fmt: skip
                         break
-                multi.mkdir(parents=True)
-                with open(journal_path, "w") as f:
-                    _journal_line(f, header)
-            with connect(address) as cluster, open(journal_path, "a") as journal:
-                nodes = _run_shards(ray, cluster, ref, controller, seeds, done, multi, journal,
-                                    workers, episodes_per_shard, progress)  # fmt: skip
+            with connect(address) as cluster:  # before anything is created: a bad address
+                if not out.exists():  # leaves no folder behind
+                    multi.mkdir(parents=True)
+                    with open(journal_path, "w") as f:
+                        _journal_line(f, header)
+                journal = open(journal_path, "a")  # noqa: SIM115 (closed below)
+                try:
+                    nodes = _run_shards(ray, cluster, ref, controller, seeds, done, multi,
+                                        journal, workers, episodes_per_shard,
+                                        progress)  # fmt: skip
+                finally:
+                    journal.close()
                 files = {done[i]["name"]: done[i]["size"] for i in range(episodes)}
                 sums = {done[i]["name"]: done[i]["sha256"] for i in range(episodes)}
                 views = []

@@ -382,8 +382,8 @@ def train_rllib(
                           num_envs_per_env_runner=num_envs_per_env_runner,
                           policies=policies, route=env_route)  # fmt: skip
     agents = list(FormationTask(num_envs=1, **{"learned": "all", **task}).learned)
-    out.mkdir(parents=True, exist_ok=True)
     with connect(address) as cluster:
+        out.mkdir(parents=True, exist_ok=True)
         _register_env()
         if num_env_runners > cluster.cpus:
             log.warning("%d env runners of 1 CPU on %s: some will wait for a CPU",
