@@ -338,6 +338,13 @@ def _get(result: dict[str, Any], *keys: str, default: float = math.nan) -> float
         return default
 
 
+def _count(result: dict[str, Any], *keys: str) -> int:
+    """An integer count of RLlib's results; 0 when absent or NaN (an iteration in which no
+    episode ended reports no episode statistics)."""
+    value = _get(result, *keys, default=0.0)
+    return int(value) if math.isfinite(value) else 0
+
+
 def train_rllib(
     *, scenario: str, timesteps: int, seed: int, out: Path, action_mode: str = "absolute",
     residual_scale: float | None = None, max_episode_steps: int | None = None,
@@ -473,7 +480,7 @@ def _train_loop(algo: Any, cluster: Any, task: dict[str, Any], hyper: dict[str, 
         while env_steps < timesteps:
             result = algo.train()
             iteration += 1
-            n_env = int(_get(result, "env_runners", "num_env_steps_sampled", default=0))
+            n_env = _count(result, "env_runners", "num_env_steps_sampled")
             per_agent = result.get("env_runners", {}).get("num_agent_steps_sampled", {}) or {}
             n_agent = int(sum(per_agent.values()))
             env_steps += n_env
@@ -485,7 +492,7 @@ def _train_loop(algo: Any, cluster: Any, task: dict[str, Any], hyper: dict[str, 
                 "agent_steps": agent_steps,
                 "episode_return_mean": _get(result, "env_runners", "episode_return_mean"),
                 "episode_len_mean": _get(result, "env_runners", "episode_len_mean"),
-                "episodes": int(_get(result, "env_runners", "num_episodes", default=0)),
+                "episodes": _count(result, "env_runners", "num_episodes"),
                 "time_s": time.perf_counter() - t0 + wall_before,
                 "iteration_time_s": _get(result, "time_this_iter_s"),
             }
