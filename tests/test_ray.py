@@ -254,25 +254,40 @@ def test_leaderboard_on_the_cluster_equals_the_local_one(cluster, rllib_run, tmp
     assert len(remote["episode_nodes"]) == 8
 
 
-def test_sweep_on_the_cluster_optimises_the_formation_score(cluster, tmp_path) -> None:
+SWEEPS = {
+    "sb3": ('[sweep]\nbackend = "sb3"\naction_mode = "residual"\ntimesteps = 256\n'
+            "episode_steps = 60\nnum_samples = 2\nmax_concurrent = 2\neval_episodes = 1\n"
+            "[fixed]\nnum_envs = 2\nn_steps = 64\nbatch_size = 128\nn_epochs = 1\n"
+            "net_arch = [16, 16]\n[space]\nlearning_rate = { loguniform = [1e-4, 1e-3] }\n"),
+    "rllib": ('[sweep]\nbackend = "rllib"\ntimesteps = 400\nepisode_steps = 50\n'
+              "num_samples = 2\nmax_concurrent = 2\neval_episodes = 1\n[fixed]\n"
+              "train_batch_size_per_learner = 200\nminibatch_size = 100\nnum_epochs = 1\n"
+              "fcnet_hiddens = [16, 16]\n[space]\nlr = { loguniform = [1e-4, 1e-3] }\n"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("backend", ["sb3", "rllib"])
+def test_sweep_on_the_cluster_optimises_the_formation_score(cluster, tmp_path, backend) -> None:
     pytest.importorskip("stable_baselines3")
     cfg = tmp_path / "sweep.toml"
-    cfg.write_text(
-        '[sweep]\nbackend = "sb3"\naction_mode = "residual"\ntimesteps = 256\n'
-        "episode_steps = 60\nnum_samples = 2\nmax_concurrent = 2\neval_episodes = 1\n"
-        "[fixed]\nnum_envs = 2\nn_steps = 64\nbatch_size = 128\nn_epochs = 1\n"
-        "net_arch = [16, 16]\n[space]\nlearning_rate = { loguniform = [1e-4, 1e-3] }\n"
-    )
+    cfg.write_text(SWEEPS[backend])
     assert main(["sweep", "--config", str(cfg), "--out", str(tmp_path / "sw")]) == 0
     r = json.loads((tmp_path / "sw" / "sweep.json").read_text())
     assert len(r["trials"]) == 2 and all(t["error"] is None for t in r["trials"])
     scores = [t["formation_score"] for t in r["trials"]]
     assert scores == sorted(scores, reverse=True) and r["best"] == r["trials"][0]
-    assert len({t["config"]["learning_rate"] for t in r["trials"]}) == 2
-    from shoal_agents.train import load_config
+    key = "learning_rate" if backend == "sb3" else "lr"
+    assert len({t["config"][key] for t in r["trials"]}) == 2
+    # best.toml is a config for train --config.
+    if backend == "sb3":
+        from shoal_agents.train import load_config
 
-    best = load_config("ppo", tmp_path / "sw" / "best.toml")
-    assert best["learning_rate"] == r["best"]["config"]["learning_rate"]
+        best = load_config("ppo", tmp_path / "sw" / "best.toml")
+    else:
+        from shoal_agents.rllib import load_rllib_config
+
+        best = load_rllib_config(tmp_path / "sw" / "best.toml")
+    assert best[key] == r["best"]["config"][key]
 
 
 def test_the_cluster_shuts_down_and_leaves_no_process(cluster) -> None:
@@ -305,6 +320,16 @@ def test_native_and_pettingzoo_routes_fly_the_same_episode() -> None:
         ob, rb, tb, ub, _ = b.step(act)
         assert ra == rb and ta == tb and ua == ub
     assert ua["__all__"]  # truncated at max_episode_steps (30), like formation_v1
+
+
+def test_iterations_without_a_finished_episode_count_zero() -> None:
+    from shoal_agents.rllib import _count
+
+    # RLlib reports NaN episode statistics for an iteration in which no episode ended.
+    result = {"env_runners": {"num_episodes": float("nan"), "num_env_steps_sampled": 4096}}
+    assert _count(result, "env_runners", "num_episodes") == 0
+    assert _count(result, "env_runners", "num_env_steps_sampled") == 4096
+    assert _count(result, "env_runners", "missing") == 0
 
 
 def test_ray_backend_cli_errors_are_one_line(capsys, tmp_path) -> None:
