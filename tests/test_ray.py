@@ -322,6 +322,29 @@ def test_native_and_pettingzoo_routes_fly_the_same_episode() -> None:
     assert ua["__all__"]  # truncated at max_episode_steps (30), like formation_v1
 
 
+def test_one_policy_per_follower_trains_and_evaluates(tmp_path) -> None:
+    from shoal_agents import evaluate, load_policy
+    from shoal_agents.rllib import train_rllib
+
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY_RLLIB.replace("800", "200").replace("minibatch_size = 200",
+                                                            "minibatch_size = 100"))  # fmt: skip
+    out = tmp_path / "pf"
+    r = train_rllib(scenario="paper", timesteps=200, seed=1, out=out, max_episode_steps=50,
+                    config_path=cfg, num_env_runners=0, num_envs_per_env_runner=1,
+                    policies="per_follower", env_route="pettingzoo")  # fmt: skip
+    assert r["modules"] == ["follower_0", "follower_1"] and r["env_route"] == "pettingzoo"
+    assert r["cluster"]["address"] is None  # a local Ray, started and stopped
+    assert not ray.is_initialized()
+    modules = out / "checkpoint" / "learner_group" / "learner" / "rl_module"
+    assert {p.name for p in modules.iterdir() if p.is_dir()} == {"follower_0", "follower_1"}
+    policy = load_policy(str(out / "checkpoint"))
+    res = evaluate(policy, episodes=1, seed=3, steps=30)
+    assert 0.0 < res.formation_score <= 1.0
+    with pytest.raises(ValueError, match="acts for 2 followers"):
+        policy.act(np.zeros((1, policy.obs_dim), np.float32))
+
+
 def test_iterations_without_a_finished_episode_count_zero() -> None:
     from shoal_agents.rllib import _count
 
