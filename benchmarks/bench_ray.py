@@ -189,14 +189,22 @@ def plot(results: dict[str, Any], path: Path) -> None:
     c = results.get("curve")
     if c:
         h = c["history"]
-        axes[2].plot([x["env_steps"] / 1e6 for x in h], [x["formation_score"] for x in h], "o-",
-                     label="RLlib PPO (absolute actions)")  # fmt: skip
-        axes[2].axhline(c["smc_formation_score"], color="k", ls="--", label="adaptive SMC")
-        axes[2].set_xlabel("env steps (millions)")
-        axes[2].set_ylabel("formation score (ℓ = 1 m), 2 held-out seeds")
-        axes[2].set_title("RLlib PPO learning curve, paper")
-        axes[2].set_ylim(0, 1.02)
-        axes[2].legend(loc="lower right")
+        x = [e["env_steps"] / 1e6 for e in h]
+        ax = axes[2]
+        ax.semilogy(x, [1 - e["formation_score"] for e in h], "o-", color="tab:blue",
+                    label="RLlib PPO: 1 − formation score (ℓ = 1 m)")  # fmt: skip
+        ax.axhline(1 - c["smc_formation_score"], color="tab:blue", ls="--",
+                   label="adaptive SMC: 1 − score")  # fmt: skip
+        ax.semilogy(x, [e["position_rmse_ss"] for e in h], "s-", color="tab:red",
+                    label="RLlib PPO: steady-state RMSE (m)")  # fmt: skip
+        ax.axhline(c["smc_position_rmse_ss"], color="tab:red", ls="--",
+                   label="adaptive SMC: RMSE (m)")  # fmt: skip
+        if c.get("reached"):
+            ax.axvline(c["reached"]["env_steps"] / 1e6, color="k", lw=0.8)
+        ax.set_xlabel("env steps (millions)")
+        ax.set_ylabel("lower is better (2 held-out seeds)")
+        ax.set_title("RLlib PPO (absolute actions) on paper")
+        ax.legend(fontsize=7, loc="upper right")
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.suptitle(f"Shoal on Ray — {results.get('machine', {}).get('cpu', '')}", fontsize=10)
@@ -214,10 +222,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--curve-steps", type=int, default=2_000_000)
     parser.add_argument("--eval-every", type=int, default=100_000)
     parser.add_argument("--curve-out", type=Path, default=Path("out/bench_rllib_curve"))
+    parser.add_argument("--plot-only", action="store_true", help="redraw ray.png from ray.json")
     args = parser.parse_args(argv)
     RESULTS.mkdir(exist_ok=True)
     path = RESULTS / "ray.json"
     results: dict[str, Any] = json.loads(path.read_text()) if path.is_file() else {}
+    if args.plot_only:
+        plot(results, RESULTS / "ray.png")
+        return
     import ray
 
     results["machine"] = {"cpu": _cpu(), "cpus": os.cpu_count(), "ray": ray.__version__}
