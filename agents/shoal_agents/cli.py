@@ -196,8 +196,6 @@ def _dataset(args: argparse.Namespace) -> int:
 def _dataset_ray(args: argparse.Namespace, generate_ray: Callable[..., dict[str, Any]]) -> int:
     """``dataset --backend ray``: interrupted runs keep their finished shards (the same
     command resumes them)."""
-    from shoal_agents.dataset import WorkerDiedError
-
     try:
         r = generate_ray(args.controller, args.episodes, args.seed, args.out,
                          scenario=args.scenario, address=args.address, workers=args.workers,
@@ -211,9 +209,6 @@ def _dataset_ray(args: argparse.Namespace, generate_ray: Callable[..., dict[str,
     except OSError as err:
         print(f"{PROG}: {err}", file=sys.stderr)
         return 2
-    except WorkerDiedError as err:
-        print(f"{PROG}: {err}", file=sys.stderr)
-        return 1
     minari = f" (Minari id {r['minari_id']})" if r["minari_id"] else ""
     if r["already_complete"]:
         print(f"{r['out']} is complete: {r['episodes']} episodes verified{minari}")

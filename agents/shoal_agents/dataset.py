@@ -562,11 +562,8 @@ def _finish(
     }
     text = (json.dumps(meta, indent=2) + "\n").encode()
     files["metadata.json"] = _write_file(multi / "metadata.json", lambda f: f.write(text), sums)
-    dataset_id = f"shoal/formation-{controller.replace('_', '-')}-v1"
-    # The Minari view is the adaptive SMC's (the expert of DAgger and of every env's info);
-    # other controllers get the multi-agent format only.
-    minari_dataset = minari_dataset and controller == "adaptive_smc"
-    if minari_dataset:
+    dataset_id = _minari_id(controller, minari_dataset)
+    if dataset_id is not None:
         _minari(root, scenario, views, dataset_id)
     # The completion marker, last: load() refuses a folder without it.
     manifest = {"format": FORMAT, "complete": True, "episodes": len(seeds), "files": files,
@@ -574,7 +571,7 @@ def _finish(
                 "run": run}  # fmt: skip
     blob = (json.dumps(manifest, indent=2) + "\n").encode()
     _write_file(multi / MANIFEST, lambda f: f.write(blob))
-    return {"episodes": len(seeds), "minari_id": dataset_id if minari_dataset else None}
+    return {"episodes": len(seeds), "minari_id": dataset_id}
 
 
 def load(path: Path, *, verify: bool = True) -> tuple[dict[str, Any], list[dict[str, np.ndarray]]]:
@@ -631,11 +628,8 @@ def scenario_ref(scenario: str | os.PathLike[str]) -> tuple[str, str]:
     """How a task on another node gets the scenario: a preset by name, a file by its merged
     TOML (``World.scenario_toml``, which reproduces the world; the nodes need not share a
     filesystem)."""
-    from shoal.formation import scenario_base
-
-    base = scenario_base(scenario)
-    if base == scenario and isinstance(scenario, str) and not os.path.isabs(base):
-        return ("preset", base)
+    if isinstance(scenario, str) and scenario in shoal.scenario_presets():
+        return ("preset", scenario)
     return ("toml", shoal.World(scenario).scenario_toml)
 
 
@@ -798,6 +792,9 @@ def generate_ray(
 
 
 def _minari_id(controller: str, minari_dataset: bool) -> str | None:
+    """The Minari view's id, None when there is none: the view is the adaptive SMC's (the
+    expert of DAgger and of every env's info); other controllers get the multi-agent format
+    only."""
     if minari_dataset and controller == "adaptive_smc":
         return f"shoal/formation-{controller.replace('_', '-')}-v1"
     return None

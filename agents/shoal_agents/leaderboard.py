@@ -27,7 +27,7 @@ from shoal_agents.evaluation import (
     metrics_config,
     summarize,
 )
-from shoal_agents.policies import Policy, load_policy
+from shoal_agents.policies import ANALYTIC, BASELINES, Policy, load_policy
 
 # Conditions: the scenario as trained on, and an unseen set (per-episode randomisation of the
 # current speed, disturbance and the analytic controllers' model error, and a shifted path),
@@ -174,10 +174,8 @@ def _policy_ref(spec: str) -> tuple[str, Any]:
     """A policy as a task on another node gets it: a name, or the model's bytes."""
     from shoal_agents.cluster import pack_file
 
-    path = Path(spec)
-    if path.exists() and spec not in ("adaptive_smc", "adaptive_smc_mpc", "traditional_smc",
-                                      "pid", "zero", "random"):  # fmt: skip
-        return ("file", pack_file(path))
+    if spec not in ANALYTIC + BASELINES and Path(spec).exists():
+        return ("file", pack_file(spec))
     return ("name", spec)
 
 

@@ -35,8 +35,6 @@ import math
 import os
 import shutil
 import time
-import tomllib
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -181,19 +179,9 @@ def load_rllib_config(path: str | Path | None = None) -> dict[str, Any]:
     """RLlib PPO hyperparameters: the packaged ``rllib_ppo.toml`` or a TOML of your own (the
     keyword arguments of ``PPOConfig.training`` and the RLModule's ``fcnet_hiddens`` /
     ``fcnet_activation``). ``ValueError`` naming the file and key otherwise."""
-    if path is None:
-        text = resources.files("shoal_agents").joinpath("configs/rllib_ppo.toml").read_text()
-        where = "the packaged rllib_ppo.toml"
-    else:
-        where = str(path)
-        try:
-            text = Path(path).read_text()
-        except OSError as err:
-            raise ValueError(f"cannot read config {path}: {err.strerror or err}") from None
-    try:
-        cfg = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ValueError(f"config {where} is not valid TOML: {err}") from None
+    from shoal_agents.train import read_config
+
+    cfg, where = read_config("rllib_ppo.toml", path)
     cfg.pop("algo", None)
     accepted = _training_kwargs() | set(CONFIG_KEYS)
     for key in cfg:
@@ -418,6 +406,7 @@ def _train_loop(algo: Any, cluster: Any, task: dict[str, Any], hyper: dict[str, 
     from tqdm import tqdm
 
     env_steps = agent_steps = 0
+    wall_before = 0.0  # wall time of the run being resumed
     history: list[dict[str, Any]] = []
     if start_from is not None:
         algo.restore_from_path(str(start_from.resolve()))
@@ -425,7 +414,9 @@ def _train_loop(algo: Any, cluster: Any, task: dict[str, Any], hyper: dict[str, 
         env_steps, agent_steps = int(rec.get("env_steps", 0)), int(rec.get("agent_steps", 0))
         old = out / "config.json"
         if old.is_file():
-            history = json.loads(old.read_text()).get("eval_history", [])
+            before = json.loads(old.read_text())
+            history = before.get("eval_history", [])
+            wall_before = float(before.get("training_wall_time_s", 0.0))
         log.info("resumed from %s at %d env steps", start_from, env_steps)
     modules = [SHARED] if policies == "shared" else agents
     every = checkpoint_every or max(timesteps // 4, 1)
@@ -467,10 +458,6 @@ def _train_loop(algo: Any, cluster: Any, task: dict[str, Any], hyper: dict[str, 
                  entry["position_rmse_ss"], entry["formation_score"])  # fmt: skip
         return entry
 
-    wall_before = 0.0
-    if start_from is not None and (out / "config.json").is_file():
-        wall_before = float(json.loads((out / "config.json").read_text())
-                            .get("training_wall_time_s", 0.0))  # fmt: skip
     bar = tqdm(total=timesteps, initial=min(env_steps, timesteps), unit="env step",
                desc=f"RLlib PPO on {cluster.describe()}, {num_env_runners} env runners",
                disable=not progress)  # fmt: skip

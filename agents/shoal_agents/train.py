@@ -45,15 +45,12 @@ RESERVED = ("self", "policy", "env", "seed", "device", "verbose", "tensorboard_l
 EVAL_SEED = 10_000  # evaluations during training: world seeds 10000, 10001, …
 
 
-def load_config(algo: str, path: str | Path | None = None) -> dict[str, Any]:
-    """Hyperparameters: the packaged file for ``algo``, or a TOML file of your own. Raises
-    ``ValueError`` (one line) for an unreadable or invalid file, a config for another algorithm
-    or a key the algorithm does not take."""
-    if algo not in ALGOS:
-        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+def read_config(packaged: str, path: str | Path | None) -> tuple[dict[str, Any], str]:
+    """A hyperparameter TOML — ``path``, or the packaged ``configs/<packaged>`` — and how to
+    name it in errors. ``ValueError`` (one line) for an unreadable or invalid file."""
     if path is None:
-        text = resources.files("shoal_agents").joinpath(f"configs/{algo}.toml").read_text()
-        where = f"the packaged {algo}.toml"
+        text = resources.files("shoal_agents").joinpath(f"configs/{packaged}").read_text()
+        where = f"the packaged {packaged}"
     else:
         where = str(path)
         try:
@@ -61,9 +58,18 @@ def load_config(algo: str, path: str | Path | None = None) -> dict[str, Any]:
         except OSError as err:
             raise ValueError(f"cannot read config {path}: {err.strerror or err}") from None
     try:
-        cfg = tomllib.loads(text)
+        return tomllib.loads(text), where
     except tomllib.TOMLDecodeError as err:
         raise ValueError(f"config {where} is not valid TOML: {err}") from None
+
+
+def load_config(algo: str, path: str | Path | None = None) -> dict[str, Any]:
+    """Hyperparameters: the packaged file for ``algo``, or a TOML file of your own. Raises
+    ``ValueError`` (one line) for an unreadable or invalid file, a config for another algorithm
+    or a key the algorithm does not take."""
+    if algo not in ALGOS:
+        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    cfg, where = read_config(f"{algo}.toml", path)
     if cfg.get("algo", algo) != algo:
         raise ValueError(f"config {where} is for {cfg['algo']!r}, not {algo!r}")
     accepted = _algo_kwargs(algo)
