@@ -90,6 +90,7 @@ def _first_episode_written(out: Path) -> bool:
         (signal.SIGTERM, "early", False),  # while the workers are still starting
         (signal.SIGINT, "mid", False),
         (signal.SIGINT, "mid", True),  # Ctrl-C: the whole process group, workers included
+        (signal.SIGINT, "early", True),  # Ctrl-C while the workers are still importing
     ],
 )
 def test_a_signal_mid_run_leaves_no_folder_no_worker_and_one_line(

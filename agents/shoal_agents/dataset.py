@@ -33,11 +33,16 @@ Robustness (what a killed or failing run leaves behind):
   worker processes the signal is held back until they are all started (and so killed): a
   worker started but not yet handed its start-up data would otherwise outlive the run and print
   a traceback.
-- *Workers die with their parent.* Each (spawned) worker ignores SIGINT — the parent alone
-  handles Ctrl-C — and runs a daemon thread blocked on ``multiprocessing.parent_process()``'s
-  sentinel, a pipe that the kernel closes whenever the parent exits, SIGKILL included; the
-  thread then ``os._exit``s the worker. Portable, no polling and, unlike Linux's
-  ``PR_SET_PDEATHSIG``, not tied to the thread that started the worker.
+- *Workers die with their parent.* Each (spawned) worker starts with SIGINT and SIGTERM blocked
+  (as CPython's resource tracker is started), then ignores SIGINT — the parent alone handles
+  Ctrl-C, even one sent while the worker is still importing — and runs a daemon thread blocked
+  on ``multiprocessing.parent_process()``'s sentinel, a pipe that the kernel closes whenever the
+  parent exits, SIGKILL included; the thread then ``os._exit``s the worker. Portable, no polling
+  and, unlike Linux's ``PR_SET_PDEATHSIG``, not tied to the thread that started the worker.
+- *Small results.* Each worker writes its own episode file (atomically, into the partial
+  folder) and sends back only its size and SHA-256: a worker killed while sending a large
+  result leaves half a message in the pool's result pipe, on which the pool's manager thread
+  blocks for ever, and the parent's shutdown with it (seen once in 40 SIGTERMs before).
 - *Leftovers.* A SIGKILLed run leaves its partial folder (it never loads). The next run for the
   same target removes every ``.<name>.partial-<pid>-*`` folder whose process ``<pid>`` is no
   longer running on this machine, and reports the others (``"stale"`` in the result).
@@ -123,8 +128,12 @@ def _exit_with_parent(parent_pid: int) -> None:
 
 
 def _worker_init(parent_pid: int) -> None:
-    """Pool initializer: Ctrl-C is the parent's business; exit when the parent is gone."""
+    """Pool initializer: Ctrl-C is the parent's business; exit when the parent is gone. The
+    worker was started with SIGINT and SIGTERM blocked (``_defer_signals``), so a Ctrl-C that
+    reached it while it was still importing is pending: ignoring SIGINT discards it, then both
+    are unblocked."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD)
     threading.Thread(target=_exit_with_parent, args=(parent_pid,), daemon=True,
                      name="shoal-exit-with-parent").start()  # fmt: skip
 
@@ -149,18 +158,25 @@ def _kill_workers(pool: ProcessPoolExecutor) -> None:
 
 # While not None, ``_signals_interrupt``'s handler records the signal here instead of raising.
 _deferred: list[int] | None = None
+_HELD = {signal.SIGINT, signal.SIGTERM}
 
 
 @contextlib.contextmanager
 def _defer_signals() -> Iterator[None]:
     """Hold an ``Interrupted`` back until the block is done, then raise it. Around the pool's
     process starts: a signal handled between a worker's fork-exec and the write of its start-up
-    data would leave that worker unregistered (never killed) and reading an empty pipe."""
+    data would leave that worker unregistered (never killed) and reading an empty pipe. SIGINT
+    and SIGTERM are also blocked in this thread meanwhile, so the workers it starts inherit them
+    blocked: a Ctrl-C to the process group while a worker is still importing (before its
+    initializer ignores SIGINT) stays pending instead of printing a ``KeyboardInterrupt``
+    traceback. The parent's own pending signal is delivered when the block ends."""
     global _deferred
     _deferred = []
+    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
     try:
         yield
     finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
         pending, _deferred = _deferred, None
     if pending:
         raise Interrupted(pending[0])
@@ -310,6 +326,19 @@ def episode(scenario: str, controller: str, seed: int) -> dict[str, np.ndarray]:
         "seed": np.array(seed),
         "world_seed": np.array(world_seed),
     }
+
+
+def _episode_file(scenario: str, controller: str, seed: int, path: str) -> tuple[int, str]:
+    """A pool worker's job: fly ``episode(scenario, controller, seed)`` and write it to ``path``
+    (atomically, ``_write_file``); its size and SHA-256. The episode's arrays never cross the
+    result pipe: a worker killed while sending a large result would leave half a message in
+    that pipe, on which the pool's manager thread then blocks for ever (its write end is held
+    open by the parent), hanging the parent's shutdown. A two-field tuple is one atomic write."""
+    ep = episode(scenario, controller, seed)
+    sums: dict[str, str] = {}
+    target = Path(path)
+    size = _write_file(target, lambda f: np.savez_compressed(f, **ep), sums)
+    return size, sums[target.name]
 
 
 def _versions() -> dict[str, str]:
@@ -505,20 +534,20 @@ def _generate(
     try:
         # Futures rather than pool.map: map's generator cancels its futures from this thread when
         # interrupted, which races the executor's own clean-up of killed workers (Python 3.11).
+        names = [f"episode_{i:04d}.npz" for i in range(episodes)]
         with _defer_signals():  # submit() starts the worker processes
-            jobs: list[Future[dict[str, np.ndarray]] | None] = [
-                pool.submit(episode, scenario, controller, s) for s in seeds
+            jobs: list[Future[tuple[int, str]] | None] = [
+                pool.submit(_episode_file, scenario, controller, s, str(multi / name))
+                for s, name in zip(seeds, names, strict=True)
             ]
         for i in tqdm(range(episodes), desc=f"{controller} episodes",
                       disable=not sys.stderr.isatty()):  # fmt: skip
             job, jobs[i] = jobs[i], None
             assert job is not None
-            ep = job.result()
+            files[names[i]], sums[names[i]] = job.result()
             if minari_dataset and controller == "adaptive_smc":
-                views.append(_follower_0(ep))
-            name = f"episode_{i:04d}.npz"
-            files[name] = _write_file(multi / name, lambda f, ep=ep: np.savez_compressed(f, **ep),
-                                      sums)  # fmt: skip
+                with np.load(multi / names[i]) as ep:
+                    views.append(_follower_0(dict(ep)))
     except BrokenProcessPool as err:
         msg = f"an episode worker died unexpectedly; nothing written to {out}"
         raise WorkerDiedError(msg) from err
