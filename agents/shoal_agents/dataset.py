@@ -39,10 +39,11 @@ Robustness (what a killed or failing run leaves behind):
   on ``multiprocessing.parent_process()``'s sentinel, a pipe that the kernel closes whenever the
   parent exits, SIGKILL included; the thread then ``os._exit``s the worker. Portable, no polling
   and, unlike Linux's ``PR_SET_PDEATHSIG``, not tied to the thread that started the worker.
-- *Small results.* Each worker writes its own episode file (atomically, into the partial
-  folder) and sends back only its size and SHA-256: a worker killed while sending a large
-  result leaves half a message in the pool's result pipe, on which the pool's manager thread
-  blocks for ever, and the parent's shutdown with it (seen once in 40 SIGTERMs before).
+- *Small results.* Each worker hands its episode's arrays over in an uncompressed file in the
+  partial folder and sends back nothing else; the parent compresses and writes the episode's
+  file. A worker killed while sending a large result would leave half a message in the pool's
+  result pipe, on which the pool's manager thread blocks for ever, and the parent's shutdown
+  with it (seen once in 28 SIGTERMs when the arrays went through the pipe).
 - *Leftovers.* A SIGKILLed run leaves its partial folder (it never loads). The next run for the
   same target removes every ``.<name>.partial-<pid>-*`` folder whose process ``<pid>`` is no
   longer running on this machine, and reports the others (``"stale"`` in the result).
@@ -328,17 +329,26 @@ def episode(scenario: str, controller: str, seed: int) -> dict[str, np.ndarray]:
     }
 
 
-def _episode_file(scenario: str, controller: str, seed: int, path: str) -> tuple[int, str]:
-    """A pool worker's job: fly ``episode(scenario, controller, seed)`` and write it to ``path``
-    (atomically, ``_write_file``); its size and SHA-256. The episode's arrays never cross the
-    result pipe: a worker killed while sending a large result would leave half a message in
-    that pipe, on which the pool's manager thread then blocks for ever (its write end is held
-    open by the parent), hanging the parent's shutdown. A two-field tuple is one atomic write."""
+def _handoff(path: Path) -> Path:
+    """Where a pool worker leaves the arrays of the episode file ``path`` for the parent."""
+    return path.with_name(f".{path.stem}.raw.npz")
+
+
+def _episode_file(scenario: str, controller: str, seed: int, path: str) -> None:
+    """A pool worker's job: fly ``episode(scenario, controller, seed)`` and hand its arrays to
+    the parent through ``_handoff(path)``, an uncompressed ``.npz`` in the partial folder (fast
+    to write and read; the parent compresses them into ``path`` while the workers fly the next
+    episodes). The arrays never cross the result pipe: a worker killed while sending a large
+    result leaves half a message in that pipe, on which the pool's manager thread then blocks
+    for ever (its write end is held open by the parent), hanging the parent's shutdown. The
+    result here, ``None``, is one atomic write. An ``OSError`` names ``path``."""
     ep = episode(scenario, controller, seed)
-    sums: dict[str, str] = {}
-    target = Path(path)
-    size = _write_file(target, lambda f: np.savez_compressed(f, **ep), sums)
-    return size, sums[target.name]
+    try:
+        with open(_handoff(Path(path)), "wb") as f:
+            np.savez(f, **ep)
+    except OSError as err:
+        err.filename = path
+        raise
 
 
 def _versions() -> dict[str, str]:
@@ -536,7 +546,7 @@ def _generate(
         # interrupted, which races the executor's own clean-up of killed workers (Python 3.11).
         names = [f"episode_{i:04d}.npz" for i in range(episodes)]
         with _defer_signals():  # submit() starts the worker processes
-            jobs: list[Future[tuple[int, str]] | None] = [
+            jobs: list[Future[None] | None] = [
                 pool.submit(_episode_file, scenario, controller, s, str(multi / name))
                 for s, name in zip(seeds, names, strict=True)
             ]
@@ -544,10 +554,16 @@ def _generate(
                       disable=not sys.stderr.isatty()):  # fmt: skip
             job, jobs[i] = jobs[i], None
             assert job is not None
-            files[names[i]], sums[names[i]] = job.result()
+            job.result()
+            raw_path = _handoff(multi / names[i])
+            with np.load(raw_path) as raw:
+                ep = dict(raw)
+            raw_path.unlink()
             if minari_dataset and controller == "adaptive_smc":
-                with np.load(multi / names[i]) as ep:
-                    views.append(_follower_0(dict(ep)))
+                views.append(_follower_0(ep))
+            files[names[i]] = _write_file(multi / names[i],
+                                          lambda f, ep=ep: np.savez_compressed(f, **ep),
+                                          sums)  # fmt: skip
     except BrokenProcessPool as err:
         msg = f"an episode worker died unexpectedly; nothing written to {out}"
         raise WorkerDiedError(msg) from err
