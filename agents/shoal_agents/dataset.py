@@ -804,13 +804,10 @@ def generate_ray(
                     multi.mkdir(parents=True)
                     with open(journal_path, "w") as f:
                         _journal_line(f, header)
-                journal = open(journal_path, "a")  # noqa: SIM115 (closed below)
-                try:
+                with open(journal_path, "a") as journal:
                     nodes = _run_shards(ray, cluster, ref, controller, seeds, done, multi,
                                         journal, workers, episodes_per_shard,
                                         progress)  # fmt: skip
-                finally:
-                    journal.close()
                 files = {done[i]["name"]: done[i]["size"] for i in range(episodes)}
                 sums = {done[i]["name"]: done[i]["sha256"] for i in range(episodes)}
                 views = []
