@@ -250,7 +250,7 @@ def test_dataset_round_trips_and_replays_the_expert(smc_dataset) -> None:
         np.testing.assert_allclose(task.expert_actions()[0], ep["actions"][k], atol=1e-6)
         action = ep["actions"][k].astype(np.float64)[None]
         task.step(action)
-        task.outcome(action)
+        task.outcome()
 
 
 def test_the_minari_episode_is_the_multiagent_episode_of_the_same_seed(smc_dataset) -> None:

@@ -53,7 +53,7 @@ def _rollout_labels(act: ActFn, scenario: str, seed: int) -> tuple[np.ndarray, n
         ys.append(task.expert_actions()[0])
         a = np.asarray(act(obs), dtype=np.float64)[None]
         task.step(a)
-        if task.outcome(a)["terminated"][0]:
+        if task.outcome()["terminated"][0]:
             break
     return np.concatenate(xs), np.concatenate(ys)
 

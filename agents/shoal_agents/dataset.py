@@ -308,7 +308,7 @@ def episode(scenario: str, controller: str, seed: int) -> dict[str, np.ndarray]:
         task.step(zeros)
         command = task.world.control_info()["command"][0, task.learned_idx]
         action = np.clip(command / task.limit, -1.0, 1.0)
-        out = task.outcome(action[None])
+        out = task.outcome()
         obs.append(task.observations()[0])
         acts.append(action)
         cmds.append(command)

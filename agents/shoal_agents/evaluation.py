@@ -191,7 +191,7 @@ def run_episode(
         action = np.asarray(policy.act(task.observations()[0]), dtype=np.float64)[None]
         task.step(action)
         trace.record(task.state)
-        if task.outcome(action)["terminated"][0]:
+        if task.outcome()["terminated"][0]:
             ended = True
             break
     return {"metrics": task.world.metrics(0), "errors": trace.summary(), "ended_early": ended}

@@ -115,7 +115,7 @@ class FormationMultiAgentEnv(_multi_agent_env_base()):  # type: ignore[misc]
         if a.shape != (len(agents), self.task.action_dim):
             raise ValueError(f"each action must have shape ({self.task.action_dim},)")
         self.task.step(np.clip(a, -1.0, 1.0)[None])
-        out = self.task.outcome(a[None])
+        out = self.task.outcome()
         obs = self.task.observations()[0]
         term, trunc = bool(out["terminated"][0]), bool(out["truncated"][0])
         rewards = out["reward"][0].tolist()

@@ -279,10 +279,9 @@ class FormationTask:
         """Simulated time since each env's reset (num_envs,), s."""
         return self._out["time"]
 
-    def outcome(self, action: NDArray[np.float64]) -> dict[str, NDArray[Any]]:
-        """Rewards, terminations, truncations and info arrays of the last step (`action` is the
-        one the step was taken with; the core computed everything in that step)."""
-        del action
+    def outcome(self) -> dict[str, NDArray[Any]]:
+        """Rewards, terminations, truncations and info arrays of the last step (the core
+        computed everything in that step)."""
         out = self._out
         keys = ("reward", "terminated", "truncated", "reward_formation", "reward_effort",
                 "reward_smoothness", "reward_collision", "slot_distance", "collision",

@@ -124,7 +124,7 @@ class FormationParallelEnv(TaskRendering, ParallelEnv, EzPickle):
         agents = self.agents
         a = _check_actions([actions[ag] for ag in agents], self.task.action_dim)
         self.task.step(a[None])
-        out = self.task.outcome(a[None])
+        out = self.task.outcome()
         obs = self.task.observations()[0]  # a fresh array: rows are handed out as views
         infos = self.task.infos(out)[0]
         term, trunc = bool(out["terminated"][0]), bool(out["truncated"][0])

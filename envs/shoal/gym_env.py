@@ -218,7 +218,7 @@ class FormationEnv(TaskRendering, gym.Env[NDArray[np.float32], NDArray[np.float3
     ) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         a = _check_action(action, self.action_space.shape)
         self.task.step(a[None, None])
-        out = self.task.outcome(a[None, None])
+        out = self.task.outcome()
         obs = self.task.observations()[0, 0]
         info = self.task.infos(out)[0][0]
         if self.render_mode == "human":
@@ -355,7 +355,7 @@ class FormationVectorEnv(VectorEnv):
                 "reset them with reset(options={'reset_mask': mask}) before stepping"
             )
         self.task.step(a[:, None])
-        out = self.task.outcome(a[:, None])
+        out = self.task.outcome()
         reward = out["reward"][:, 0].copy()
         terminated = out["terminated"].copy()
         truncated = out["truncated"].copy()

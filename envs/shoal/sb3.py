@@ -97,7 +97,7 @@ class FormationVecEnv(VecEnv):
             raise RuntimeError("step_wait() without step_async()")
         a, self._actions = self._actions, None
         self.task.step(a)
-        out = self.task.outcome(a)
+        out = self.task.outcome()
         obs = self.task.observations()
         rows = self.task.infos(out)
         done_worlds = np.flatnonzero(out["terminated"] | out["truncated"])
