@@ -271,6 +271,9 @@ def main() -> int:
     fig.savefig(RESULTS / "bench.png", dpi=110)
     plt.close(fig)
     print(f"saved {RESULTS / 'bench.json'} and bench.png")
+    import docs_tables  # README's and docs/'s results blocks follow the file just written
+
+    docs_tables.update()
     return 0
 
 

@@ -297,6 +297,9 @@ def main() -> int:
     out["checks"] = [{"target": n, "met": ok, "value": v} for n, ok, v in checks]
     (RESULTS / "control.json").write_text(json.dumps(out, indent=2) + "\n")
     print(f"saved {RESULTS / 'control.json'} and control_current_step.png")
+    import docs_tables  # README's and docs/'s results blocks follow the file just written
+
+    docs_tables.update()
     return 0
 
 

@@ -244,6 +244,9 @@ def main(argv: list[str] | None = None) -> None:
     path.write_text(json.dumps(results, indent=2, default=str) + "\n")
     plot(results, RESULTS / "ray.png")
     print(f"wrote {path} and {RESULTS / 'ray.png'}")
+    import docs_tables  # README's and docs/'s results blocks follow the file just written
+
+    docs_tables.update()
 
 
 if __name__ == "__main__":

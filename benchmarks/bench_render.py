@@ -3,7 +3,9 @@
 Flies the paper scenario's learned follower on the adaptive SMC's expert action and times
 ``Renderer.frame`` alone (the step is not timed) over ``--frames`` frames of the default
 480 × 480 top view, with the trails filling up as they would in a recorded episode. Prints the
-median and mean milliseconds per frame; ``--png`` saves the last frame. ``--module FILE`` times
+median and mean milliseconds per frame and, timing ``shoal.render`` at the default size,
+writes them to ``benchmarks/results/render.json`` and updates the docs from it
+(``benchmarks/docs_tables.py``); ``--png`` saves the last frame. ``--module FILE`` times
 the ``Renderer`` of another copy of ``render.py`` instead (a before/after comparison, e.g.
 ``git show HEAD~1:envs/shoal/render.py > /tmp/old.py``).
 """
@@ -12,6 +14,8 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import json
+import platform
 import statistics
 import time
 from pathlib import Path
@@ -19,6 +23,8 @@ from pathlib import Path
 import numpy as np
 from shoal import render
 from shoal.formation import FormationTask
+
+RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -50,6 +56,21 @@ def main(argv: list[str] | None = None) -> None:
     name = args.module or "shoal.render"
     print(f"{name}: {args.size}×{args.size} frame: median {statistics.median(ms):.2f} ms, "
           f"mean {statistics.fmean(ms):.2f} ms over {len(ms)} frames")  # fmt: skip
+    if args.module is None and args.size == 480:
+        out = {
+            "machine": platform.platform(),
+            "python": platform.python_version(),
+            "size": args.size,
+            "frames": len(ms),
+            "median_ms": statistics.median(ms),
+            "mean_ms": statistics.fmean(ms),
+        }
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        (RESULTS / "render.json").write_text(json.dumps(out, indent=2) + "\n")
+        print(f"saved {RESULTS / 'render.json'}")
+        import docs_tables
+
+        docs_tables.update()
     if args.png is not None:
         import matplotlib.pyplot as plt
 

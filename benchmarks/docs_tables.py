@@ -1,0 +1,640 @@
+"""Render every measured number in README.md and docs/*.md from benchmarks/results/*.json.
+
+``python benchmarks/docs_tables.py`` rewrites the generated blocks in place;
+``python benchmarks/docs_tables.py --check`` changes nothing and exits 1 naming every block whose
+text differs from what the results files give (``tests/test_docs_numbers.py`` runs it).
+
+A generated block sits between two HTML comments, which Markdown does not show:
+
+    <!-- results: control-table -->
+    …rendered text…
+    <!-- /results -->
+
+or inline, within one line of prose:
+``… at <!-- results: lb-value pid formation_score -->0.980<!-- /results --> …``.
+The first word after ``results:`` names a renderer in ``RENDERERS`` below; any further words
+are its arguments. A block whose opening comment ends its line is rendered as whole lines
+(a table, a paragraph); otherwise the text between the comments is replaced as it stands.
+Every renderer is a function of the results files only, so a number in the docs is either
+rendered here or is not a measurement (paper reference values and targets such as "≤ 0.05 m"
+stay literal text).
+
+Which script writes which file, and how the docs follow:
+
+- ``benchmarks/bench.py`` → ``bench.json`` (the Speed section), ``bench_control.py`` →
+  ``control.json`` (the control-quality table, docs/control.md), ``bench_ray.py`` → ``ray.json``
+  (the Ray section, docs/ray.md), ``bench_render.py`` → ``render.json`` (docs/envs.md): each
+  calls ``update()`` at its end, so running a benchmark rewrites the docs' blocks from what it
+  just measured (and prints which blocks changed); review the diff before committing.
+- ``shoal-agents leaderboard`` and ``train`` write ``leaderboard.json`` and each run's
+  ``config.json``; copy them into ``benchmarks/results/agents/`` and run this script.
+
+Numbers are formatted by a few rules (``sig``, ``pm``, ``metres``): three significant figures
+for rates and ratios, a 95 % CI to two significant figures with its mean to the same decimal
+place, control errors in metres to the millimetre.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+import textwrap
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "benchmarks" / "results"
+AXES = ("x", "y", "z")
+
+# The start comment, its name and arguments, the body, the end comment.
+BLOCK = re.compile(r"<!-- results: ([^>]*?) -->(.*?)<!-- /results -->", re.DOTALL)
+
+
+class Results:
+    """The results files of one directory, each read once: ``r["control"]`` is control.json,
+    ``r["agents/leaderboard"]`` agents/leaderboard.json."""
+
+    def __init__(self, directory: Path = RESULTS) -> None:
+        self.directory = Path(directory)
+        self._cache: dict[str, Any] = {}
+
+    def __getitem__(self, name: str) -> Any:
+        if name not in self._cache:
+            path = self.directory / f"{name}.json"
+            if not path.is_file():
+                raise KeyError(f"no results file {path}")
+            self._cache[name] = json.loads(path.read_text())
+        return self._cache[name]
+
+
+# ---------------------------------------------------------------- number formats
+
+
+def sig(x: float, digits: int = 3) -> str:
+    """``digits`` significant figures, never in exponent form (781, 33.6, 2.26, 0.0054)."""
+    if x == 0 or not math.isfinite(x):
+        return f"{x:g}"
+    decimals = max(0, digits - 1 - math.floor(math.log10(abs(x))))
+    return f"{x:.{decimals}f}"
+
+
+def pm(mean: float, ci: float) -> str:
+    """``mean ± ci``, the CI to two significant figures and the mean to the same place."""
+    if ci <= 0 or not math.isfinite(ci):
+        return f"{sig(mean)} ± 0"
+    decimals = max(0, 1 - math.floor(math.log10(ci)))
+    return f"{mean:.{decimals}f} ± {ci:.{decimals}f}"
+
+
+def metres(x: float) -> str:
+    return f"{x:.3f}"
+
+
+def rate(x: float) -> str:
+    """A rate in k or M, three significant figures: 2.1 M, 134 k."""
+    if x >= 1e6:
+        return f"{sig(x / 1e6)} M"
+    if x >= 1e3:
+        return f"{sig(x / 1e3)} k"
+    return sig(x)
+
+
+def ratio(x: float) -> str:
+    return f"{sig(x)}×"
+
+
+def met(ok: bool) -> str:
+    return "**met**" if ok else "**not met**"
+
+
+def spaced(n: int) -> str:
+    """An integer with thin-space thousands: 1 003 520."""
+    return f"{n:,}".replace(",", " ")
+
+
+def table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------- control.json
+
+PAPER_MAX = (0.05, 0.08, 0.06)  # the paper's Table 2, left follower, max |e| after 11 s (m)
+PAPER_RMSE = (0.20, 0.05, 0.10)  # the paper's Table 2, position RMSE (m)
+
+
+def _seed0(r: Results, kind: str, condition: str = "water") -> dict[str, Any]:
+    return r["control"]["paper"][kind][condition]["seed_0"]
+
+
+def _seeds(r: Results, kind: str, condition: str = "water") -> dict[str, Any]:
+    return r["control"]["paper"][kind][condition]["seeds"]
+
+
+def _triple(values: list[float]) -> str:
+    return " / ".join(metres(v) for v in values) + " m"
+
+
+def control_table(r: Results) -> str:
+    c = r["control"]
+    n = len(c["seeds"])
+    ada, trad = _seed0(r, "adaptive_smc"), _seed0(r, "traditional_smc")
+    pmax, prmse = ada["position_max"], ada["position_rmse"]
+    seeds = _seeds(r, "adaptive_smc")["left_follower"]["position_error"]
+    over = " / ".join(
+        f"{metres(seeds[a]['max']['mean'])} ± {metres(seeds[a]['max']['ci95'])}" for a in AXES
+    )
+    chat = ada["chattering_index"], trad["chattering_index"]
+    step = c["current_step"]
+    smc, mpc = step["adaptive_smc"], step["adaptive_smc_mpc"]
+
+    def pk(v: dict[str, Any]) -> str:
+        return f"{metres(v['peak_distance']['mean'])} ± {metres(v['peak_distance']['ci95'])}"
+
+    mp, ms = c["mpc_solve_us_paper"], c["mpc_solve_us_current_step"]
+    robust = max(
+        (c["variants"][v]["left_follower"]["position_error"][a]["max"] for v in c["variants"]
+         if v.startswith("model_error") for a in AXES),
+        key=lambda s: s["mean"],
+    )  # fmt: skip
+    torpedo = c["paper_torpedo"]["max_slot_distance_after_m"]
+    solve_ok = mp["median"] <= 25 and mp["p99"] <= 200 and ms["median"] <= 25 and ms["p99"] <= 200
+    rows = [
+        ["paper, seed 0, left follower: max \\|e\\| after 11 s ≤ the paper's 0.05 / 0.08 / 0.06 m",
+         _triple(pmax) + ("" if all(v <= p for v, p in zip(pmax, PAPER_MAX, strict=True))
+                          else " (not met)")],
+        ["position RMSE from t = 0 ≤ 1.5× the paper's 0.20 / 0.05 / 0.10 m",
+         _triple(prmse) + ("" if all(v <= 1.5 * p for v, p in zip(prmse, PAPER_RMSE, strict=True))
+                           else " (not met)")],
+        ["adaptive beats traditional SMC on RMSE, ≥ 5× less chattering",
+         f"RMSE {_triple(trad['position_rmse'])} for the traditional SMC; chattering "
+         f"{chat[0]:.0f} vs {chat[1]:.0f} N/s ({ratio(chat[1] / chat[0])})"
+         + ("" if all(a < t for a, t in zip(prmse, trad["position_rmse"], strict=True))
+            and chat[1] >= 5 * chat[0] else " (not met)")],
+        [f"over {n} seeds (mean ± 95 % CI), max \\|e\\| after 11 s", over + " m"],
+        [f"`current_step` (the current switches abruptly), {n} seeds, 20 s after the change: the "
+         "MPC ≥ 1.5× better than the SMC on peak error and chattering",
+         f"peak slot distance {pk(mpc)} vs {pk(smc)} m "
+         f"({ratio(step['ratio_peak_distance']['mean'])}), chattering "
+         f"{sig(mpc['chattering']['mean'], 2)} vs "
+         f"{smc['chattering']['mean']:.0f} N/s ({ratio(step['ratio_chattering']['mean'])})"],
+        ["the forecast is what anticipates the change",
+         f"MPC peak {metres(mpc['peak_distance']['mean'])} m with the flow forecast, "
+         f"{metres(step['mpc_nowcast']['peak_distance']['mean'])} m with the current now only, "
+         f"{metres(step['mpc_no_flow_knowledge']['peak_distance']['mean'])} m without flow "
+         "knowledge"],
+        ["MPC solve time (median ≤ 25 µs, p99 ≤ 200 µs)",
+         f"{mp['median']:.0f} µs, {mp['p99']:.0f} µs (paper); {ms['median']:.0f} µs, "
+         f"{ms['p99']:.0f} µs (`current_step`)" + ("" if solve_ok else " (**not met**)")],
+        [f"robustness to ±30 % model error ({n} seeds)",
+         f"max \\|e\\| after 11 s ≤ {metres(robust['mean'])} ± {metres(robust['ci95'])} m"],
+        ["stretch: the torpedo (`paper_torpedo`) converges to ≤ 0.25 m after convergence",
+         (f"{metres(torpedo)} m" if torpedo <= 0.25 else f"**not met**: {sig(torpedo, 2)} m (the "
+          "1 m raster steps of a 0.5 m/s current and the ±20 N disturbance are what a vehicle "
+          "without sway authority cannot follow)")],
+    ]  # fmt: skip
+    intro = (
+        f"Measured with `python benchmarks/bench_control.py` ({n} seeds; "
+        "`benchmarks/results/control.json`); the paper scenario flies the three-thruster model:"
+    )
+    return intro + "\n\n" + table(["target", "measured"], rows)
+
+
+def still_water(r: Results) -> str:
+    """The adaptive SMC's x RMSE in still water (seed 0) and over the seeds in the flow."""
+    still = _seed0(r, "adaptive_smc", "still_water")["position_rmse"][0]
+    water = _seeds(r, "adaptive_smc")["left_follower"]["position_error"]["x"]["rmse"]
+    return (
+        f"{metres(still)} m in still water and {metres(water['mean'])} ± "
+        f"{metres(water['ci95'])} m over the seeds in the flow"
+    )
+
+
+def mpc_measured(r: Results) -> str:
+    c = r["control"]
+    step = c["current_step"]
+    n = len(c["seeds"])
+    mp = c["mpc_solve_us_paper"]
+
+    def peak(name: str) -> str:
+        v = step[name]["peak_distance"]
+        return f"{metres(v['mean'])} ± {metres(v['ci95'])} m"
+
+    res = step["mpc_smc_residual"]
+    return (
+        f"Measured on this project's 2-core machine (`python benchmarks/bench_control.py`, {n} "
+        f"seeds): median {mp['median']:.0f} µs, p99 {mp['p99']:.0f} µs in the paper scenario; in "
+        "`current_step` the MPC holds the followers' peak slot distance in the 20 s after the "
+        f"current switches to {peak('adaptive_smc_mpc')} against the SMC's {peak('adaptive_smc')}, "
+        f"with {sig(step['adaptive_smc_mpc']['chattering']['mean'], 2)} N/s of chattering against "
+        f"{step['adaptive_smc']['chattering']['mean']:.0f} N/s. Without the forecast the MPC's "
+        f"peak is {metres(step['mpc_nowcast']['peak_distance']['mean'])} m (nowcast) or "
+        f"{metres(step['mpc_no_flow_knowledge']['peak_distance']['mean'])} m (no flow "
+        "knowledge); with the SMC's switching estimate instead of the observer, "
+        f"{metres(res['peak_distance']['mean'])} m and {res['chattering']['mean']:.0f} N/s."
+    )
+
+
+# ---------------------------------------------------------------- agents/
+
+LEADERBOARD_LABELS = {  # leaderboard.json's policy → the README's label
+    "residual1m/model.zip": "residual PPO, 1 M steps",
+    "adaptive_smc": "adaptive SMC",
+    "bc.pt": "BC (10 SMC episodes)",
+    "adaptive_smc_mpc": "adaptive SMC + MPC",
+    "ppo1m/model.zip": "PPO, 1 M steps",
+    "traditional_smc": "traditional SMC",
+    "pid": "PID",
+    "dagger.pt": "BC + 4 DAgger rounds",
+    "zero": "zero",
+    "random": "random",
+}
+
+
+def _lb_row(r: Results, policy: str) -> dict[str, Any]:
+    for row in r["agents/leaderboard"]["rows"]:
+        if policy in (row["policy"], LEADERBOARD_LABELS.get(row["policy"])):
+            return row
+    raise KeyError(f"no leaderboard row for {policy!r}")
+
+
+def _ci(side: dict[str, Any], key: str) -> str:
+    mean, ci = side.get(key), side.get(f"{key}_ci95")
+    if mean is None:
+        return "∞ (a collision)" if side.get("collisions") else "∞ (ended early)"
+    return pm(mean, ci) if ci is not None else sig(mean)
+
+
+def leaderboard_table(r: Results) -> str:
+    lb = r["agents/leaderboard"]
+    rows = []
+    best = min(row["scenario"]["position_rmse_ss"] for row in lb["rows"]
+               if row["scenario"]["position_rmse_ss"] is not None)  # fmt: skip
+    for row in lb["rows"]:
+        s, u = row["scenario"], row["unseen"]
+        rmse = _ci(s, "position_rmse_ss")
+        # Bold every row whose CI reaches the best mean (the best and those it cannot separate).
+        if s["position_rmse_ss"] is not None and (
+            s["position_rmse_ss"] - s["position_rmse_ss_ci95"] <= best
+        ):
+            rmse = f"**{rmse}**"
+        rows.append([
+            LEADERBOARD_LABELS.get(row["policy"], row["policy"]), rmse,
+            _ci(s, "max_error_after"), f"{s['formation_score']:.3f}",
+            f"{s['formation_score_tight']:.3f}", _ci(u, "position_rmse_ss"),
+            f"{s['chattering_index']:.0f}",
+        ])  # fmt: skip
+    first, n = lb["seed"], lb["episodes"]
+    caption = (
+        f"{n} episodes per policy and flow set, held-out world seeds {first}–{first + n - 1}; "
+        f"mean ± 95 % CI over the {n} seeds:"
+    )
+    header = ["policy", "steady-state RMSE (m)", "max error after convergence (m)",
+              "score, ℓ = 1 m", "score, ℓ = 0.25 m", "unseen: RMSE (m)",
+              "chattering (N/s)"]  # fmt: skip
+    return caption + "\n\n" + table(header, rows)
+
+
+def lb_ratio(r: Results, a: str, b: str, key: str = "position_rmse_ss") -> str:
+    """How many times policy a's ``key`` is policy b's (in the scenario's flow): ``25``."""
+    va, vb = _lb_row(r, a)["scenario"][key], _lb_row(r, b)["scenario"][key]
+    return sig(va / vb, 2)
+
+
+def lb_value(r: Results, policy: str, key: str) -> str:
+    """One leaderboard number: a score to 3 decimals, a length in m or mm."""
+    v = _lb_row(r, policy)["scenario"][key]
+    if key.startswith("formation_score"):
+        return f"{v:.3f}"
+    return f"{sig(1e3 * v, 2)} mm" if v < 0.01 else f"{sig(v, 2)} m"
+
+
+def lb_score_range(r: Results) -> str:
+    """The range of the ℓ = 1 m score over the controllers that keep their slot (RMSE < 0.25 m)."""
+    scores = [row["scenario"]["formation_score"] for row in r["agents/leaderboard"]["rows"]
+              if row["scenario"]["position_rmse_ss"] is not None
+              and row["scenario"]["position_rmse_ss"] < 0.25]  # fmt: skip
+    return f"{min(scores):.2f}–{max(scores):.3f}"
+
+
+def ppo_runs(r: Results) -> str:
+    runs = [r["agents/ppo_1m_config"], r["agents/ppo_residual_1m_config"]]
+    steps = {run["timesteps"] for run in runs}
+    if len(steps) != 1:
+        raise ValueError("the PPO runs trained different step counts")
+    (total,) = steps
+    per_rollout = runs[0]["sub_envs"] * runs[0]["hyperparameters"]["n_steps"]
+    times = " and ".join(f"{run['training_wall_time_s']:.0f} s" for run in runs)
+    return (
+        f"Each PPO run trains {spaced(total)} steps ({total // per_rollout} rollouts of "
+        f"{spaced(per_rollout)}) in {times} on this machine"
+    )
+
+
+# ---------------------------------------------------------------- ray.json
+
+
+def ray_table(r: Results) -> str:
+    ray = r["ray"]
+    d, t, c = ray["dataset"], ray["throughput"], ray["curve"]
+
+    def eps(key: str) -> str:
+        return f"{d[key]['episodes_per_s']:.1f}"
+
+    reached = c.get("reached")
+    curve = (
+        f"at **{sig(reached['env_steps'] / 1e6, 2)} M env steps**, "
+        f"{spaced(round(reached['wall_time_s']))} s ({reached['formation_score']:.5f})"
+        if reached else "**not reached**"
+    )  # fmt: skip
+    rows = [
+        [f"expert dataset, `--backend ray`, 1 / 2 workers ({d['episodes']} episodes, local Ray of "
+         f"{ray['machine']['cpus']} CPUs)",
+         f"{eps('ray_1_workers')} / {eps('ray_2_workers')} episodes/s: "
+         f"**{d['ray_scaling_2_over_1']:.2f}×** (target ≥ 1.7×)"],
+        ["the same, the local process-pool backend, 1 / 2 workers",
+         f"{eps('local_1_workers')} / {eps('local_2_workers')} episodes/s"],
+        ["PPO training, env steps/s end to end: SB3 on Shoal's VecEnv",
+         spaced(round(t["sb3_ppo"]["env_steps_per_s"]))],
+        ["RLlib, 2 env runners × 8 envs, native `MultiAgentEnv` (sampling alone)",
+         f"{spaced(round(t['rllib_ppo_native']['env_steps_per_s']))} "
+         f"({spaced(round(t['rllib_ppo_native']['sampling_env_steps_per_s']))})"],
+        ["RLlib, the same over `ParallelPettingZooEnv` (sampling alone)",
+         f"{spaced(round(t['rllib_ppo_pettingzoo']['env_steps_per_s']))} "
+         f"({spaced(round(t['rllib_ppo_pettingzoo']['sampling_env_steps_per_s']))})"],
+        ["RLlib PPO learning curve, absolute actions: formation score ≥ the adaptive SMC's "
+         f"({c['smc_formation_score']:.5f})", curve],
+    ]  # fmt: skip
+    intro = (
+        f"Measured on this machine ({ray['machine']['cpu']}, {ray['machine']['cpus']} cores; "
+        "`python benchmarks/bench_ray.py`, `benchmarks/results/ray.json` and `ray.png`):"
+    )
+    return intro + "\n\n" + table(["measurement", "value"], rows)
+
+
+def ray_prose(r: Results) -> str:
+    ray = r["ray"]
+    d, t, c = ray["dataset"], ray["throughput"], ray["curve"]
+    one = d["ray_1_workers"]["episodes_per_s"] / d["local_1_workers"]["episodes_per_s"]
+    two = d["ray_2_workers"]["episodes_per_s"] / d["local_2_workers"]["episodes_per_s"]
+    reached = c.get("reached") or c["best"]
+    return (
+        f"On one {ray['machine']['cpus']}-core machine RLlib trains at "
+        f"{t['rllib_native_over_sb3']:.2f}× SB3's speed (the native route "
+        f"{t['rllib_native_over_pettingzoo']:.2f}× the PettingZoo one): its per-step connector "
+        "pipeline and the module's inference cost more than Shoal's step; Ray pays off when the "
+        "env runners spread over more machines than one. Its single-worker dataset rate is "
+        f"{one:.2f}× the local pool's (a task's round trip and the driver's writing), its "
+        f"two-worker rate {two:.2f}×. The learning curve's best evaluation, at "
+        f"{sig(reached['env_steps'] / 1e6, 2)} M env steps "
+        f"({sig(reached['agent_steps'] / 1e6, 2)} M agent steps), scores "
+        f"{reached['formation_score']:.5f} against the SMC's "
+        f"{c['smc_formation_score']:.5f}, but in metres the policy is not there: steady-state RMSE "
+        f"{sig(1e3 * reached['position_rmse_ss'], 2)} mm against the SMC's "
+        f"{sig(1e3 * c['smc_position_rmse_ss'], 2)} mm — the ℓ = 1 m score hardly sees the "
+        "difference (see the leaderboard above)."
+    )
+
+
+def ray_route_ratio(r: Results) -> str:
+    """The native route's speed over the PettingZoo route's, end to end and in sampling."""
+    t = r["ray"]["throughput"]
+    e2e = t["rllib_native_over_pettingzoo"]
+    samp = (t["rllib_ppo_native"]["sampling_env_steps_per_s"]
+            / t["rllib_ppo_pettingzoo"]["sampling_env_steps_per_s"])  # fmt: skip
+    if f"{e2e:.2f}" == f"{samp:.2f}":
+        return f"{e2e:.2f}× faster end to end and in sampling"
+    return f"{e2e:.2f}× faster end to end, {samp:.2f}× in sampling"
+
+
+def ray_runner_step(r: Results) -> str:
+    """One env runner's time per env step, from the native route's sampling rate."""
+    native = r["ray"]["throughput"]["rllib_ppo_native"]
+    runners = int(native["config"].split("env runners")[0].split(":")[-1].strip())
+    per_runner = native["sampling_env_steps_per_s"] / runners
+    return f"~{sig(1e3 / per_runner, 2)} ms, about {sig(per_runner, 2)} env-steps/s per runner"
+
+
+# ---------------------------------------------------------------- bench.json
+
+
+def _core(r: Results, impl: str, threads: int | None, n: int) -> float:
+    for row in r["bench"]["core"]["results"]:
+        if row["implementation"] == impl and row["threads"] == threads and row["num_envs"] == n:
+            return float(row["vehicle_steps_per_s"])
+    raise KeyError(f"bench.json has no {impl} row for {threads} threads, {n} envs")
+
+
+def speed_table(r: Results) -> str:
+    b = r["bench"]
+    m = b["machine"]
+    env = b["environments"]
+    sub = env["substeps_per_step"]
+    sizes = (1, 64, 4096)
+    numpy = {n: _core(r, "numpy", None, n) for n in sizes}
+    rows = []
+    for threads, ns in ((1, sizes), (2, (4096,))):
+        for n in ns:
+            v = _core(r, "rust", threads, n)
+            vs = "the NumPy reference" if not rows else "NumPy"
+            unit = " vehicle-steps/s" if not rows else ""
+            label = (
+                f"core, {n} env{'s' if n > 1 else ''}, {threads} thread{'s' if threads > 1 else ''}"
+            )
+            rows.append([label, f"{rate(v)}{unit}", f"{ratio(v / numpy[n])} {vs}"])
+    lanes = [_core(r, "rust", 1, n) for n in sizes]
+    scalar = [_core(r, "rust_reference", 1, n) for n in sizes]
+    rows.append([
+        "lane kernel ÷ the scalar model (`kernel=\"reference\"`), 1 / 64 / 4096 envs",
+        " / ".join(rate(v)[:-2] for v in lanes) + " M vs "
+        + " / ".join(rate(v)[:-2] for v in scalar) + " M",
+        " / ".join(ratio(a / s) for a, s in zip(lanes, scalar, strict=True)),
+    ])  # fmt: skip
+    vec_sizes = [k for k in ("1", "64", "1024", "4096") if k in env["vector"]]
+    rows.append([
+        "native vector env, " + " / ".join(vec_sizes) + " envs (`shoal/Formation-v1`)",
+        " / ".join(rate(env["vector"][k]) for k in vec_sizes)
+        + f" env-steps/s ({sub} substeps each)",
+        "physics substeps ÷ VMAS `simple_spread`: "
+        + " / ".join(ratio(env["vector"][k] * sub / env["vmas"][k]) for k in vec_sizes),
+    ])  # fmt: skip
+    rows.append(["PettingZoo parallel API, 1 env, actions drawn up front",
+                 f"{rate(env['pettingzoo'])} env-steps/s",
+                 f"{ratio(env['pettingzoo'] / env['mpe2'])} mpe2 `simple_spread`"])  # fmt: skip
+    rows.append(["MPC shell, paper scenario",
+                 f"median {b['mpc']['median_us']:.0f} µs, p99 {b['mpc']['p99_us']:.0f} µs per "
+                 "control step", ""])  # fmt: skip
+    cpu = m["cpu_model"].replace("(R)", "").replace(" Processor", "")
+    intro = (
+        f"On this machine ({cpu}, {m['logical_cpus']} cores, kernel `{b['kernel']}`"
+        f"{', quick run' if b.get('quick') else ''}), one run:"
+    )
+    return intro + "\n\n" + table(["measurement", "value", "ratio"], rows)
+
+
+def crosscheck(r: Results) -> str:
+    cc = r["bench"]["core"]["crosscheck"]
+    return f"{cc['max_abs_position_diff_m']:.0e} m over {cc['simulated_seconds']:.0f} s"
+
+
+SPEED_TARGETS = (  # bench.json's checks key → what the README calls it
+    ("core_4096_1t_over_numpy", "≥ {t:g}× NumPy at 4096 envs", ratio),
+    ("core_4096_1t_vehicle_steps", "≥ {T} vehicle-steps/s at 4096 envs on one core", rate),
+    ("core_1_1t_vehicle_steps", "a single env ≥ {T}", rate),
+    ("substeps_over_vmas_4096", "≥ {t:g}× VMAS per physics substep at 4096 envs", ratio),
+    ("pettingzoo_over_mpe2", "PettingZoo ≥ {t:g}× mpe2", ratio),
+    ("vector_env_4096_env_steps", "the vector env ≥ {T} env-steps/s at 4096 envs", rate),
+    ("mpc_median_us", "MPC median ≤ {t:g} µs", lambda v: f"{v:.0f} µs"),
+    ("mpc_p99_us", "MPC p99 ≤ {t:g} µs", lambda v: f"{v:.0f} µs"),
+)
+
+
+def speed_targets(r: Results) -> str:
+    b = r["bench"]
+    parts = []
+    for key, text, fmt in SPEED_TARGETS:
+        target, value = b["targets"][key], b["checks"][key]
+        ok = value <= target if key.startswith("mpc") else value >= target
+        parts.append(f"{text.format(t=target, T=rate(target))} {met(ok)} ({fmt(value)})")
+    return "Targets of the speed work and what they measured: " + "; ".join(parts) + "."
+
+
+def physics_dt_table(r: Results) -> str:
+    d = r["bench"]["physics_dt"]
+    dts = sorted({row["physics_dt"] for row in d})
+
+    def err(dt: float, closed: bool) -> str:
+        v = next(x for x in d if x["physics_dt"] == dt and x["closed_loop"] is closed)
+        return f"{v['max_position_error_m']:.1e} m".replace("e-0", "e-")
+
+    header = ["physics_dt (s)"] + [f"{dt:g}" + (" (default)" if dt == 0.01 else "") for dt in dts]
+    rows = [["open loop (constant thrusts)"] + [err(dt, False) for dt in dts],
+            ["closed loop (adaptive SMC)"] + [err(dt, True) for dt in dts]]  # fmt: skip
+    return table(header, rows)
+
+
+def step_seconds(r: Results, work: str) -> str:
+    """How long a step of ``work`` vehicle physics steps takes at bench.json's one-thread
+    4096-env rate."""
+    seconds = float(work) / _core(r, "rust", 1, 4096)
+    return f"about {sig(seconds, 2)} s on one core at `bench.py`'s 4096-env rate"
+
+
+# ---------------------------------------------------------------- render.json
+
+
+def render_ms(r: Results) -> str:
+    x = r["render"]
+    return f"{x['median_ms']:.1f} ms a frame (median)"
+
+
+RENDERERS: dict[str, Callable[..., str]] = {
+    "control-table": control_table,
+    "still-water": still_water,
+    "mpc-measured": mpc_measured,
+    "leaderboard-table": leaderboard_table,
+    "lb-ratio": lb_ratio,
+    "lb-value": lb_value,
+    "lb-score-range": lb_score_range,
+    "ppo-runs": ppo_runs,
+    "ray-table": ray_table,
+    "ray-prose": ray_prose,
+    "ray-route-ratio": ray_route_ratio,
+    "ray-runner-step": ray_runner_step,
+    "speed-table": speed_table,
+    "crosscheck": crosscheck,
+    "speed-targets": speed_targets,
+    "physics-dt-table": physics_dt_table,
+    "step-seconds": step_seconds,
+    "render-ms": render_ms,
+}
+
+
+def wrap(text: str, width: int = 100) -> str:
+    """Fill a block's prose paragraphs to ``width`` columns; tables stay one row a line."""
+    paragraphs = text.split("\n\n")
+    return "\n\n".join(
+        p if p.startswith("|") else textwrap.fill(p, width, break_long_words=False,
+                                                  break_on_hyphens=False)
+        for p in paragraphs
+    )  # fmt: skip
+
+
+def doc_files(root: Path = ROOT) -> list[Path]:
+    return [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+
+
+def render_text(text: str, results: Results, where: str = "") -> tuple[str, list[str]]:
+    """The text with every block rendered, and the names (``file: block``) of those that
+    changed. An unknown renderer or a missing results entry raises ``ValueError`` naming it."""
+    changed: list[str] = []
+
+    def one(match: re.Match[str]) -> str:
+        spec, body = match.group(1).strip(), match.group(2)
+        name, *args = spec.split()
+        if name not in RENDERERS:
+            raise ValueError(f"{where}: unknown results block {name!r}")
+        try:
+            rendered = RENDERERS[name](results, *args)
+        except (KeyError, IndexError, TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: block {spec!r} cannot be rendered: {exc}") from exc
+        new = f"\n{wrap(rendered)}\n" if body.startswith("\n") else rendered
+        if new != body:
+            changed.append(f"{where}: {spec}")
+        return f"<!-- results: {spec} -->{new}<!-- /results -->"
+
+    return BLOCK.sub(one, text), changed
+
+
+def run(check: bool, root: Path = ROOT, results_dir: Path | None = None) -> list[str]:
+    """Render every doc's blocks; write them back unless ``check``. Returns the changed blocks."""
+    results = Results(results_dir if results_dir is not None else root / "benchmarks" / "results")
+    changed: list[str] = []
+    used: set[str] = set()
+    for path in doc_files(root):
+        text = path.read_text()
+        used |= {m.group(1).split()[0] for m in BLOCK.finditer(text)}
+        new, diff = render_text(text, results, path.relative_to(root).as_posix())
+        changed += diff
+        if diff and not check:
+            path.write_text(new)
+    unused = set(RENDERERS) - used
+    if unused:
+        raise ValueError(f"renderers used by no doc: {', '.join(sorted(unused))}")
+    return changed
+
+
+def update() -> None:
+    """Rewrite the docs from the results (what the benchmark scripts call at their end)."""
+    changed = run(check=False)
+    for name in changed:
+        print(f"docs updated: {name}")
+    if not changed:
+        print("docs: every results block already matches")
+
+
+def main(argv: list[str] | None = None, root: Path = ROOT) -> int:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--check", action="store_true",
+                        help="change nothing; exit 1 naming each block that differs")  # fmt: skip
+    args = parser.parse_args(argv)
+    try:
+        changed = run(check=args.check, root=root)
+    except ValueError as exc:
+        print(f"docs_tables: {exc}", file=sys.stderr)
+        return 2
+    for name in changed:
+        print(f"{'differs' if args.check else 'rewrote'}: {name}")
+    if args.check and changed:
+        print("run `python benchmarks/docs_tables.py` to regenerate", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
