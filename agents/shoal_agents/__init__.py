@@ -10,16 +10,17 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.2.0"
+from shoal_agents.version import __version__
 
 __all__ = ["EvaluationResult", "Policy", "__version__", "evaluate", "load_policy"]
 
 if TYPE_CHECKING:
     from shoal_agents.evaluation import EvaluationResult, evaluate
-    from shoal_agents.policies import Policy, load_policy
+    from shoal_agents.loading import load_policy
+    from shoal_agents.policies import Policy
 
 _LAZY = {"EvaluationResult": "evaluation", "evaluate": "evaluation", "Policy": "policies",
-         "load_policy": "policies"}  # fmt: skip
+         "load_policy": "loading"}  # fmt: skip
 
 
 def __getattr__(name: str) -> Any:

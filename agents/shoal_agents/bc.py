@@ -185,10 +185,3 @@ def load_bc(path: Path) -> Policy:
     return Policy(f"bc:{path.name}", act=act, task=dict(blob.get("task", {})),
                   task_source="model", obs_dim=int(blob["obs_dim"]),
                   action_dim=int(blob["act_dim"]))  # fmt: skip
-
-
-def bc_act(path: Path) -> ActFn:
-    """The act function of a saved BC policy: observations (n, D) → actions (n, A)."""
-    act = load_bc(path).act
-    assert act is not None
-    return act

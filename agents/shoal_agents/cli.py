@@ -16,7 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from shoal_agents import __version__
+from shoal_agents.version import __version__
 
 log = logging.getLogger("shoal_agents")
 PROG = "shoal-agents"
@@ -126,7 +126,7 @@ def _train_rllib(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from shoal_agents.evaluation import evaluate
-    from shoal_agents.policies import load_policy
+    from shoal_agents.loading import load_policy
 
     policy = load_policy(args.policy, seed=args.seed)
     r = evaluate(policy, scenario=args.scenario, episodes=args.episodes, seed=args.seed,

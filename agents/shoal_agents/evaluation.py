@@ -152,7 +152,9 @@ class SlotErrors:
         }
 
 
-def _make_task(policy: Policy, scenario: str | os.PathLike[str]) -> FormationTask:
+def make_task(policy: Policy, scenario: str | os.PathLike[str]) -> FormationTask:
+    """The ``FormationTask`` (one world, every follower learned) a learned policy flies
+    ``scenario`` in; ``ValueError`` if it cannot act there."""
     task = FormationTask(scenario=scenario, num_envs=1, learned="all", **policy.task_kwargs())
     policy.check_task(task.obs_dim, task.action_dim, str(scenario))
     return task
@@ -181,7 +183,7 @@ def run_episode(
             trace.record(state)
         return {"metrics": world.metrics(0), "errors": trace.summary(), "ended_early": ended}
     assert policy.act is not None
-    task = task if task is not None else _make_task(policy, scenario)
+    task = task if task is not None else make_task(policy, scenario)
     trace = SlotErrors(task.world)
     task.reset([seed])
     trace.record(task.state)
@@ -218,7 +220,7 @@ def evaluate(
         raise ValueError(f"steps must be an int ≥ 1, got {steps!r}")
     if scenario is None:
         scenario = policy.scenario or "paper"
-    task = None if policy.is_analytic else _make_task(policy, scenario)
+    task = None if policy.is_analytic else make_task(policy, scenario)
     if policy.scenario and str(scenario) != policy.scenario:
         log.debug("%s was trained on %r; evaluating it on %r", policy.name, policy.scenario,
                  str(scenario))  # fmt: skip

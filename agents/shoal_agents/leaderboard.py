@@ -27,7 +27,8 @@ from shoal_agents.evaluation import (
     metrics_config,
     summarize,
 )
-from shoal_agents.policies import ANALYTIC, BASELINES, Policy, load_policy
+from shoal_agents.loading import load_policy
+from shoal_agents.policies import ANALYTIC, BASELINES, Policy
 
 # Conditions: the scenario as trained on, and an unseen set (per-episode randomisation of the
 # current speed, disturbance and the analytic controllers' model error, and a shifted path),
@@ -194,7 +195,7 @@ def _episode_task(policy_ref: tuple[str, Any], scenario_ref: tuple[str, str], se
     """A Ray task: one evaluation episode's row (and the node that flew it)."""
     from shoal_agents.cluster import node_id
     from shoal_agents.dataset import scenario_on_node
-    from shoal_agents.evaluation import _make_task
+    from shoal_agents.evaluation import make_task
 
     key, policy = _policy_on_node(policy_ref)
     scen = scenario_on_node(scenario_ref)
@@ -202,7 +203,7 @@ def _episode_task(policy_ref: tuple[str, Any], scenario_ref: tuple[str, str], se
     if not policy.is_analytic:
         task = _tasks.get((key, scen))
         if task is None:
-            task = _tasks[key, scen] = _make_task(policy, scen)
+            task = _tasks[key, scen] = make_task(policy, scen)
     return episode_row(policy, scen, seed, steps, task=task), node_id()
 
 

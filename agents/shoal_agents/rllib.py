@@ -44,10 +44,11 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 from shoal.formation import FormationTask
 
-from shoal_agents import __version__
 from shoal_agents.cluster import connect, require_ray
+from shoal_agents.config import read_config
 from shoal_agents.evaluation import evaluate, json_safe
 from shoal_agents.policies import Policy
+from shoal_agents.version import __version__
 
 log = logging.getLogger(__name__)
 
@@ -166,7 +167,8 @@ def map_per_follower(agent_id: str, episode: Any = None, **kwargs: Any) -> str:
 # ---- configuration -----------------------------------------------------------------------
 
 
-def _training_kwargs() -> set[str]:
+def training_kwargs() -> set[str]:
+    """The keyword arguments of ``PPOConfig.training`` (and ``AlgorithmConfig.training``)."""
     from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
     from ray.rllib.algorithms.ppo import PPOConfig
 
@@ -179,11 +181,9 @@ def load_rllib_config(path: str | Path | None = None) -> dict[str, Any]:
     """RLlib PPO hyperparameters: the packaged ``rllib_ppo.toml`` or a TOML of your own (the
     keyword arguments of ``PPOConfig.training`` and the RLModule's ``fcnet_hiddens`` /
     ``fcnet_activation``). ``ValueError`` naming the file and key otherwise."""
-    from shoal_agents.train import read_config
-
     cfg, where = read_config("rllib_ppo.toml", path)
     cfg.pop("algo", None)
-    accepted = _training_kwargs() | set(CONFIG_KEYS)
+    accepted = training_kwargs() | set(CONFIG_KEYS)
     for key in cfg:
         if key not in accepted:
             raise ValueError(f"config {where}: unknown key {key!r} for RLlib PPO (accepted: the "
@@ -573,11 +573,6 @@ def _runner_nodes(algo: Any) -> list[str]:
 
 
 # ---- checkpoints as policies -------------------------------------------------------------
-
-
-def is_rllib_checkpoint(path: str | os.PathLike[str]) -> bool:
-    p = Path(path)
-    return p.is_dir() and (p / RECORD).is_file()
 
 
 def load_rllib_policy(path: str | os.PathLike[str]) -> Policy:

@@ -113,14 +113,14 @@ def load_sweep(path: str | Path) -> dict[str, Any]:
 
 def _check_keys(sweep: dict[str, Any], hyper: dict[str, Any], path: str | Path) -> None:
     if sweep["backend"] == "sb3":
-        from shoal_agents.train import CONFIG_KEYS, _algo_kwargs
+        from shoal_agents.train import CONFIG_KEYS, algo_kwargs
 
-        accepted = _algo_kwargs(sweep["algo"]) | set(CONFIG_KEYS)
+        accepted = algo_kwargs(sweep["algo"]) | set(CONFIG_KEYS)
     else:
         from shoal_agents.rllib import CONFIG_KEYS as RLLIB_KEYS
-        from shoal_agents.rllib import _training_kwargs
+        from shoal_agents.rllib import training_kwargs
 
-        accepted = _training_kwargs() | set(RLLIB_KEYS)
+        accepted = training_kwargs() | set(RLLIB_KEYS)
     for key in hyper:
         if key not in accepted:
             raise ValueError(f"sweep config {path}: {key!r} is not a {sweep['backend']} "
@@ -169,7 +169,7 @@ def _trial(config: dict[str, Any], setup: dict[str, Any]) -> None:
     from ray import tune
 
     from shoal_agents.evaluation import evaluate
-    from shoal_agents.policies import load_policy
+    from shoal_agents.loading import load_policy
 
     torch.set_num_threads(1)
     sweep = setup["sweep"]

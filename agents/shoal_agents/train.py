@@ -23,16 +23,15 @@ import json
 import logging
 import math
 import time
-import tomllib
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import shoal
 
-from shoal_agents import __version__
+from shoal_agents.config import read_config
 from shoal_agents.evaluation import evaluate, json_safe
 from shoal_agents.policies import MODEL_FORMAT, MODEL_KEY, Policy
+from shoal_agents.version import __version__
 
 log = logging.getLogger(__name__)
 
@@ -45,24 +44,6 @@ RESERVED = ("self", "policy", "env", "seed", "device", "verbose", "tensorboard_l
 EVAL_SEED = 10_000  # evaluations during training: world seeds 10000, 10001, …
 
 
-def read_config(packaged: str, path: str | Path | None) -> tuple[dict[str, Any], str]:
-    """A hyperparameter TOML — ``path``, or the packaged ``configs/<packaged>`` — and how to
-    name it in errors. ``ValueError`` (one line) for an unreadable or invalid file."""
-    if path is None:
-        text = resources.files("shoal_agents").joinpath(f"configs/{packaged}").read_text()
-        where = f"the packaged {packaged}"
-    else:
-        where = str(path)
-        try:
-            text = Path(path).read_text()
-        except OSError as err:
-            raise ValueError(f"cannot read config {path}: {err.strerror or err}") from None
-    try:
-        return tomllib.loads(text), where
-    except tomllib.TOMLDecodeError as err:
-        raise ValueError(f"config {where} is not valid TOML: {err}") from None
-
-
 def load_config(algo: str, path: str | Path | None = None) -> dict[str, Any]:
     """Hyperparameters: the packaged file for ``algo``, or a TOML file of your own. Raises
     ``ValueError`` (one line) for an unreadable or invalid file, a config for another algorithm
@@ -72,7 +53,7 @@ def load_config(algo: str, path: str | Path | None = None) -> dict[str, Any]:
     cfg, where = read_config(f"{algo}.toml", path)
     if cfg.get("algo", algo) != algo:
         raise ValueError(f"config {where} is for {cfg['algo']!r}, not {algo!r}")
-    accepted = _algo_kwargs(algo)
+    accepted = algo_kwargs(algo)
     for key in cfg:
         if key not in accepted and key not in CONFIG_KEYS:
             raise ValueError(f"config {where}: unknown key {key!r} for {algo} (accepted: "
@@ -83,7 +64,8 @@ def load_config(algo: str, path: str | Path | None = None) -> dict[str, Any]:
     return cfg
 
 
-def _algo_kwargs(algo: str) -> set[str]:
+def algo_kwargs(algo: str) -> set[str]:
+    """The keyword arguments of ``algo``'s SB3 class that a config may set."""
     from stable_baselines3 import PPO, SAC
 
     cls: Any = {"ppo": PPO, "sac": SAC}[algo]

@@ -188,7 +188,8 @@ def test_train_logs_episode_returns_and_keeps_the_best_model(residual_run) -> No
 
 
 def test_a_residual_model_is_evaluated_in_residual_mode(residual_run, tmp_path) -> None:
-    from shoal_agents.policies import Policy, read_model_record
+    from shoal_agents.loading import read_model_record
+    from shoal_agents.policies import Policy
 
     record = read_model_record(residual_run / "model.zip")
     assert record is not None
