@@ -4,7 +4,25 @@ and score any follower policy with the formation-keeping metrics of the core.
 The public names are imported on first use (PEP 562), so ``import shoal_agents`` and the CLI's
 start-up (re-run by every spawned dataset worker) stay light. (The implementation module is
 ``shoal_agents.evaluation``, not ``shoal_agents.evaluate``: importing a submodule of that name
-would rebind the package's ``evaluate`` to the module.)"""
+would rebind the package's ``evaluate`` to the module.)
+
+The modules import one another downhill only — every import counts, those inside functions too
+— floor by floor, each module importing only modules of the floors below it
+(``agents/tests/test_module_graph.py`` checks that the graph has no cycle):
+
+0. ``version`` (``__version__``, ``versions()``), ``config`` (``read_config``: the trainers'
+   TOML files), ``policies`` (``Policy``, ``ActFn``, the analytic controllers' names from
+   ``shoal.formation.ANALYTIC``, the baselines, the keys of a saved task), ``cluster`` (Ray),
+   ``dataset.episodes``, ``dataset.store``;
+1. ``evaluation``, ``dataset.workers``, ``dataset.minari_view``;
+2. ``train`` (SB3), ``rllib``, ``dataset.local``;
+3. ``dataset.ray_backend``;
+4. ``dataset`` (the package: re-exports its modules' public names);
+5. ``bc``;
+6. ``loading`` (``load_policy``: the analytic controllers, the baselines and SB3 models itself,
+   BC and RLlib policies through ``bc`` and ``rllib``);
+7. ``leaderboard``, ``sweep``, and this package's lazy names;
+8. ``cli``; 9. ``__main__``."""
 
 from __future__ import annotations
 

@@ -290,11 +290,12 @@ def test_the_minari_episode_is_the_multiagent_episode_of_the_same_seed(smc_datas
 
 def test_interrupted_dataset_write_leaves_nothing(tmp_path, monkeypatch) -> None:
     from shoal_agents import dataset
+    from shoal_agents.dataset import local
 
     def boom(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(dataset, "_minari", boom)
+    monkeypatch.setattr(local, "write_minari", boom)
     with pytest.raises(KeyboardInterrupt):
         dataset.generate("adaptive_smc", 1, 0, tmp_path / "ds", workers=1)
     assert list(tmp_path.iterdir()) == []

@@ -1,0 +1,249 @@
+"""The Ray backend: ``generate_ray`` shards the episodes as Ray tasks over a cluster, records
+each finished shard in a journal (``.progress.jsonl``) and resumes an interrupted run;
+``scenario_ref`` and ``scenario_on_node`` carry a scenario to another node."""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import hashlib
+import io
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import shoal
+from shoal.formation import ANALYTIC
+from tqdm import tqdm
+
+from shoal_agents.dataset.episodes import episode
+from shoal_agents.dataset.local import finish
+from shoal_agents.dataset.minari_view import follower_0, minari_id
+from shoal_agents.dataset.store import MANIFEST, DatasetWriteError, load, sha256, write_file
+from shoal_agents.dataset.workers import signals_interrupt
+
+PROGRESS = ".progress.jsonl"
+PROGRESS_FORMAT = "shoal.dataset-progress/1"
+
+
+def scenario_ref(scenario: str | os.PathLike[str]) -> tuple[str, str]:
+    """How a task on another node gets the scenario: a preset by name, a file by its merged
+    TOML (``World.scenario_toml``, which reproduces the world; the nodes need not share a
+    filesystem)."""
+    if isinstance(scenario, str) and scenario in shoal.scenario_presets():
+        return ("preset", scenario)
+    return ("toml", shoal.World(scenario).scenario_toml)
+
+
+_scenario_files: dict[str, str] = {}
+
+
+def scenario_on_node(ref: tuple[str, str]) -> str:
+    """The scenario argument for this node: the preset's name, or a private file holding the
+    TOML (written once per process)."""
+    kind, value = ref
+    if kind == "preset":
+        return value
+    key = hashlib.sha256(value.encode()).hexdigest()
+    path = _scenario_files.get(key)
+    if path is None or not os.path.exists(path):
+        fd, path = tempfile.mkstemp(prefix="shoal-scenario-", suffix=".toml")
+        with os.fdopen(fd, "w") as f:
+            f.write(value)
+        import atexit
+
+        atexit.register(_remove_quietly, path)
+        _scenario_files[key] = path
+    return path
+
+
+def _remove_quietly(path: str) -> None:
+    with contextlib.suppress(OSError):
+        os.remove(path)
+
+
+def _shard(ref: tuple[str, str], controller: str, seeds: list[int]) -> dict[str, Any]:
+    """A Ray task: the episodes of ``seeds``, each as the bytes of its ``.npz``."""
+    from shoal_agents.cluster import node_id
+
+    scenario = scenario_on_node(ref)
+    blobs = []
+    for s in seeds:
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **episode(scenario, controller, s))
+        blobs.append(buf.getvalue())
+    return {"episodes": blobs, "node": node_id(), "pid": os.getpid()}
+
+
+def _journal_line(f: Any, entry: dict[str, Any]) -> None:
+    f.write(json.dumps(entry) + "\n")
+    f.flush()
+    os.fsync(f.fileno())
+
+
+def _verified(multi: Path, ep: dict[str, Any]) -> bool:
+    f = multi / ep["name"]
+    return f.is_file() and f.stat().st_size == ep["size"] and sha256(f) == ep["sha256"]
+
+
+def generate_ray(
+    controller: str, episodes: int, seed: int, out: Path, *, scenario: str = "paper",
+    address: str | None = None, workers: int | None = None,
+    episodes_per_shard: int | None = None, minari_dataset: bool = True,
+    progress: bool | None = None,
+) -> dict[str, Any]:  # fmt: skip
+    """Write the dataset of :func:`generate` with its episodes sharded as Ray tasks over the
+    cluster :func:`shoal_agents.cluster.connect` reaches (``address``, ``RAY_ADDRESS`` or a
+    local Ray), at most ``workers`` shards at once (default: the cluster's CPUs), spread over
+    the nodes. Episode i has environment seed ``seed + i`` whichever node flies it: the arrays
+    are those of the local backend, for any number of workers.
+
+    Each finished shard's episode files are written atomically (temporary file, fsync,
+    rename) and then recorded, with their sizes and SHA-256, in ``out/.progress.jsonl``. An
+    interrupted run keeps its finished shards: re-running the same command verifies them
+    (checksums), keeps them and generates the rest; a finished dataset is verified and left
+    as it is. metadata.json, the Minari view and, last, ``multiagent/manifest.json`` (seeds,
+    versions, checksums) are written when every shard is in. Raises ``ValueError`` for bad
+    arguments or an ``out`` that is not this command's run, ``DatasetWriteError`` for I/O
+    errors, ``Interrupted`` on SIGINT/SIGTERM (the finished shards stay)."""
+    from shoal_agents.cluster import connect, require_ray
+
+    if controller not in ANALYTIC:
+        raise ValueError(f"controller must be one of {ANALYTIC}, got {controller!r}")
+    for name, value in (("episodes", episodes), ("workers", workers or 1),
+                        ("episodes_per_shard", episodes_per_shard or 1)):  # fmt: skip
+        if not (isinstance(value, int) and value >= 1):
+            raise ValueError(f"{name} must be an int ≥ 1, got {value!r}")
+    if not (isinstance(seed, int) and seed >= 0):
+        raise ValueError(f"seed must be an int ≥ 0, got {seed!r}")
+    ray = require_ray()
+    out = Path(out).resolve()
+    multi = out / "multiagent"
+    header = {"format": PROGRESS_FORMAT, "controller": controller, "scenario": str(scenario),
+              "seed": seed, "episodes": episodes, "minari": bool(minari_dataset)}  # fmt: skip
+    ref = scenario_ref(scenario)  # ScenarioError before anything is written
+    seeds = [seed + i for i in range(episodes)]
+    done: dict[int, dict[str, Any]] = {}
+    with signals_interrupt():
+        try:
+            journal_path = out / PROGRESS
+            if out.exists():
+                if not journal_path.is_file():
+                    raise ValueError(f"{out} exists and is not an interrupted --backend ray run: "
+                                     "datasets are never overwritten")  # fmt: skip
+                lines = [json.loads(x) for x in journal_path.read_text().splitlines() if x]
+                if not lines or lines[0] != header:
+                    theirs = {k: v for k, v in (lines[0] if lines else {}).items()
+                              if k != "format"}  # fmt: skip
+                    raise ValueError(f"{out} holds a run with other arguments ({theirs}): "
+                                     "re-run that command to resume it, or use another "
+                                     "--out")  # fmt: skip
+                for entry in lines[1:]:
+                    for ep in entry.get("episodes", []):
+                        if ep["index"] < episodes and _verified(multi, ep):
+                            done[ep["index"]] = ep
+                if (multi / MANIFEST).is_file() and len(done) == episodes:
+                    load(out)  # every file against the manifest's checksums
+                    return {"episodes": episodes, "out": str(out), "generated": 0,
+                            "kept": episodes, "already_complete": True, "minari_id":
+                            minari_id(controller, minari_dataset), "nodes": []}  # fmt: skip
+                with contextlib.suppress(FileNotFoundError):
+                    (multi / MANIFEST).unlink()  # stale: the dataset is being completed
+            else:
+                for parent in (out.parent, *out.parent.parents):
+                    if parent.exists():
+                        if not parent.is_dir():
+                            raise NotADirectoryError(errno.ENOTDIR, f"{parent} is not a "
+                                                     "directory")  # fmt: skip
+                        break
+            with connect(address) as cluster:  # before anything is created: a bad address
+                if not out.exists():  # leaves no folder behind
+                    multi.mkdir(parents=True)
+                    with open(journal_path, "w") as f:
+                        _journal_line(f, header)
+                with open(journal_path, "a") as journal:
+                    nodes = _run_shards(ray, cluster, ref, controller, seeds, done, multi,
+                                        journal, workers, episodes_per_shard,
+                                        progress)  # fmt: skip
+                files = {done[i]["name"]: done[i]["size"] for i in range(episodes)}
+                sums = {done[i]["name"]: done[i]["sha256"] for i in range(episodes)}
+                views = []
+                if minari_dataset and controller == "adaptive_smc":
+                    shutil.rmtree(out / "minari", ignore_errors=True)  # an interrupted attempt's
+                    views = [follower_0(dict(np.load(multi / done[i]["name"])))
+                             for i in range(episodes)]  # fmt: skip
+                kept = episodes - nodes["generated"]
+                result = finish(multi, out, controller, scenario, seeds, files, sums, views,
+                                 minari_dataset, {"backend": "ray", "cluster": {
+                                     "nodes": cluster.nodes, "cpus": cluster.cpus},
+                                     "shard_nodes": nodes["nodes"]})  # fmt: skip
+        except OSError as err:
+            where = str(err.filename) if err.filename else None
+            raise DatasetWriteError(out, err, where) from err
+    return {
+        **result,
+        "out": str(out),
+        "generated": nodes["generated"],
+        "kept": kept,
+        "already_complete": False,
+        "nodes": nodes["nodes"],
+    }
+
+
+def _run_shards(
+    ray: Any, cluster: Any, ref: tuple[str, str], controller: str, seeds: list[int],
+    done: dict[int, dict[str, Any]], multi: Path, journal: Any, workers: int | None,
+    episodes_per_shard: int | None, progress: bool | None,
+) -> dict[str, Any]:  # fmt: skip
+    """Run the shards of the episodes not in ``done``; record each as it lands."""
+    todo = [i for i in range(len(seeds)) if i not in done]
+    width = workers or max(cluster.cpus, 1)
+    size = episodes_per_shard or max(1, min(8, math.ceil(len(todo) / (2 * width))))
+    shards = [todo[k : k + size] for k in range(0, len(todo), size)]
+    task = ray.remote(num_cpus=1, max_retries=2, scheduling_strategy="SPREAD")(_shard)
+    pending: dict[Any, list[int]] = {}
+    queue = list(shards)
+    nodes: list[str] = []
+    show = sys.stderr.isatty() if progress is None else progress
+    bar = tqdm(total=len(seeds), initial=len(done), unit="episode", disable=not show,
+               desc=f"{controller} on {cluster.describe()}")  # fmt: skip
+    finished = 0
+    bar.set_postfix_str(f"shards 0/{len(shards)}")
+    try:
+        while queue or pending:
+            while queue and len(pending) < width:
+                idx = queue.pop(0)
+                pending[task.remote(ref, controller, [seeds[i] for i in idx])] = idx
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for obj in ready:
+                idx = pending.pop(obj)
+                r = ray.get(obj)
+                entries = []
+                for i, blob in zip(idx, r["episodes"], strict=True):
+                    name = f"episode_{i:04d}.npz"
+                    sums: dict[str, str] = {}
+                    size_i = write_file(multi / name, lambda f, b=blob: f.write(b), sums)
+                    entries.append({"index": i, "name": name, "seed": seeds[i],
+                                    "size": size_i, "sha256": sums[name]})  # fmt: skip
+                # The shard counts as done once its line is in the journal, after its files.
+                _journal_line(journal, {"shard": idx[0], "episodes": entries, "node": r["node"]})
+                for e in entries:
+                    done[e["index"]] = e
+                nodes.append(r["node"])
+                finished += 1
+                bar.update(len(idx))
+                bar.set_postfix_str(f"shards {finished}/{len(shards)}")
+    except BaseException:
+        for obj in pending:
+            with contextlib.suppress(Exception):
+                ray.cancel(obj, force=True)
+        raise
+    finally:
+        bar.close()
+    return {"generated": len(todo), "nodes": nodes}
