@@ -47,7 +47,7 @@ class Digest:
             h.update(b"s" + x.encode())
         elif isinstance(x, bytes):
             h.update(b"b" + x)
-        elif isinstance(x, np.ndarray | np.generic) or isinstance(x, bool | int | float):
+        elif isinstance(x, np.ndarray | np.generic | bool | int | float):
             a = np.asarray(x)
             h.update(f"a{a.dtype.str}{a.shape}".encode())
             h.update(np.ascontiguousarray(a).tobytes())

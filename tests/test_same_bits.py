@@ -7,9 +7,8 @@ from __future__ import annotations
 
 import json
 
-import pytest
-
 import bits
+import pytest
 
 STORED = json.loads(bits.DIGESTS.read_text())
 

@@ -17,6 +17,10 @@ __all__ = [
     "MAX_THREADS",
     "MAX_VEHICLES",
     "MAX_VEHICLE_SLOTS",
+    "OBS_BASE",
+    "OBS_LEADER_VELOCITY",
+    "OBS_PREVIOUS_ACTION",
+    "REWARD_WEIGHTS",
     "STATUS_FAILED",
     "STATUS_NON_FINITE",
     "STATUS_PITCH_SINGULARITY",
@@ -27,6 +31,7 @@ __all__ = [
     "World",
     "__version__",
     "_world_from_state",
+    "observation_bounds",
     "preset_toml",
     "scenario_presets",
     "vehicle_presets",
@@ -45,6 +50,14 @@ MAX_LANES: int
 MAX_ARRAY_LEN: int
 MAX_MAGNITUDE: float
 MAX_FILE_BYTES: int
+#: Observation values of a learned follower besides its previous action.
+OBS_BASE: int
+#: Index of the leader's velocity (3 values) in the observation.
+OBS_LEADER_VELOCITY: int
+#: Index of the previous action (action_dim values) in the observation.
+OBS_PREVIOUS_ACTION: int
+#: The default reward weights: formation, effort, smoothness, collision.
+REWARD_WEIGHTS: dict[str, float]
 
 class ScenarioError(ValueError):
     """A scenario or vehicle description that cannot be used (the message names the field)."""
@@ -136,7 +149,7 @@ class World:
         residual_scale: float | None = None,
         observation_noise: float = 0.0,
         leader_delay: int | None = None,
-        weights: tuple[float, float, float, float] = ...,
+        weights: tuple[float, float, float, float] | None = None,
         expert: bool = True,
     ) -> None: ...
     def task_reset(
@@ -168,6 +181,9 @@ class World:
     def __reduce__(self) -> tuple[object, tuple[str, str, int | None]]: ...
 
 def _world_from_state(scenario_toml: str, state_json: str, threads: int | None = None) -> World: ...
+def observation_bounds(
+    action_dim: int,
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]: ...
 def scenario_presets() -> list[str]: ...
 def vehicle_presets() -> list[str]: ...
 def preset_toml(name: str) -> str: ...

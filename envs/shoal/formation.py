@@ -20,22 +20,31 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from shoal._core import World, scenario_presets
+from shoal._core import (
+    OBS_BASE,
+    OBS_PREVIOUS_ACTION,
+    REWARD_WEIGHTS,
+    World,
+    observation_bounds,
+    scenario_presets,
+)
 
 F32 = np.float32
+#: The analytic controllers a vehicle can be flown by (the core's names).
 ANALYTIC = ("adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid")
-# Observation values besides the previous action: obs_dim = OBS_DIM_WITHOUT_ACTION + action_dim.
-OBS_DIM_WITHOUT_ACTION = 24
+#: Observation values besides the previous action: obs_dim = OBS_DIM_WITHOUT_ACTION + action_dim
+#: (the core's ``OBS_BASE``).
+OBS_DIM_WITHOUT_ACTION = OBS_BASE
 
 
 @dataclass(frozen=True)
 class RewardWeights:
-    """Weights of the reward terms (see the env docs)."""
+    """Weights of the reward terms (see the env docs); the defaults are the core's."""
 
-    formation: float = 1.0
-    effort: float = 0.01
-    smoothness: float = 0.01
-    collision: float = 10.0
+    formation: float = REWARD_WEIGHTS["formation"]
+    effort: float = REWARD_WEIGHTS["effort"]
+    smoothness: float = REWARD_WEIGHTS["smoothness"]
+    collision: float = REWARD_WEIGHTS["collision"]
 
 
 def scenario_base(scenario: str | os.PathLike[str]) -> str:
@@ -47,10 +56,6 @@ def scenario_base(scenario: str | os.PathLike[str]) -> str:
     if not isinstance(scenario, str | os.PathLike):
         raise TypeError(f"scenario must be a preset name or a path, got {type(scenario).__name__}")
     return os.path.abspath(os.fspath(scenario))
-
-
-def _wrap(a: NDArray[np.float64]) -> NDArray[np.float64]:
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 def learned_names(learned: Sequence[str] | str) -> list[str] | str:
@@ -71,9 +76,6 @@ UNLIMITED_STEPS = 2**53
 #: The info keys that come from a step (zero / False in a reset's info).
 STEP_TERMS = ("reward_formation", "reward_effort", "reward_smoothness", "reward_collision")
 STEP_FLAGS = ("collision", "out_of_workspace", "diverged")
-#: Per vehicle in the global state: position − workspace centre (3), inertial velocity (3),
-#: sin and cos of roll, pitch, yaw (6).
-STATE_PER_VEHICLE = 12
 
 
 class FormationTask:
@@ -185,19 +187,7 @@ class FormationTask:
         self.score_length = float(metrics.get("score_length", 1.0))
         self.collision_distance = float(metrics.get("collision_distance", 1.0))
         self.obs_dim = OBS_DIM_WITHOUT_ACTION + self.action_dim
-        bound = np.concatenate(
-            [
-                np.full(6, 100.0),  # slot position / velocity error
-                np.ones(6),  # sin / cos of roll, pitch, heading error
-                np.full(6, 10.0),  # body velocity
-                np.full(3, 10.0),  # leader velocity
-                np.ones(self.action_dim),  # previous action
-                [200.0, 1.0, 1.0],  # range and bearing to the nearest teammate
-            ]
-        ).astype(F32)
-        self.obs_high = bound
-        self.obs_low = -bound
-        self.obs_low[-3] = 0.0
+        self.obs_low, self.obs_high = observation_bounds(self.action_dim)
         w = self.weights
         self._task_config: dict[str, Any] = {
             "residual_scale": self.residual_scale if action_mode == "residual" else None,
@@ -245,16 +235,6 @@ class FormationTask:
         self._out = self.world.task_reset(list(seeds), None if envs is None else list(envs))
         self.state = self._out["state"]
 
-    def physical_action(self, action: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Normalised actions (num_envs, num_learned, A) → commands for the whole world."""
-        full = np.zeros((self.num_envs, self.world.num_vehicles, self.action_dim))
-        scaled = np.clip(action, -1.0, 1.0) * self.limit
-        if self.action_mode == "residual":
-            expert = self.world.expert_action()[:, self.learned_idx]
-            scaled = np.clip(expert + self.residual_scale * scaled, -self.limit, self.limit)
-        full[:, self.learned_idx] = scaled
-        return full
-
     def step(self, action: NDArray[np.float64]) -> None:
         self._out = self.world.task_step(np.asarray(action, dtype=np.float64))
         self.state = self._out["state"]
@@ -269,7 +249,8 @@ class FormationTask:
     def prev_action(self) -> NDArray[np.float64]:
         """The last (clipped, normalised) action of each learned follower, as observed."""
         a = self.action_dim
-        return self._out["obs"][..., 21 : 21 + a].astype(np.float64)
+        i = OBS_PREVIOUS_ACTION
+        return self._out["obs"][..., i : i + a].astype(np.float64)
 
     def slot_distance(self) -> NDArray[np.float64]:
         """Distance of each learned follower to its slot (num_envs, num_learned)."""

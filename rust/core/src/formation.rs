@@ -102,13 +102,13 @@ impl FormationConfig {
     /// Offsets of `n` followers in the leader's horizontal frame (x forward, y starboard,
     /// z down). Follower 0 of the triangle, V and line is on the left (port, −y).
     pub fn offsets(&self, n: usize) -> Result<Vec<[f64; 3]>, ScenarioError> {
-        crate::sensors::check_std("formation.comm_delay", self.comm_delay, 60.0)?;
-        crate::sensors::check_std(
+        crate::limits::check_std("formation.comm_delay", self.comm_delay, 60.0)?;
+        crate::limits::check_std(
             "formation.comm_position_noise",
             self.comm_position_noise,
             100.0,
         )?;
-        crate::sensors::check_std(
+        crate::limits::check_std(
             "formation.comm_velocity_noise",
             self.comm_velocity_noise,
             10.0,

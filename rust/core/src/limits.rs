@@ -122,3 +122,15 @@ pub fn check_range(field: &str, x: f64, lo: f64, hi: f64, unit: &str) -> Result<
         ))
     }
 }
+
+/// Check that a noise level is a finite standard deviation of physical size.
+pub fn check_std(field: &str, v: f64, max: f64) -> Result<(), ScenarioError> {
+    if v.is_finite() && (0.0..=max).contains(&v) {
+        Ok(())
+    } else {
+        Err(ScenarioError::invalid(
+            field,
+            format!("must be a standard deviation in [0, {max}], got {v}"),
+        ))
+    }
+}

@@ -6,8 +6,9 @@ use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 
 use crate::error::ScenarioError;
+use crate::limits::check_std;
 use crate::rng::normal3;
-use crate::world::VehicleState;
+use crate::state::VehicleState;
 
 /// The `[sensors]` section: standard deviations of the navigation noise, per axis.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
@@ -25,18 +26,6 @@ pub struct SensorConfig {
     /// Body angular rates p q r (rad/s).
     #[serde(default)]
     pub angular_rate_noise: f64,
-}
-
-/// Check that a noise level is a finite standard deviation of physical size.
-pub fn check_std(field: &str, v: f64, max: f64) -> Result<(), ScenarioError> {
-    if v.is_finite() && (0.0..=max).contains(&v) {
-        Ok(())
-    } else {
-        Err(ScenarioError::invalid(
-            field,
-            format!("must be a standard deviation in [0, {max}], got {v}"),
-        ))
-    }
 }
 
 impl SensorConfig {

@@ -1,6 +1,6 @@
 //! Determinism of the batch: any batch size, any thread count, pickling.
 
-use shoal_core::{Scenario, World};
+use shoal_core::{Scenario, Session, World};
 
 fn actions(num_envs: usize, nv: usize, na: usize, k: usize, env_offset: usize) -> Vec<f64> {
     // A deterministic, env-dependent command sequence.
@@ -80,20 +80,20 @@ fn one_and_two_threads_give_identical_bits() {
 #[test]
 fn saved_state_continues_exactly() {
     let sc = gm_scenario();
-    let mut a = run_batch(&sc, &[5, 6, 7], 10, None);
-    let mut b = World::from_state_json(
-        Scenario::from_toml(&a.scenario().to_toml(), "saved", None).unwrap(),
+    let mut a = Session::new(run_batch(&sc, &[5, 6, 7], 10, None));
+    let mut b = Session::from_state_json(
+        Scenario::from_toml(&a.world().scenario().to_toml(), "saved", None).unwrap(),
         &a.state_json(),
         None,
     )
     .unwrap();
-    let (nv, na) = (a.num_vehicles(), a.action_dim());
+    let (nv, na) = (a.world().num_vehicles(), a.world().action_dim());
     for k in 10..40 {
         let act = actions(3, nv, na, k, 0);
-        a.step(&act).unwrap();
-        b.step(&act).unwrap();
+        a.world_mut().step(&act).unwrap();
+        b.world_mut().step(&act).unwrap();
     }
-    assert_eq!(a.vehicles(), b.vehicles());
+    assert_eq!(a.world().vehicles(), b.world().vehicles());
     assert_eq!(a.state_json(), b.state_json());
 }
 
@@ -185,11 +185,16 @@ fn every_lane_path_gives_the_same_bits() {
     assert!(!paths.is_empty());
     for sc in kernel_scenarios() {
         let seeds: Vec<u64> = (0..37).map(|e| 7 + e).collect();
-        let base = run_kernel(&sc, paths[0], &seeds, 40, Some(1));
+        let base = Session::new(run_kernel(&sc, paths[0], &seeds, 40, Some(1)));
         for &k in &paths {
             for threads in [Some(1), Some(2)] {
-                let w = run_kernel(&sc, k, &seeds, 40, threads);
-                assert_eq!(w.vehicles(), base.vehicles(), "{} {k:?}", sc.config.name);
+                let w = Session::new(run_kernel(&sc, k, &seeds, 40, threads));
+                assert_eq!(
+                    w.world().vehicles(),
+                    base.world().vehicles(),
+                    "{} {k:?}",
+                    sc.config.name
+                );
                 assert_eq!(w.state_json(), base.state_json());
             }
             // And any batch size: env 13 alone, and the first five.
@@ -204,9 +209,9 @@ fn every_lane_path_gives_the_same_bits() {
                 }
                 w
             };
-            assert_eq!(one.vehicles(), &base.vehicles()[13 * nv..14 * nv]);
+            assert_eq!(one.vehicles(), &base.world().vehicles()[13 * nv..14 * nv]);
             let five = run_kernel(&sc, k, &seeds[..5], 40, None);
-            assert_eq!(five.vehicles(), &base.vehicles()[..5 * nv]);
+            assert_eq!(five.vehicles(), &base.world().vehicles()[..5 * nv]);
         }
     }
 }

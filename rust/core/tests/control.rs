@@ -1,7 +1,7 @@
 //! Closed-loop behaviour of the controllers and the formation.
 
 use shoal_core::control::ControllerKind;
-use shoal_core::{Scenario, Status, World};
+use shoal_core::{Scenario, Session, Status, World};
 
 fn scenario(text: &str) -> Scenario {
     Scenario::from_toml(text, "test", None).unwrap()
@@ -287,13 +287,14 @@ path_shift = 5.0
         );
     }
     // Pickling keeps the episode (and its nominal models).
-    let again = World::from_state_json(
-        Scenario::from_toml(&a.scenario().to_toml(), "again", None).unwrap(),
+    let a = Session::new(a);
+    let again = Session::from_state_json(
+        Scenario::from_toml(&a.world().scenario().to_toml(), "again", None).unwrap(),
         &a.state_json(),
         None,
     )
     .unwrap();
-    assert_eq!(again.expert_actions(), a.expert_actions());
+    assert_eq!(again.world().expert_actions(), a.world().expert_actions());
 }
 
 /// Fly the paper's formation with the slots anchored on the leader as it is flown.

@@ -11,8 +11,9 @@ use super::flow::{clock, velocity};
 use super::lanes::{L, M};
 use super::vehicle::{LaneVehicle, Terms, derivative};
 use crate::actuation::Actuator;
+use crate::data::EnvState;
 use crate::scenario::Scenario;
-use crate::world::{EnvState, Status, VehicleState};
+use crate::state::{Status, VehicleState};
 
 /// The per-phase lane parameters of a scenario for lane width N: a group starting at a
 /// flattened (env-major) index ≡ φ (mod V) has lane i flying vehicle (φ + i) mod V.

@@ -3,8 +3,10 @@
 //! same operations in the same order, so they give the same bits (tested by forcing each).
 
 use super::batch::{LaneModel, physics};
+use super::reference::reference_physics;
+use crate::data::EnvState;
 use crate::scenario::Scenario;
-use crate::world::{EnvState, VehicleState};
+use crate::state::{Status, VehicleState};
 
 /// The physics path of a world.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -96,7 +98,8 @@ impl<const N: usize> pulp::WithSimd for Op<'_, N> {
     }
 }
 
-/// The physics of one control step for a block of envs on the (resolved) `kernel` path.
+/// The physics of one control step for a block of envs on the (resolved) `kernel` path: the
+/// lanes, or the scalar reference model env by env.
 pub fn run(
     kernel: Kernel,
     sc: &Scenario,
@@ -104,18 +107,22 @@ pub fn run(
     envs: &mut [EnvState],
     vehicles: &mut [VehicleState],
 ) {
+    let n = sc.num_vehicles();
     match kernel {
+        Kernel::Reference => {
+            for (e, env) in envs.iter_mut().enumerate() {
+                if env.status == Status::Running {
+                    reference_physics(sc, env, &mut vehicles[e * n..(e + 1) * n]);
+                }
+            }
+        }
         #[cfg(target_arch = "x86_64")]
         Kernel::Avx512 => {
             let simd = pulp::x86::V4::try_new().expect("checked when the path was chosen");
             // A block with at most four running vehicles (a single env) would leave most of
             // 8 lanes empty: it runs 4 wide, on AVX2 (measured faster here than 4-wide
             // AVX-512); the same bits.
-            let lanes = envs
-                .iter()
-                .filter(|e| e.status == crate::world::Status::Running)
-                .count()
-                * sc.num_vehicles();
+            let lanes = envs.iter().filter(|e| e.status == Status::Running).count() * n;
             if lanes <= 4 {
                 let simd = pulp::x86::V3::try_new().expect("AVX-512 CPUs have AVX2");
                 pulp::Arch::V3(simd).dispatch(Op {

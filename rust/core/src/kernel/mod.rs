@@ -9,4 +9,5 @@ pub mod dispatch;
 pub mod flow;
 pub mod lanes;
 pub mod math;
+pub mod reference;
 pub mod vehicle;

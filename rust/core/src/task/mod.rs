@@ -2,6 +2,12 @@
 //! actions of the learned followers in; observations, rewards, episode-end flags and the info
 //! arrays out (docs/envs.md). The Gymnasium, vector, PettingZoo and SB3 adapters only reshape
 //! these arrays and build their dicts.
+//!
+//! The task is a layer above the world: it reads the world (and steps it with the commands its
+//! actions stand for), the world knows nothing of it. Brax's shape: the physics step knows no
+//! RL; the env's state wraps it.
+
+pub mod observation;
 
 use std::collections::VecDeque;
 
@@ -9,8 +15,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::SimulationError;
 use crate::kinematics::Attitude;
+use crate::limits;
 use crate::rng::{Purpose, normal3, stream};
-use crate::world::{LEARNER_OBS_BASE, Status, World};
+use crate::state::Status;
+use crate::world::World;
+pub use observation::observation_bounds;
+use observation::{LEADER_VELOCITY, LearnerOutputs, OBS_BASE, PREVIOUS_ACTION, learner_outputs};
 
 /// Reward weights (docs/envs.md).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -65,7 +75,7 @@ pub struct TaskState {
 /// Everything a step (or a reset) gives the adapters, env-major.
 #[derive(Debug, Clone, Default)]
 pub struct TaskOutputs {
-    /// num_envs × learned × (24 + A), float32, clipped into the observation space.
+    /// num_envs × learned × (`OBS_BASE` + A), float32, clipped into the observation space.
     pub obs: Vec<f32>,
     pub reward: Vec<f64>,
     pub reward_formation: Vec<f64>,
@@ -84,55 +94,66 @@ pub struct TaskOutputs {
     pub time: Vec<f64>,
 }
 
-/// `World::learner_outputs`: observations, slot distances, collisions, outside the workspace.
-type Learner = (Vec<f64>, Vec<f64>, Vec<bool>, Vec<bool>);
-
-/// The bounds of the observation vector (docs/envs.md), lower and upper.
-pub fn observation_bounds(action_dim: usize) -> (Vec<f32>, Vec<f32>) {
-    let mut hi = Vec::with_capacity(LEARNER_OBS_BASE + action_dim);
-    hi.extend([100.0f32; 6]);
-    hi.extend([1.0f32; 6]);
-    hi.extend([10.0f32; 6]);
-    hi.extend([10.0f32; 3]);
-    hi.extend(std::iter::repeat_n(1.0f32, action_dim));
-    hi.extend([200.0f32, 1.0, 1.0]);
-    let mut lo: Vec<f32> = hi.iter().map(|x| -x).collect();
-    let n = lo.len();
-    lo[n - 3] = 0.0;
-    (lo, hi)
+impl TaskConfig {
+    /// The task's rules, in one place (the binding and saved states are checked by them):
+    /// learned followers that exist and are listed once, an episode of ≥ 1 step, a leader
+    /// delay within the limit, finite noise and weights within ±1e6, a residual scale in
+    /// (0, 1000].
+    pub fn validate(&self, num_vehicles: usize) -> Result<(), SimulationError> {
+        let invalid = |m: String| Err(SimulationError::Invalid(m));
+        let w = &self.weights;
+        for (name, v) in [
+            ("observation_noise", self.observation_noise),
+            ("weights[0]", w.formation),
+            ("weights[1]", w.effort),
+            ("weights[2]", w.smoothness),
+            ("weights[3]", w.collision),
+        ] {
+            if !(v.is_finite() && v.abs() <= 1e6) {
+                return invalid(format!("{name} must be finite and within ±1e6, got {v}"));
+            }
+        }
+        if self.observation_noise < 0.0 {
+            return invalid(format!(
+                "observation_noise must be ≥ 0, got {}",
+                self.observation_noise
+            ));
+        }
+        if let Some(r) = self.residual {
+            if !(r.is_finite() && r > 0.0 && r <= 1e3) {
+                return invalid(format!("residual_scale must be within (0, 1000], got {r}"));
+            }
+        }
+        if self.learned.is_empty() {
+            return invalid("the task needs at least one learned follower".into());
+        }
+        let n = num_vehicles;
+        for (i, &v) in self.learned.iter().enumerate() {
+            if v == 0 || v >= n {
+                return invalid(format!(
+                    "learned vehicle {v} is not a follower (vehicles 1..{n})"
+                ));
+            }
+            if self.learned[..i].contains(&v) {
+                return invalid(format!("learned vehicle {v} is listed twice"));
+            }
+        }
+        if self.leader_delay > limits::MAX_DELAY_STEPS {
+            return invalid(format!(
+                "leader_delay must be ≤ {} steps",
+                limits::MAX_DELAY_STEPS
+            ));
+        }
+        if self.max_episode_steps == 0 {
+            return invalid("max_episode_steps must be ≥ 1".into());
+        }
+        Ok(())
+    }
 }
 
 impl TaskState {
     pub fn new(world: &World, config: TaskConfig) -> Result<Self, SimulationError> {
-        let n = world.num_vehicles();
-        if config.learned.is_empty() {
-            return Err(SimulationError::Invalid(
-                "the task needs at least one learned follower".into(),
-            ));
-        }
-        for (i, &v) in config.learned.iter().enumerate() {
-            if v == 0 || v >= n {
-                return Err(SimulationError::Invalid(format!(
-                    "learned vehicle {v} is not a follower (vehicles 1..{n})"
-                )));
-            }
-            if config.learned[..i].contains(&v) {
-                return Err(SimulationError::Invalid(format!(
-                    "learned vehicle {v} is listed twice"
-                )));
-            }
-        }
-        if config.leader_delay > crate::limits::MAX_DELAY_STEPS {
-            return Err(SimulationError::Invalid(format!(
-                "leader_delay must be ≤ {} steps",
-                crate::limits::MAX_DELAY_STEPS
-            )));
-        }
-        if config.max_episode_steps == 0 {
-            return Err(SimulationError::Invalid(
-                "max_episode_steps must be ≥ 1".into(),
-            ));
-        }
+        config.validate(world.num_vehicles())?;
         let e = world.num_envs();
         Ok(Self {
             steps: vec![0; e],
@@ -143,18 +164,23 @@ impl TaskState {
         })
     }
 
-    /// The per-env memories have `num_envs` entries each, the leader logs the configured
-    /// delay's length (a check of loaded states).
-    pub fn lengths_match(&self, num_envs: usize) -> bool {
-        let w = self.config.weights;
-        self.noise.len() == num_envs
+    /// A saved task fits a world of `num_envs` envs × `num_vehicles` vehicles with
+    /// `action_dim` actions: its rules hold, every per-env memory has one entry per env, the
+    /// leader logs the configured delay's length, and the values are finite and in range.
+    pub fn fits(&self, num_envs: usize, num_vehicles: usize, action_dim: usize) -> bool {
+        let l = self.config.learned.len();
+        self.config.validate(num_vehicles).is_ok()
+            && self.steps.len() == num_envs
+            && self.previous.len() == num_envs * l * action_dim
+            && self
+                .previous
+                .iter()
+                .all(|x| x.is_finite() && x.abs() <= 1.0)
+            && self.noise.len() == num_envs
             && self.leader.len() == num_envs
             && self.leader.iter().all(|h| {
                 h.len() <= self.config.leader_delay + 1 && h.iter().flatten().all(|x| x.is_finite())
             })
-            && [w.formation, w.effort, w.smoothness, w.collision]
-                .iter()
-                .all(|x| x.is_finite() && x.abs() <= 1e6)
     }
 
     fn learned_len(&self) -> usize {
@@ -255,7 +281,7 @@ impl TaskState {
         let learner = self.learner(world);
         let mut out = self.outputs(world, Some(&clipped), &learner);
         self.previous = clipped;
-        out.obs = self.observations(world, &learner.0);
+        out.obs = self.observations(world, &learner.obs);
         sanitize(&mut out, l);
         Ok(out)
     }
@@ -264,13 +290,14 @@ impl TaskState {
     pub fn observe(&mut self, world: &World) -> TaskOutputs {
         let learner = self.learner(world);
         let mut out = self.outputs(world, None, &learner);
-        out.obs = self.observations(world, &learner.0);
+        out.obs = self.observations(world, &learner.obs);
         sanitize(&mut out, self.learned_len());
         out
     }
 
-    fn learner(&self, world: &World) -> Learner {
-        world.learner_outputs(
+    fn learner(&self, world: &World) -> LearnerOutputs {
+        learner_outputs(
+            world,
             &self.config.learned,
             world.scenario().config.metrics.collision_distance,
         )
@@ -279,14 +306,15 @@ impl TaskState {
     /// Observations, with the previous action, the leader delay and the noise.
     fn observations(&mut self, world: &World, obs: &[f64]) -> Vec<f32> {
         let (e, a, l) = (world.num_envs(), world.action_dim(), self.learned_len());
-        let dim = LEARNER_OBS_BASE + a;
+        let dim = OBS_BASE + a;
         let (lo, hi) = observation_bounds(a);
         let mut out = vec![0.0f32; obs.len()];
         for env in 0..e {
             for li in 0..l {
                 let base = (env * l + li) * dim;
                 let mut o = obs[base..base + dim].to_vec();
-                o[21..21 + a].copy_from_slice(&self.previous[(env * l + li) * a..][..a]);
+                o[PREVIOUS_ACTION..PREVIOUS_ACTION + a]
+                    .copy_from_slice(&self.previous[(env * l + li) * a..][..a]);
                 if self.config.observation_noise > 0.0 {
                     let s = self.config.observation_noise;
                     let (n1, n2) = (normal3(&mut self.noise[env]), normal3(&mut self.noise[env]));
@@ -301,7 +329,8 @@ impl TaskState {
                     let r = Attitude::new(m.eta[3], m.eta[4], m.eta[5]).rotation();
                     let d = self.leader[env].front().copied().unwrap_or([0.0; 3]);
                     for k in 0..3 {
-                        o[18 + k] = r[(0, k)] * d[0] + r[(1, k)] * d[1] + r[(2, k)] * d[2];
+                        o[LEADER_VELOCITY + k] =
+                            r[(0, k)] * d[0] + r[(1, k)] * d[1] + r[(2, k)] * d[2];
                     }
                 }
                 for (k, x) in o.iter().enumerate() {
@@ -313,10 +342,15 @@ impl TaskState {
         out
     }
 
-    fn outputs(&self, world: &World, action: Option<&[f64]>, learner: &Learner) -> TaskOutputs {
+    fn outputs(
+        &self,
+        world: &World,
+        action: Option<&[f64]>,
+        learner: &LearnerOutputs,
+    ) -> TaskOutputs {
         let (e, a, l) = (world.num_envs(), world.action_dim(), self.learned_len());
         let cfg = &world.scenario().config.metrics;
-        let (_, dist, collision, outside) = learner;
+        let (dist, collision, outside) = (&learner.distance, &learner.collision, &learner.outside);
         let w = &self.config.weights;
         let mut out = TaskOutputs {
             slot_distance: dist.clone(),
