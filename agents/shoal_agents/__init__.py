@@ -6,23 +6,26 @@ start-up (re-run by every spawned dataset worker) stay light. (The implementatio
 ``shoal_agents.evaluation``, not ``shoal_agents.evaluate``: importing a submodule of that name
 would rebind the package's ``evaluate`` to the module.)
 
-The modules import one another downhill only — every import counts, those inside functions too
-— floor by floor, each module importing only modules of the floors below it
-(``agents/tests/test_module_graph.py`` checks that the graph has no cycle):
+The modules import one another downhill only — every import counts, those inside functions and
+the lazy names below too: a module imports modules of lower floors, or of its own floor without
+a cycle (``python tests/layers.py --package agents/shoal_agents --check``, whose ``FLOORS`` map
+holds these floors):
 
-0. ``version`` (``__version__``, ``versions()``), ``config`` (``read_config``: the trainers'
-   TOML files), ``policies`` (``Policy``, ``ActFn``, the analytic controllers' names from
-   ``shoal.formation.ANALYTIC``, the baselines, the keys of a saved task), ``cluster`` (Ray),
-   ``dataset.episodes``, ``dataset.store``;
-1. ``evaluation``, ``dataset.workers``, ``dataset.minari_view``;
-2. ``train`` (SB3), ``rllib``, ``dataset.local``;
-3. ``dataset.ray_backend``;
+1. ``version`` (``__version__``, ``versions()``), ``config`` (``read_config``: the trainers'
+   TOML files), ``cluster`` (Ray), ``policies`` (``Policy``, ``ActFn``, the analytic
+   controllers' names from ``shoal.formation.ANALYTIC``, the baselines, the keys of a saved
+   task);
+2. ``evaluation``;
+3. the dataset's modules, in this order along the floor: ``dataset.episodes``,
+   ``dataset.store``; ``dataset.workers``, ``dataset.minari_view``; ``dataset.local``;
+   ``dataset.ray_backend``;
 4. ``dataset`` (the package: re-exports its modules' public names);
-5. ``bc``;
+5. ``bc``, ``rllib``, ``train`` (SB3);
 6. ``loading`` (``load_policy``: the analytic controllers, the baselines and SB3 models itself,
    BC and RLlib policies through ``bc`` and ``rllib``);
-7. ``leaderboard``, ``sweep``, and this package's lazy names;
-8. ``cli``; 9. ``__main__``."""
+7. ``leaderboard``, ``sweep``;
+8. ``cli``, and this package's lazy names;
+9. ``__main__``."""
 
 from __future__ import annotations
 

@@ -1,6 +1,5 @@
-"""The modules of shoal_agents import one another downhill only: every ``import`` statement
-(inside functions too) counts, and the import graph has no cycle; no module imports another's
-private names."""
+"""No module of shoal_agents imports another's private names (every ``import`` statement counts,
+those inside functions too). Their floors and cycles: ``tests/layers.py``."""
 
 from __future__ import annotations
 
@@ -37,24 +36,6 @@ def _imports() -> dict[str, dict[str, set[str]]]:
     for target in set(shoal_agents._LAZY.values()):
         graph["shoal_agents"][f"shoal_agents.{target}"] = set()
     return graph
-
-
-def test_the_import_graph_has_no_cycle() -> None:
-    graph = _imports()
-    state: dict[str, int] = {}  # 1: on the path, 2: done
-
-    def visit(mod: str, path: list[str]) -> None:
-        if state.get(mod) == 2:
-            return
-        assert state.get(mod) != 1, " → ".join([*path[path.index(mod) :], mod])
-        state[mod] = 1
-        for dep in graph[mod]:
-            if dep != mod:
-                visit(dep, [*path, mod])
-        state[mod] = 2
-
-    for mod in graph:
-        visit(mod, [])
 
 
 def test_no_module_takes_another_modules_private_names() -> None:
