@@ -7,7 +7,8 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::actuation::{ActuationConfig, Actuator};
-use crate::control::{ControllerConfig, ControllerKind, ControllerSet};
+use crate::control::set::ControllerSet;
+use crate::control::{ControllerConfig, ControllerKind};
 use crate::disturbance::DisturbanceConfig;
 use crate::error::ScenarioError;
 use crate::flow::{Flow, FlowConfig};

@@ -210,7 +210,8 @@ fn controlled_batches_are_deterministic_across_batch_sizes_and_threads() {
 
 #[test]
 fn sliding_surface_and_reference_acceleration_follow_eq_15_16() {
-    use shoal_core::control::{ControlInput, ControllerState, GuidanceConfig, Reference, surface};
+    use shoal_core::control::guidance::surface;
+    use shoal_core::control::{ControlInput, ControllerState, GuidanceConfig, Reference};
     let sc = Scenario::load("paper").unwrap();
     let model = &sc.nominal[1];
     let reference = Reference::default();

@@ -37,3 +37,22 @@ pub fn simulation_err(e: &CoreSimulationError) -> PyErr {
         _ => PyValueError::new_err(e.to_string()),
     }
 }
+
+/// The message of a caught panic.
+pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| (*s).to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "unknown panic".into())
+}
+
+/// Panics of a call that has no world yet (construction, unpickling) as `InternalError`.
+pub fn catch<R>(f: impl FnOnce() -> PyResult<R>) -> PyResult<R> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|payload| {
+        Err(InternalError::new_err(format!(
+            "internal error (a bug in Shoal, please report it): {}",
+            panic_message(payload.as_ref())
+        )))
+    })
+}

@@ -10,6 +10,7 @@ pub mod gains;
 pub mod guidance;
 pub mod mpc;
 pub mod pid;
+pub mod set;
 pub mod smc;
 
 use serde::{Deserialize, Serialize};
@@ -19,10 +20,6 @@ use crate::vehicle::VehicleModel;
 
 pub use gains::{
     ControllerConfig, Forecasting, GuidanceConfig, MpcConfig, PidGains, SmcGains, TraditionalGains,
-};
-pub use guidance::{
-    Surface, allocate, command_wrench, is_force_allocated, is_guided, is_speed_slot,
-    pitch_moment_per_heave, surface, wrap,
 };
 
 /// Which controller flies a vehicle.
@@ -154,46 +151,9 @@ pub trait Controller: std::fmt::Debug + Send + Sync {
     fn command(&self, input: &ControlInput<'_>, state: &mut ControllerState) -> ControlOutput;
 }
 
-/// The controller laws of a scenario, one shared instance per kind.
-#[derive(Debug, Clone)]
-pub struct ControllerSet {
-    pub adaptive: smc::AdaptiveSmc,
-    pub adaptive_mpc: mpc::MpcShell,
-    pub traditional: smc::TraditionalSmc,
-    pub pid: pid::Pid,
-}
-
-impl ControllerSet {
-    pub fn new(cfg: &ControllerConfig) -> Self {
-        Self {
-            adaptive: smc::AdaptiveSmc::new(cfg.smc.clone(), cfg.guidance.clone()),
-            adaptive_mpc: mpc::MpcShell::new(
-                smc::AdaptiveSmc::new(cfg.smc.clone(), cfg.guidance.clone()),
-                cfg.mpc.clone(),
-            ),
-            traditional: smc::TraditionalSmc::new(cfg.traditional.clone(), cfg.guidance.clone()),
-            pid: pid::Pid::new(
-                cfg.pid.clone(),
-                cfg.guidance.clone(),
-                cfg.smc.integral_limit,
-            ),
-        }
-    }
-
-    /// The law for a kind (`None` for external).
-    pub fn get(&self, kind: ControllerKind) -> Option<&dyn Controller> {
-        match kind {
-            ControllerKind::AdaptiveSmc => Some(&self.adaptive),
-            ControllerKind::AdaptiveSmcMpc => Some(&self.adaptive_mpc),
-            ControllerKind::TraditionalSmc => Some(&self.traditional),
-            ControllerKind::Pid => Some(&self.pid),
-            ControllerKind::External => None,
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
+    use super::guidance::{allocate, wrap};
     use super::*;
     use crate::scenario::Scenario;
 

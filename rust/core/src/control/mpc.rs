@@ -24,11 +24,10 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 use nalgebra::{DMatrix, DVector};
 
+use super::gains::{Forecasting, MpcConfig};
+use super::guidance::surface;
 use super::smc::{AdaptiveSmc, SmcStep};
-use super::{
-    ControlInput, ControlOutput, Controller, ControllerState, Forecasting, MpcConfig, Reference,
-    surface,
-};
+use super::{ControlInput, ControlOutput, Controller, ControllerState, Reference};
 use crate::kinematics::Attitude;
 
 /// Penalty (quadratic and linear) on the violation of the slot-error bound.
@@ -173,7 +172,8 @@ impl MpcShell {
         match state.mpc_last {
             Some((mut eta, mut nu)) if gain > 0.0 => {
                 let na = input.actuator.action_dim();
-                let mut tau = super::command_wrench(input.actuator, &input.previous[..na]);
+                let mut tau =
+                    super::guidance::command_wrench(input.actuator, &input.previous[..na]);
                 for k in 0..6 {
                     tau[k] += state.mpc_residual[k];
                 }
@@ -213,7 +213,7 @@ impl MpcShell {
     ) -> Condensed {
         let cfg = &self.cfg;
         let lam = &self.smc.gains.surface;
-        let guided = super::is_guided(input.actuator);
+        let guided = super::guidance::is_guided(input.actuator);
         let na = input.actuator.action_dim();
         let nh = cfg.horizon;
         let n = nh * na;
@@ -223,11 +223,11 @@ impl MpcShell {
         let ns = active.len();
         let speed: Vec<bool> = active
             .iter()
-            .map(|&i| super::is_speed_slot(guided, i))
+            .map(|&i| super::guidance::is_speed_slot(guided, i))
             .collect();
         let lim = input.actuator.bounds();
         let u_smc = step.out.command;
-        let tau_bar = super::command_wrench(input.actuator, &u_smc[..na]);
+        let tau_bar = super::guidance::command_wrench(input.actuator, &u_smc[..na]);
         let water = self.water(input);
         let mut tau = tau_bar;
         for k in 0..6 {
@@ -242,33 +242,34 @@ impl MpcShell {
         let mut eps_bar = vec![[0.0; 6]; nh + 1];
         let mut gb = vec![vec![0.0; ns * na]; nh];
         let mut damp = vec![vec![0.0; ns]; nh];
-        let stage_maps = |s: &super::Surface, nu: &[f64; 6], gb: &mut [f64], damp: &mut [f64]| {
-            let minv = &input.model.m_inv;
-            for (r, &i) in active.iter().enumerate() {
-                // Row i of G = from_body · M̂⁻¹.
-                let mut g = [0.0; 6];
-                for j in 0..6 {
-                    g[j] = (0..6).map(|k| s.from_body[i][k] * minv[(k, j)]).sum();
+        let stage_maps =
+            |s: &super::guidance::Surface, nu: &[f64; 6], gb: &mut [f64], damp: &mut [f64]| {
+                let minv = &input.model.m_inv;
+                for (r, &i) in active.iter().enumerate() {
+                    // Row i of G = from_body · M̂⁻¹.
+                    let mut g = [0.0; 6];
+                    for j in 0..6 {
+                        g[j] = (0..6).map(|k| s.from_body[i][k] * minv[(k, j)]).sum();
+                    }
+                    for c in 0..na {
+                        let mut e = [0.0; 6];
+                        e[c] = 1.0;
+                        let col = super::guidance::command_wrench(input.actuator, &e);
+                        gb[r * na + c] = (0..6).map(|k| g[k] * col[k]).sum();
+                    }
+                    // The damping the slot's own rate feels: G D Gᵀ-like diagonal, with D the
+                    // local slope of the diagonal damping (d_lin + 2 d_quad |ν|).
+                    let p = &input.model.params;
+                    let d: f64 = (0..6)
+                        .map(|k| {
+                            let slope =
+                                p.linear_damping[k] + 2.0 * p.quadratic_damping[k] * nu[k].abs();
+                            g[k] * slope * s.to_body[k][i]
+                        })
+                        .sum();
+                    damp[r] = d.max(0.0);
                 }
-                for c in 0..na {
-                    let mut e = [0.0; 6];
-                    e[c] = 1.0;
-                    let col = super::command_wrench(input.actuator, &e);
-                    gb[r * na + c] = (0..6).map(|k| g[k] * col[k]).sum();
-                }
-                // The damping the slot's own rate feels: G D Gᵀ-like diagonal, with D the
-                // local slope of the diagonal damping (d_lin + 2 d_quad |ν|).
-                let p = &input.model.params;
-                let d: f64 = (0..6)
-                    .map(|k| {
-                        let slope =
-                            p.linear_damping[k] + 2.0 * p.quadratic_damping[k] * nu[k].abs();
-                        g[k] * slope * s.to_body[k][i]
-                    })
-                    .sum();
-                damp[r] = d.max(0.0);
-            }
-        };
+            };
         stage_maps(s0, input.nu, &mut gb[0], &mut damp[0]);
         let (sig0, _) = self.smc.sigma(s0, guided);
         sigma_bar[0] = sig0;

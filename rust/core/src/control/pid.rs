@@ -1,9 +1,8 @@
 //! PID baseline: per DOF on the tracking error, restoring forces fed forward, no other model.
 
-use super::{
-    ControlInput, ControlOutput, Controller, ControllerState, GuidanceConfig, PidGains, allocate,
-    surface,
-};
+use super::gains::{GuidanceConfig, PidGains};
+use super::guidance::{allocate, surface};
+use super::{ControlInput, ControlOutput, Controller, ControllerState};
 
 #[derive(Debug, Clone)]
 pub struct Pid {

@@ -1,10 +1,9 @@
 //! Sliding-mode laws: the paper's adaptive super-twisting SMC (eq. 11–21) and the traditional
 //! first-order SMC it is compared with (Fig. 12).
 
-use super::{
-    ControlInput, ControlOutput, Controller, ControllerState, GuidanceConfig, SmcGains, Surface,
-    TraditionalGains, allocate, surface,
-};
+use super::gains::{GuidanceConfig, SmcGains, TraditionalGains};
+use super::guidance::{Surface, allocate, surface};
+use super::{ControlInput, ControlOutput, Controller, ControllerState};
 
 /// u1 of eq. 12: −λ |σ|^ρ sign σ, with |σ| saturated at σ₀.
 pub fn super_twisting(lambda: f64, sigma: f64, rho: f64, sigma0: f64) -> f64 {
@@ -56,7 +55,7 @@ impl AdaptiveSmc {
             if !s.active[i] {
                 continue;
             }
-            if super::is_speed_slot(guided, i) {
+            if super::guidance::is_speed_slot(guided, i) {
                 // Surge / heave speed: first-order surface on the speed error with its integral.
                 sigma[i] = s.eps[i] + lam[i] * s.integral[i];
                 acc[i] = s.ddot_d[i] - lam[i] * s.eps[i];
@@ -72,7 +71,7 @@ impl AdaptiveSmc {
     /// the command: the same memory `step` leaves, at a fraction of its cost.
     pub fn advance(&self, input: &ControlInput<'_>, state: &mut ControllerState) {
         let g = &self.gains;
-        let guided = super::is_guided(input.actuator);
+        let guided = super::guidance::is_guided(input.actuator);
         let s = surface(input, &self.guidance, state, &g.integral_limit);
         let (sigma, _) = self.sigma(&s, guided);
         for i in 0..6 {
@@ -94,7 +93,7 @@ impl AdaptiveSmc {
     /// One step, with the intermediate quantities.
     pub fn step(&self, input: &ControlInput<'_>, state: &mut ControllerState) -> SmcStep {
         let g = &self.gains;
-        let guided = super::is_guided(input.actuator);
+        let guided = super::guidance::is_guided(input.actuator);
         let s = surface(input, &self.guidance, state, &g.integral_limit);
         let (sigma, acc) = self.sigma(&s, guided);
         let tau_eq = s.equivalent(input.model, input.nu, &acc);
@@ -165,7 +164,7 @@ impl TraditionalSmc {
 
 impl Controller for TraditionalSmc {
     fn command(&self, input: &ControlInput<'_>, state: &mut ControllerState) -> ControlOutput {
-        let guided = super::is_guided(input.actuator);
+        let guided = super::guidance::is_guided(input.actuator);
         // No integral term: a zero integral limit keeps it at zero.
         let s = surface(input, &self.guidance, state, &[0.0; 6]);
         let lam = &self.gains.surface;
@@ -176,7 +175,7 @@ impl Controller for TraditionalSmc {
             if !s.active[i] {
                 continue;
             }
-            if super::is_speed_slot(guided, i) {
+            if super::guidance::is_speed_slot(guided, i) {
                 sigma[i] = s.eps[i];
                 acc[i] = s.ddot_d[i];
             } else {

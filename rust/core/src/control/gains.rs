@@ -1,0 +1,319 @@
+//! The controllers' gains and settings as data (the `[controller]` section): every field has
+//! its default, so a scenario names only what it changes.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::ScenarioError;
+use crate::vehicle::VehicleParams;
+
+/// Gains of the adaptive super-twisting SMC, per DOF in the order x y z φ θ ψ (in the
+/// three-thruster mode the x slot holds the surge-speed loop).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SmcGains {
+    /// Λ of the sliding surface σ = ε̇ + 2Λε + Λ²∫ε (eq. 15; the paper's M).
+    pub surface: [f64; 6],
+    /// Super-twisting gain λ (N or N·m per |σ|^ρ), eq. 12.
+    pub lambda: [f64; 6],
+    /// Exponent ρ (0 < ρ ≤ 0.5), eq. 12–14.
+    pub rho: f64,
+    /// Saturation level σ₀ of u1, eq. 12.
+    pub sigma0: f64,
+    /// Super-twisting integral gain W (eq. 13), normalised: −W·f_max·sign σ per second.
+    pub w: f64,
+    /// K of the adaptive term u2 = f̃ − Kσ, eq. 20.
+    pub k: [f64; 6],
+    /// Γ of the adaptive law d/dt f̃ = −Γσ, eq. 21.
+    pub gamma: [f64; 6],
+    /// Bound of f̃ (the paper's u_max, eq. 13): beyond it f̃ decays (d/dt f̃ = −f̃).
+    pub f_max: [f64; 6],
+    /// Anti-windup bound of ∫ε.
+    pub integral_limit: [f64; 6],
+}
+
+impl Default for SmcGains {
+    fn default() -> Self {
+        Self {
+            surface: [0.5, 0.5, 0.5, 1.0, 1.0, 1.0],
+            lambda: [10.0, 10.0, 10.0, 0.2, 2.0, 2.0],
+            rho: 0.36,
+            sigma0: 0.1,
+            w: 0.3,
+            k: [50.0, 50.0, 50.0, 0.5, 10.0, 10.0],
+            gamma: [50.0, 50.0, 50.0, 0.5, 10.0, 20.0],
+            f_max: [60.0, 60.0, 60.0, 2.0, 10.0, 10.0],
+            integral_limit: [1.0, 1.0, 1.0, 0.2, 0.2, 0.2],
+        }
+    }
+}
+
+/// Gains of the traditional first-order SMC (σ = ε̇ + Λε, u = −K_s sign σ).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TraditionalGains {
+    pub surface: [f64; 6],
+    /// Switching gain K_s (N, N·m).
+    pub switching: [f64; 6],
+}
+
+impl Default for TraditionalGains {
+    fn default() -> Self {
+        Self {
+            surface: [1.0, 1.0, 1.0, 2.0, 2.0, 2.0],
+            switching: [45.0, 45.0, 45.0, 0.1, 15.0, 15.0],
+        }
+    }
+}
+
+/// PID gains per DOF on ε (no model; the restoring forces are fed forward).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PidGains {
+    pub kp: [f64; 6],
+    pub ki: [f64; 6],
+    pub kd: [f64; 6],
+}
+
+impl Default for PidGains {
+    fn default() -> Self {
+        Self {
+            kp: [60.0, 90.0, 90.0, 0.5, 60.0, 60.0],
+            ki: [10.0, 15.0, 15.0, 0.05, 2.0, 2.0],
+            kd: [80.0, 120.0, 120.0, 0.2, 25.0, 25.0],
+        }
+    }
+}
+
+/// The MPC shell (eq. mpc_1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MpcConfig {
+    /// Prediction horizon N_e (control steps).
+    pub horizon: usize,
+    /// Weight of tracking the desired σ (error-rate) trajectory.
+    pub tracking_weight: f64,
+    /// Weight of the change between successive commands (per unit of the actuator limit).
+    pub smoothness_weight: f64,
+    /// Weight of staying near the SMC command (per unit of the actuator limit).
+    pub reference_weight: f64,
+    /// Time constant of the desired exponential decay of σ over the horizon (s).
+    pub decay_time: f64,
+    /// Bound on the position (slot) error along the horizon, per slot (constraint (c); m or
+    /// rad; the paper's "maximum acceptable errors for formation tracking"). Never tighter than
+    /// 1.05 × the error now, softened by a heavily penalised slack.
+    pub error_max: [f64; 6],
+    /// What the MPC knows of the water: `path` (the scenario's flow along the predicted path
+    /// over the horizon: the forecast), `now` (the current at the vehicle now, held over the
+    /// horizon) or `none` (still water; the residual observer takes the current up).
+    pub forecast: Forecasting,
+    /// Relative error of the forecast current's speed: a per-vehicle gain 1 + N(0, σ²) drawn
+    /// at reset (seeded).
+    pub forecast_gain_error: f64,
+    /// Timing error of the forecast (s): a per-vehicle offset N(0, σ²) drawn at reset.
+    pub forecast_time_error: f64,
+    /// Gain (per control step, 0..1) of the MPC's residual-force observer: each step the
+    /// residual moves this fraction of the way to what explains the last step's prediction
+    /// error.
+    pub observer_gain: f64,
+    /// Interior-point iteration limit of the constrained QP; a solve that stops short falls
+    /// back to the SMC command.
+    pub max_iterations: u32,
+}
+
+/// The MPC's knowledge of the water (see `MpcConfig::forecast`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Forecasting {
+    #[default]
+    Path,
+    Now,
+    None,
+}
+
+impl Default for MpcConfig {
+    fn default() -> Self {
+        Self {
+            horizon: 6,
+            tracking_weight: 1000.0,
+            smoothness_weight: 3.0,
+            reference_weight: 0.0,
+            decay_time: 0.15,
+            error_max: [0.5, 0.5, 0.5, 0.5, 0.5, 0.5],
+            forecast: Forecasting::Path,
+            forecast_gain_error: 0.0,
+            forecast_time_error: 0.0,
+            observer_gain: 0.3,
+            max_iterations: 50,
+        }
+    }
+}
+
+/// Guidance of the underactuated three-thruster mode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GuidanceConfig {
+    /// Position gain k (1/s) of the velocity command v = ṗ_d + k (p_d − p).
+    pub gain: f64,
+    /// Speed limit of the velocity command (m/s).
+    pub max_speed: f64,
+    /// Desired pitch per metre of depth error (rad/m) and per m/s of depth-rate error.
+    pub depth_gain: f64,
+    pub depth_rate_gain: f64,
+    /// Desired pitch per metre-second of integrated depth error (rad/(m·s)).
+    pub depth_integral_gain: f64,
+    /// Pitch limit of the depth loop (rad).
+    pub max_pitch: f64,
+    /// Desired pitch moment per rad of pitch error (N·m/rad) and per rad/s of pitch rate.
+    pub pitch_gain: f64,
+    pub pitch_rate_gain: f64,
+    /// Limit of the heave velocity the pitch loop may ask for (m/s).
+    pub max_heave: f64,
+}
+
+impl Default for GuidanceConfig {
+    fn default() -> Self {
+        Self {
+            gain: 0.6,
+            max_speed: 2.0,
+            depth_gain: 0.3,
+            depth_rate_gain: 0.6,
+            depth_integral_gain: 0.0,
+            max_pitch: 0.35,
+            pitch_gain: 6.0,
+            pitch_rate_gain: 6.0,
+            max_heave: 0.3,
+        }
+    }
+}
+
+/// The `[controller]` section: gains of every controller kind, shared by all vehicles.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Relative parameter error of the controllers' nominal model: masses and inertias
+    /// × (1 + e), damping × (1 − e), buoyancy assumed equal to weight.
+    pub model_error: f64,
+    pub smc: SmcGains,
+    pub traditional: TraditionalGains,
+    pub pid: PidGains,
+    pub mpc: MpcConfig,
+    pub guidance: GuidanceConfig,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            model_error: 0.2,
+            smc: SmcGains::default(),
+            traditional: TraditionalGains::default(),
+            pid: PidGains::default(),
+            mpc: MpcConfig::default(),
+            guidance: GuidanceConfig::default(),
+        }
+    }
+}
+
+fn check_arr(field: &str, v: &[f64], allow_zero: bool) -> Result<(), ScenarioError> {
+    for (i, x) in v.iter().enumerate() {
+        if !x.is_finite() || *x < 0.0 || (!allow_zero && *x == 0.0) {
+            return Err(ScenarioError::invalid(
+                format!("controller.{field}[{i}]"),
+                format!(
+                    "must be finite and {}, got {x}",
+                    if allow_zero { "≥ 0" } else { "> 0" }
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+impl ControllerConfig {
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        if !(self.model_error.is_finite() && self.model_error > -0.9 && self.model_error < 0.9) {
+            return Err(ScenarioError::invalid(
+                "controller.model_error",
+                format!("must lie in (−0.9, 0.9), got {}", self.model_error),
+            ));
+        }
+        let s = &self.smc;
+        check_arr("smc.surface", &s.surface, false)?;
+        check_arr("smc.lambda", &s.lambda, true)?;
+        check_arr("smc.k", &s.k, true)?;
+        check_arr("smc.gamma", &s.gamma, true)?;
+        check_arr("smc.f_max", &s.f_max, true)?;
+        check_arr("smc.integral_limit", &s.integral_limit, true)?;
+        if !(s.rho > 0.0 && s.rho <= 1.0) {
+            return Err(ScenarioError::invalid(
+                "controller.smc.rho",
+                format!(
+                    "must lie in (0, 1] (the paper's convergence condition is ρ ≤ 0.5), got {}",
+                    s.rho
+                ),
+            ));
+        }
+        check_arr("smc.sigma0", &[s.sigma0], false)?;
+        check_arr("smc.w", &[s.w], true)?;
+        check_arr("traditional.surface", &self.traditional.surface, false)?;
+        check_arr("traditional.switching", &self.traditional.switching, true)?;
+        check_arr("pid.kp", &self.pid.kp, true)?;
+        check_arr("pid.ki", &self.pid.ki, true)?;
+        check_arr("pid.kd", &self.pid.kd, true)?;
+        let m = &self.mpc;
+        // A constrained solve costs about horizon³: 20 steps keep the worst one near 10 ms.
+        if m.horizon == 0 || m.horizon > 20 {
+            return Err(ScenarioError::invalid(
+                "controller.mpc.horizon",
+                format!("must be in 1..=20, got {}", m.horizon),
+            ));
+        }
+        if m.max_iterations == 0 || m.max_iterations > 200 {
+            return Err(ScenarioError::invalid(
+                "controller.mpc.max_iterations",
+                format!("must be in 1..=200, got {}", m.max_iterations),
+            ));
+        }
+        check_arr(
+            "mpc.weights",
+            &[m.tracking_weight, m.smoothness_weight, m.reference_weight],
+            true,
+        )?;
+        check_arr("mpc.decay_time", &[m.decay_time], false)?;
+        check_arr("mpc.error_max", &m.error_max, false)?;
+        if !(m.observer_gain.is_finite() && (0.0..=1.0).contains(&m.observer_gain)) {
+            return Err(ScenarioError::invalid(
+                "controller.mpc.observer_gain",
+                format!("must lie in [0, 1], got {}", m.observer_gain),
+            ));
+        }
+        check_arr(
+            "mpc.forecast_errors",
+            &[m.forecast_gain_error, m.forecast_time_error],
+            true,
+        )?;
+        check_arr("guidance.gain", &[self.guidance.gain], false)?;
+        check_arr("guidance.max_speed", &[self.guidance.max_speed], false)?;
+        Ok(())
+    }
+
+    /// The nominal model the controllers use for a plant vehicle.
+    pub fn nominal_params(&self, plant: &VehicleParams) -> VehicleParams {
+        let up = 1.0 + self.model_error;
+        let down = 1.0 - self.model_error;
+        let mut p = plant.clone();
+        p.mass *= up;
+        p.inertia = p.inertia.map(|x| x * up);
+        p.inertia_products = p.inertia_products.map(|x| x * up);
+        p.added_mass = p.added_mass.map(|x| x * up);
+        p.linear_damping = p.linear_damping.map(|x| x * down);
+        p.quadratic_damping = p.quadratic_damping.map(|x| x * down);
+        let c = &mut p.linear_damping_couplings;
+        c.y_r *= down;
+        c.z_q *= down;
+        c.m_w *= down;
+        c.n_v *= down;
+        p.weight = plant.weight * up;
+        p.buoyancy = p.weight;
+        p
+    }
+}

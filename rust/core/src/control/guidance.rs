@@ -1,0 +1,385 @@
+//! The guidance and allocation maths the controllers share: error coordinates and the sliding
+//! surface, the three-thruster guidance (speed, course, depth/pitch), the allocation of a body
+//! force to the actuators.
+
+use crate::actuation::{Actuator, Allocation};
+use crate::kinematics::Attitude;
+use crate::vehicle::VehicleModel;
+
+use super::gains::GuidanceConfig;
+use super::{ControlInput, ControllerState};
+
+/// Wrap an angle to (−π, π].
+pub fn wrap(a: f64) -> f64 {
+    let mut x = a % std::f64::consts::TAU;
+    if x > std::f64::consts::PI {
+        x -= std::f64::consts::TAU;
+    } else if x <= -std::f64::consts::PI {
+        x += std::f64::consts::TAU;
+    }
+    x
+}
+
+/// The quantities every law is built from, in the coordinates the actuation mode controls.
+#[derive(Debug, Clone)]
+pub struct Surface {
+    /// Tracking error ε, its rate ε̇ and its (clamped) integral, per DOF slot.
+    pub eps: [f64; 6],
+    pub eps_dot: [f64; 6],
+    pub integral: [f64; 6],
+    /// DOF slots the law acts on.
+    pub active: [bool; 6],
+    /// The vehicle's attitude (sines and cosines).
+    pub att: Attitude,
+    /// Maps generalised forces in the slot coordinates to the body wrench (J^T or I).
+    pub to_body: [[f64; 6]; 6],
+    /// Maps body rates to slot-coordinate rates (J or I).
+    pub from_body: [[f64; 6]; 6],
+    /// The map from slot accelerations to the body acceleration and its bias (−J⁻¹J̇ν):
+    /// ν̇ = accel_map · (slot accelerations) + accel_bias.
+    pub accel_map: [[f64; 6]; 6],
+    pub accel_bias: [f64; 6],
+    /// The slots' desired accelerations (feed-forward), e.g. η̈_d.
+    pub ddot_d: [f64; 6],
+}
+
+/// ∂M/∂w of the nominal model at surge speed u: the pitch moment a heave velocity produces
+/// (Munk moment and fin lift; positive = nose up for downward heave).
+pub fn pitch_moment_per_heave(model: &VehicleModel, u: f64, att: &Attitude) -> f64 {
+    let dw = 1e-3;
+    let a = model.bias(&[u, 0.0, dw, 0.0, 0.0, 0.0], att);
+    let b = model.bias(&[u, 0.0, -dw, 0.0, 0.0, 0.0], att);
+    -(a[4] - b[4]) / (2.0 * dw)
+}
+
+/// Slots whose error is a velocity error (first-order surfaces) under the guidance rule:
+/// surge speed and heave velocity.
+pub fn is_speed_slot(guided: bool, i: usize) -> bool {
+    guided && (i == 0 || i == 2)
+}
+
+/// Do the controllers fly this actuator through the course/speed/depth guidance rule (the
+/// torpedo), rather than allocating a body force?
+pub fn is_guided(a: &Actuator) -> bool {
+    matches!(
+        a,
+        Actuator::Thrusters {
+            allocation: Allocation::Guidance,
+            ..
+        }
+    )
+}
+
+/// Is this a force-allocated three-thruster actuator (the paper's eq. 24 reading): only the
+/// translational DOFs are controlled?
+pub fn is_force_allocated(a: &Actuator) -> bool {
+    matches!(
+        a,
+        Actuator::Thrusters {
+            allocation: Allocation::Force,
+            ..
+        }
+    )
+}
+
+fn matvec(m: &[[f64; 6]; 6], v: &[f64; 6]) -> [f64; 6] {
+    let mut out = [0.0; 6];
+    for (o, row) in out.iter_mut().zip(m) {
+        *o = row.iter().zip(v).map(|(a, b)| a * b).sum();
+    }
+    out
+}
+
+/// Build the error coordinates for the actuation mode. In wrench mode the slots are η itself
+/// (x y z φ θ ψ, all active). In the three-thruster mode a guidance rule turns the position
+/// reference into a course and a speed (see docs/control.md): slot 0 is the surge-speed error,
+/// slot 2 the depth error, slot 5 the course error; the others are inactive.
+pub fn surface(
+    input: &ControlInput<'_>,
+    guidance: &GuidanceConfig,
+    state: &mut ControllerState,
+    integral_limit: &[f64; 6],
+) -> Surface {
+    let eta = input.eta;
+    let nu = input.nu;
+    let r = input.reference;
+    let att = Attitude::new(eta[3], eta[4], eta[5]);
+    let rot = att.rotation();
+    let v = [nu[0], nu[1], nu[2]];
+    let w = [nu[3], nu[4], nu[5]];
+    // η̇ = J ν
+    let pdot = [
+        rot[(0, 0)] * v[0] + rot[(0, 1)] * v[1] + rot[(0, 2)] * v[2],
+        rot[(1, 0)] * v[0] + rot[(1, 1)] * v[1] + rot[(1, 2)] * v[2],
+        rot[(2, 0)] * v[0] + rot[(2, 1)] * v[1] + rot[(2, 2)] * v[2],
+    ];
+    let ctheta = att
+        .ctheta
+        .abs()
+        .max(crate::kinematics::PITCH_SINGULARITY_COS)
+        .copysign(att.ctheta);
+    let ttheta = att.stheta / ctheta;
+    let (sphi, cphi, sth) = (att.sphi, att.cphi, att.stheta);
+    let tmat = [
+        [1.0, sphi * ttheta, cphi * ttheta],
+        [0.0, cphi, -sphi],
+        [0.0, sphi / ctheta, cphi / ctheta],
+    ];
+    let thdot = [
+        tmat[0][0] * w[0] + tmat[0][1] * w[1] + tmat[0][2] * w[2],
+        tmat[1][1] * w[1] + tmat[1][2] * w[2],
+        tmat[2][1] * w[1] + tmat[2][2] * w[2],
+    ];
+    let mut s = Surface {
+        eps: [0.0; 6],
+        eps_dot: [0.0; 6],
+        integral: state.integral,
+        active: [true; 6],
+        att,
+        to_body: [[0.0; 6]; 6],
+        from_body: [[0.0; 6]; 6],
+        accel_map: [[0.0; 6]; 6],
+        accel_bias: [0.0; 6],
+        ddot_d: r.eta_ddot,
+    };
+    if is_guided(input.actuator) {
+        // Guidance: velocity command toward the moving reference.
+        let g = guidance;
+        let mut vc = [0.0; 2];
+        for i in 0..2 {
+            vc[i] = r.eta_dot[i] + g.gain * (r.eta[i] - eta[i]);
+        }
+        let sp = vc[0].hypot(vc[1]);
+        if sp > g.max_speed {
+            vc = [vc[0] * g.max_speed / sp, vc[1] * g.max_speed / sp];
+        }
+        let speed = vc[0].hypot(vc[1]);
+        let (course, course_rate) = if speed > 0.05 {
+            let (ax, ay) = (r.eta_ddot[0], r.eta_ddot[1]);
+            (
+                vc[1].atan2(vc[0]),
+                (vc[0] * ay - vc[1] * ax) / (speed * speed),
+            )
+        } else {
+            (r.eta[5], r.eta_dot[5])
+        };
+        let e_course = wrap(eta[5] - course);
+        // Surge speed: the command's projection on the heading (slow down when misaligned).
+        let u_d = speed * e_course.cos().max(0.0);
+        let u_d_dot = if speed > 0.05 {
+            (vc[0] * r.eta_ddot[0] + vc[1] * r.eta_ddot[1]) / speed
+        } else {
+            0.0
+        };
+        // Depth through pitch, as a torpedo flies: the heave thruster acts at the body origin,
+        // so it steers pitch only through the heave velocity it sets (the Munk and fin
+        // moments grow with u·w). Depth error → desired pitch → desired pitch moment →
+        // desired heave velocity w_d; the heave slot tracks w_d.
+        let u_ref = nu[0].abs().max(0.3);
+        let theta_ff = (-r.eta_dot[2] / u_ref).clamp(-0.5, 0.5).asin();
+        let z_e = eta[2] - r.eta[2];
+        let z_e_dot = pdot[2] - r.eta_dot[2];
+        // Integral of the depth error (anti-windup: clamped to the pitch it may ask for).
+        let lim = g.max_pitch / g.depth_integral_gain.max(1e-12);
+        state.depth_integral = (state.depth_integral + z_e * input.dt).clamp(-lim, lim);
+        let theta_d = (theta_ff
+            + g.depth_gain * z_e
+            + g.depth_rate_gain * z_e_dot
+            + g.depth_integral_gain * state.depth_integral)
+            .clamp(-g.max_pitch, g.max_pitch);
+        let moment = -g.pitch_gain * wrap(eta[4] - theta_d) - g.pitch_rate_gain * nu[4];
+        let m_w = pitch_moment_per_heave(input.model, nu[0], &att);
+        let w_d = if m_w.abs() > 0.5 {
+            (moment / m_w).clamp(-g.max_heave, g.max_heave)
+        } else {
+            0.0
+        };
+        s.eps = [
+            nu[0] - u_d,
+            0.0,
+            nu[2] - w_d,
+            0.0,
+            wrap(eta[4] - theta_d),
+            e_course,
+        ];
+        s.eps_dot = [0.0, 0.0, 0.0, 0.0, thdot[1], thdot[2] - course_rate];
+        s.ddot_d = [u_d_dot, 0.0, 0.0, 0.0, 0.0, 0.0];
+        s.active = [true, false, true, false, false, true];
+        // Slot coordinates ≈ body coordinates (surge speed, heave, yaw) at small roll/pitch.
+        for i in 0..6 {
+            s.to_body[i][i] = 1.0;
+            s.from_body[i][i] = 1.0;
+            s.accel_map[i][i] = 1.0;
+        }
+    } else {
+        for i in 0..3 {
+            s.eps[i] = eta[i] - r.eta[i];
+            s.eps_dot[i] = pdot[i] - r.eta_dot[i];
+            s.eps[i + 3] = wrap(eta[i + 3] - r.eta[i + 3]);
+            s.eps_dot[i + 3] = thdot[i] - r.eta_dot[i + 3];
+        }
+        // J = diag(R, T); J^T maps generalised forces to the body wrench.
+        for i in 0..3 {
+            for j in 0..3 {
+                s.to_body[i][j] = rot[(j, i)];
+                s.from_body[i][j] = rot[(i, j)];
+                s.accel_map[i][j] = rot[(j, i)];
+                s.to_body[i + 3][j + 3] = tmat[j][i];
+                s.from_body[i + 3][j + 3] = tmat[i][j];
+            }
+        }
+        // T⁻¹
+        let tinv = [
+            [1.0, 0.0, -sth],
+            [0.0, cphi, ctheta * sphi],
+            [0.0, -sphi, ctheta * cphi],
+        ];
+        for i in 0..3 {
+            for j in 0..3 {
+                s.accel_map[i + 3][j + 3] = tinv[i][j];
+            }
+        }
+        // −J⁻¹ J̇ ν: linear −ω × v; angular −T⁻¹ Ṫ ω.
+        let wxv = [
+            w[1] * v[2] - w[2] * v[1],
+            w[2] * v[0] - w[0] * v[2],
+            w[0] * v[1] - w[1] * v[0],
+        ];
+        let (phid, thd) = (thdot[0], thdot[1]);
+        let c2 = ctheta * ctheta;
+        let dt_dphi = [
+            [0.0, cphi * ttheta, -sphi * ttheta],
+            [0.0, -sphi, -cphi],
+            [0.0, cphi / ctheta, -sphi / ctheta],
+        ];
+        let dt_dth = [
+            [0.0, sphi / c2, cphi / c2],
+            [0.0, 0.0, 0.0],
+            [0.0, sphi * ttheta / ctheta, cphi * ttheta / ctheta],
+        ];
+        let mut tdot_w = [0.0; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                tdot_w[i] += (phid * dt_dphi[i][j] + thd * dt_dth[i][j]) * w[j];
+            }
+        }
+        for i in 0..3 {
+            s.accel_bias[i] = -wxv[i];
+            s.accel_bias[i + 3] = -(0..3).map(|j| tinv[i][j] * tdot_w[j]).sum::<f64>();
+        }
+    }
+    if is_force_allocated(input.actuator) {
+        // Three thrusters allocated on the body force: position only; the attitude is left to
+        // the hull's own dynamics (roll and pitch restoring, fin weathervaning in yaw).
+        s.active = [true, true, true, false, false, false];
+        for i in 3..6 {
+            s.eps[i] = 0.0;
+            s.eps_dot[i] = 0.0;
+            s.ddot_d[i] = 0.0;
+        }
+    }
+    // Integral with anti-windup (clamped), on active slots.
+    for i in 0..6 {
+        if s.active[i] {
+            let lim = integral_limit[i];
+            s.integral[i] = (s.integral[i] + s.eps[i] * input.dt).clamp(-lim, lim);
+        } else {
+            s.integral[i] = 0.0;
+        }
+    }
+    state.integral = s.integral;
+    s
+}
+
+impl Surface {
+    /// The model-based equivalent control τ_eq = M̂ ν̇_r + ĥ(ν, η) (eq. 19) for desired slot
+    /// accelerations `slot_acc`, with ĥ the nominal Coriolis, damping and restoring terms
+    /// (still water: the controller does not know the current).
+    pub fn equivalent(&self, model: &VehicleModel, nu: &[f64; 6], slot_acc: &[f64; 6]) -> [f64; 6] {
+        let mut a = matvec(&self.accel_map, slot_acc);
+        for i in 0..6 {
+            a[i] += self.accel_bias[i];
+        }
+        let bias = model.bias(nu, &self.att);
+        let mut tau = [0.0; 6];
+        for i in 0..6 {
+            tau[i] = (0..6).map(|j| model.m_total[(i, j)] * a[j]).sum::<f64>() + bias[i];
+        }
+        tau
+    }
+
+    /// Body wrench of generalised forces `f` in slot coordinates (inactive slots ignored).
+    pub fn wrench(&self, f: &[f64; 6]) -> [f64; 6] {
+        let mut g = *f;
+        for i in 0..6 {
+            if !self.active[i] {
+                g[i] = 0.0;
+            }
+        }
+        matvec(&self.to_body, &g)
+    }
+}
+
+/// Turn a desired body wrench into the action-space command: clip it (wrench mode), or solve
+/// the three-thruster allocation exactly for surge, heave and yaw and clip the thrusts.
+pub fn allocate(actuator: &Actuator, tau: &[f64; 6]) -> [f64; 6] {
+    let mut out = [0.0; 6];
+    match actuator {
+        Actuator::Wrench { limit } => {
+            for i in 0..6 {
+                out[i] = tau[i].clamp(-limit[i], limit[i]);
+            }
+        }
+        Actuator::Thrusters {
+            b,
+            max,
+            allocation: Allocation::Force,
+            ..
+        } => {
+            // [X; Y] = [[b00 b01]; [b10 b11]] [u1; u2], Z = b22 u3: the translational rows of
+            // B_t, invertible for K1, K2 < 1.
+            let (a, bb, c, d) = (b[0][0], b[0][1], b[1][0], b[1][1]);
+            let det = a * d - bb * c;
+            let (x, y) = (tau[0], tau[1]);
+            let (mut u1, mut u2) = ((d * x - bb * y) / det, (-c * x + a * y) / det);
+            // Keep the horizontal force's direction when a thruster saturates.
+            let peak = u1.abs().max(u2.abs());
+            if peak > *max {
+                u1 *= max / peak;
+                u2 *= max / peak;
+            }
+            out[0] = u1;
+            out[1] = u2;
+            out[2] = (tau[2] / b[2][2]).clamp(-max, *max);
+        }
+        Actuator::Thrusters { b, max, .. } => {
+            // [X; N] = [[b00 b01]; [b50 b51]] [u1; u2], Z = b22 u3.
+            let (a, bb, c, d) = (b[0][0], b[0][1], b[5][0], b[5][1]);
+            let det = a * d - bb * c;
+            let (x, n) = (tau[0], tau[5]);
+            let (mut u1, mut u2) = ((d * x - bb * n) / det, (-c * x + a * n) / det);
+            // Keep the yaw moment when a thruster saturates: scale both together.
+            let peak = u1.abs().max(u2.abs());
+            if peak > *max {
+                u1 *= max / peak;
+                u2 *= max / peak;
+            }
+            out[0] = u1;
+            out[1] = u2;
+            out[2] = (tau[2] / b[2][2]).clamp(-max, *max);
+        }
+    }
+    out
+}
+
+/// The action-space command as a body wrench (for MPC prediction): B u, or u itself.
+pub fn command_wrench(actuator: &Actuator, u: &[f64]) -> [f64; 6] {
+    match actuator {
+        Actuator::Wrench { .. } => {
+            let mut t = [0.0; 6];
+            t.copy_from_slice(&u[..6]);
+            t
+        }
+        Actuator::Thrusters { .. } => actuator.thrust_to_wrench(&[u[0], u[1], u[2]]),
+    }
+}

@@ -1,0 +1,109 @@
+//! The per-env mutable data (MuJoCo's `mjData` to the scenario's `mjModel`): clocks, RNG
+//! streams, the flow's and the disturbance's state, controller memories, references, metrics.
+//! Everything here changes during an episode; the compiled [`Scenario`] does not.
+
+use std::collections::VecDeque;
+
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+
+use crate::control::{ControlOutput, ControllerState, Reference};
+use crate::formation::Broadcast;
+use crate::metrics::EnvMetrics;
+use crate::scenario::Scenario;
+use crate::state::{Episode, Status, VehicleState};
+use crate::vehicle::VehicleModel;
+
+/// Nominal models of a scenario's vehicles for a given model error.
+pub(crate) fn nominal_models(sc: &Scenario, error: f64) -> Vec<VehicleModel> {
+    let mut cfg = sc.config.controller.clone();
+    cfg.model_error = error;
+    sc.models
+        .iter()
+        .map(|m| VehicleModel::new(cfg.nominal_params(&m.params), "nominal").expect("valid"))
+        .collect()
+}
+
+/// Per-env bookkeeping: clock, RNG stream, flow and disturbance state.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EnvState {
+    pub seed: u64,
+    /// Physics steps taken since reset.
+    pub step: u64,
+    pub status: Status,
+    /// Which vehicle failed, when `status` is not `Running`.
+    pub failed_vehicle: Option<usize>,
+    pub(crate) rng: Pcg64,
+    /// Sensor and communication noise stream.
+    pub(crate) sensor_rng: Pcg64,
+    /// Each vehicle's navigation solution this control step: what its controllers and a
+    /// learned policy see (the true state plus `[sensors]` noise).
+    pub measured: Vec<VehicleState>,
+    /// The leader's broadcasts, oldest first, as long as the communication delay (one entry
+    /// without a delay): what the followers' slots are built from with `anchor = "leader_state"`.
+    pub leader_log: VecDeque<Broadcast>,
+    /// Gauss–Markov current state (inertial, m/s).
+    pub gm: [f64; 3],
+    /// Disturbance series of every vehicle (amplitude, angular frequency, phase triples).
+    pub(crate) disturbance: Vec<f64>,
+    /// Memory of each vehicle's own controller (unused for external and adaptive-SMC ones).
+    pub ctrl: Vec<ControllerState>,
+    /// Memory of the adaptive SMC that follows every vehicle (its expert), committed.
+    pub shadow: Vec<ControllerState>,
+    pub(crate) shadow_next: Vec<ControllerState>,
+    /// The adaptive SMC's command for the current state, per vehicle (V × action_dim).
+    pub expert: Vec<f64>,
+    /// Each vehicle's reference now.
+    pub refs: Vec<Reference>,
+    /// The command applied over the last control step (V × action_dim).
+    pub previous: Vec<f64>,
+    pub metrics: EnvMetrics,
+    /// This episode's randomisation (identity without a `[randomize]` section).
+    pub episode: Episode,
+    /// Each vehicle's MPC forecast error: (gain error, timing error in s), drawn at reset.
+    pub forecast_error: Vec<[f64; 2]>,
+    /// Nominal models for a randomised model error (rebuilt, not pickled).
+    #[serde(skip)]
+    pub(crate) nominal: Option<Vec<VehicleModel>>,
+    /// Controller outputs of the last control step, per vehicle (not pickled).
+    #[serde(skip)]
+    pub diag: Vec<ControlOutput>,
+    #[serde(skip)]
+    pub(crate) expert_diag: Vec<ControlOutput>,
+    /// Whether `expert[v]` holds vehicle v's expert command now (else it is computed on read).
+    #[serde(skip)]
+    pub(crate) expert_fresh: Vec<bool>,
+    /// The latest MPC solve times (µs), at most `limits::MPC_TIMING_WINDOW` (not pickled).
+    #[serde(skip)]
+    pub mpc_micros: VecDeque<f64>,
+    #[serde(skip)]
+    pub(crate) scratch: Vec<VehicleState>,
+    #[serde(skip)]
+    pub(crate) commands: Vec<f64>,
+    /// The disturbance of every vehicle at the half physics steps of the current control step
+    /// (vehicle × (2 substeps + 1) × 3), by the recurrence of `DisturbanceConfig::series`.
+    #[serde(skip)]
+    pub(crate) dist_series: Vec<f64>,
+    /// A fault to inject at the next step (tests of the step's guards).
+    #[serde(skip)]
+    pub(crate) fault: Option<Fault>,
+}
+
+impl EnvState {
+    /// Advance the Gauss–Markov current by one physics step (from the plant stream).
+    pub(crate) fn advance_current(&mut self, flow: &crate::flow::Flow, dt: f64) {
+        flow.gm_advance(&mut self.gm, dt, &mut self.rng);
+    }
+}
+
+/// A fault injected into an env's next step, to test the step's guards.
+#[doc(hidden)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fault {
+    /// A panic while computing the commands.
+    Control,
+    /// A panic in the physics of the env's block.
+    Physics,
+    /// A panic in the bookkeeping after the physics.
+    Bookkeeping,
+}

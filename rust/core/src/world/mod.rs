@@ -1,0 +1,610 @@
+//! The batch world: `num_envs × vehicles` in flat contiguous arrays, stepped in one call,
+//! in parallel above a size threshold. Each env is stepped start to end by one thread with its
+//! own RNG stream, so the result never depends on the batch size or the thread count.
+
+mod phases;
+mod snapshot;
+
+pub use snapshot::SavedWorld;
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use rayon::prelude::*;
+
+use crate::control::{ControlOutput, ControllerKind, ControllerState, Reference};
+use crate::data::{EnvState, Fault, nominal_models};
+use crate::error::{ScenarioError, SimulationError};
+use crate::formation::Anchor;
+use crate::kernel::dispatch::{Kernel, LaneModels};
+use crate::limits;
+use crate::metrics::EnvMetrics;
+use crate::scenario::Scenario;
+use crate::state::{Episode, Status, VehicleState};
+use phases::{
+    bookkeeping_phase, control_phase, expert_command, guarded, observe, observe_expert,
+    observe_state,
+};
+use rand::RngExt;
+
+/// Below this many vehicle physics steps per call the batch is stepped on the calling thread.
+pub const PARALLEL_MIN_WORK: usize = 512;
+
+/// A batch of independent envs sharing one scenario.
+#[derive(Debug)]
+pub struct World {
+    scenario: Scenario,
+    num_envs: usize,
+    vehicles: Vec<VehicleState>,
+    envs: Vec<EnvState>,
+    pool: Option<Arc<rayon::ThreadPool>>,
+    threads: Option<usize>,
+    is_reset: bool,
+    /// The physics path (resolved: never `Auto`) and the lane parameters it uses.
+    kernel: Kernel,
+    lanes: Arc<LaneModels>,
+}
+
+/// Envs per block of the lane kernel: a block is stepped by one thread, its vehicles in lanes.
+pub const BLOCK_ENVS: usize = 32;
+
+impl World {
+    /// A world of `num_envs` envs. `threads`: a private pool of that many threads, or the
+    /// global rayon pool when `None`. The world must be `reset` before it is stepped.
+    pub fn new(
+        scenario: Scenario,
+        num_envs: usize,
+        threads: Option<usize>,
+    ) -> Result<Self, SimulationError> {
+        if num_envs == 0 {
+            return Err(SimulationError::Invalid("num_envs must be ≥ 1".into()));
+        }
+        let n = scenario.num_vehicles();
+        let slots = num_envs
+            .checked_mul(n)
+            .filter(|&s| s <= limits::MAX_VEHICLE_SLOTS);
+        let Some(slots) = slots else {
+            return Err(SimulationError::Invalid(format!(
+                "num_envs = {num_envs} × {n} vehicles is more than the limit of {} vehicle \
+                 slots per world (shoal.limits.MAX_VEHICLE_SLOTS)",
+                limits::MAX_VEHICLE_SLOTS
+            )));
+        };
+        let work = slots.saturating_mul(scenario.substeps);
+        if work > limits::MAX_STEP_WORK {
+            return Err(SimulationError::Invalid(format!(
+                "num_envs = {num_envs} × {n} vehicles × {} substeps is {work} vehicle physics \
+                 steps per call, more than the limit of {} (shoal.limits.MAX_STEP_WORK): use \
+                 fewer envs or a larger physics_dt",
+                scenario.substeps,
+                limits::MAX_STEP_WORK
+            )));
+        }
+        // Rust aborts when an allocation fails; probe the world's whole size first, so a world
+        // the system cannot hold is a MemoryError. (A system that runs out of memory later,
+        // mid-run, still aborts the process.)
+        let probe = slots.saturating_mul(limits::BYTES_PER_SLOT);
+        let mut reserve: Vec<u8> = Vec::new();
+        reserve.try_reserve_exact(probe).map_err(|_| {
+            SimulationError::Memory(format!(
+                "a world of {num_envs} envs × {n} vehicles (about {} MB)",
+                probe >> 20
+            ))
+        })?;
+        drop(reserve);
+        if threads.is_some_and(|t| t > limits::MAX_THREADS) {
+            return Err(SimulationError::Invalid(format!(
+                "threads = {} is more than the limit of {}",
+                threads.unwrap_or(0),
+                limits::MAX_THREADS
+            )));
+        }
+        let mut vehicles = Vec::new();
+        vehicles
+            .try_reserve_exact(slots)
+            .map_err(|_| SimulationError::Memory(format!("{slots} vehicle states")))?;
+        vehicles.resize(slots, VehicleState::default());
+        let mut envs = Vec::new();
+        envs.try_reserve_exact(num_envs)
+            .map_err(|_| SimulationError::Memory(format!("{num_envs} env states")))?;
+        let pool = match threads {
+            None => None,
+            Some(0) => return Err(SimulationError::Invalid("threads must be ≥ 1".into())),
+            Some(n) => Some(Arc::new(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(n)
+                    .build()
+                    .map_err(|e| SimulationError::Invalid(format!("thread pool: {e}")))?,
+            )),
+        };
+        let lanes = Arc::new(LaneModels::new(&scenario));
+        let mut world = Self {
+            vehicles,
+            envs,
+            scenario,
+            num_envs,
+            pool,
+            threads,
+            is_reset: false,
+            kernel: Kernel::Auto.resolve(),
+            lanes,
+        };
+        for e in 0..num_envs {
+            let env = world.fresh_env(e as u64, e);
+            world.envs.push(env);
+        }
+        Ok(world)
+    }
+
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    /// The physics path in use.
+    pub fn kernel(&self) -> Kernel {
+        self.kernel
+    }
+
+    /// Choose the physics path (`Auto`: the best this CPU has). Every lane path gives the same
+    /// bits; `Reference` is the scalar specification.
+    pub fn set_kernel(&mut self, kernel: Kernel) -> Result<(), SimulationError> {
+        if !kernel.available() {
+            return Err(SimulationError::Invalid(format!(
+                "kernel {:?}: this CPU does not have the instructions",
+                kernel.name()
+            )));
+        }
+        self.kernel = kernel.resolve();
+        Ok(())
+    }
+    pub fn num_envs(&self) -> usize {
+        self.num_envs
+    }
+    pub fn num_vehicles(&self) -> usize {
+        self.scenario.num_vehicles()
+    }
+    pub fn action_dim(&self) -> usize {
+        self.scenario.actuator.action_dim()
+    }
+    pub fn threads(&self) -> Option<usize> {
+        self.threads
+    }
+    pub fn is_reset(&self) -> bool {
+        self.is_reset
+    }
+    /// All vehicle states, env-major: index `env * num_vehicles + vehicle`.
+    pub fn vehicles(&self) -> &[VehicleState] {
+        &self.vehicles
+    }
+    pub fn envs(&self) -> &[EnvState] {
+        &self.envs
+    }
+    /// Simulation time of env `e` (s).
+    pub fn time(&self, e: usize) -> f64 {
+        self.envs[e].step as f64 * self.scenario.physics_dt()
+    }
+
+    /// Build env `e`'s initial state from `seed` and write its vehicles' initial states.
+    fn fresh_env(&mut self, seed: u64, e: usize) -> EnvState {
+        let sc = &self.scenario;
+        let n = sc.num_vehicles();
+        let mut rng = crate::rng::stream(seed, crate::rng::Purpose::Plant);
+        let mut disturbance = Vec::new();
+        if let Some(d) = &sc.disturbance {
+            for _ in 0..n {
+                d.draw(&mut rng, &mut disturbance);
+            }
+        }
+        let gm = sc.flow.gm_initial(&mut rng);
+        let mut episode = Episode::default();
+        let mut offsets = vec![[0.0; 3]; n];
+        if let Some(r) = &sc.config.randomize {
+            let mut uniform = |lo: f64, hi: f64| lo + (hi - lo) * rng.random::<f64>();
+            if let Some([lo, hi]) = r.flow_speed {
+                episode.flow_scale = uniform(lo, hi);
+            }
+            if let Some([lo, hi]) = r.disturbance {
+                let s = uniform(lo, hi);
+                for (k, x) in disturbance.iter_mut().enumerate() {
+                    if k % 3 == 0 {
+                        *x *= s; // amplitudes
+                    }
+                }
+            }
+            if let Some([lo, hi]) = r.model_error {
+                episode.model_error = Some(uniform(lo, hi));
+            }
+            let p = r.path_shift;
+            episode.path_shift = [uniform(-p, p), uniform(-p, p)];
+            for off in offsets.iter_mut().skip(1) {
+                let o = r.start_offset;
+                *off = [uniform(-o, o), uniform(-o, o), uniform(-o, o)];
+            }
+        }
+        let (lo, hi) = (sc.config.workspace.min, sc.config.workspace.max);
+        for (i, spec) in sc.config.vehicles.iter().enumerate() {
+            let mut eta = [0.0; 6];
+            for k in 0..3 {
+                let shift = if k < 2 { episode.path_shift[k] } else { 0.0 };
+                eta[k] = (spec.position[k] + shift + offsets[i][k]).clamp(lo[k], hi[k]);
+            }
+            eta[3..].copy_from_slice(&spec.attitude);
+            self.vehicles[e * n + i] = VehicleState {
+                eta,
+                nu: spec.body_velocity,
+                thrust: [0.0; 3],
+                tau: [0.0; 6],
+            };
+        }
+        let na = sc.actuator.action_dim();
+        let mut sensor_rng = crate::rng::stream(seed, crate::rng::Purpose::Sensors);
+        let mpc = &sc.config.controller.mpc;
+        let forecast_error = (0..n)
+            .map(|_| {
+                if mpc.forecast_gain_error > 0.0 || mpc.forecast_time_error > 0.0 {
+                    let z = crate::rng::normal3(&mut sensor_rng);
+                    [
+                        mpc.forecast_gain_error * z[0],
+                        mpc.forecast_time_error * z[1],
+                    ]
+                } else {
+                    [0.0; 2]
+                }
+            })
+            .collect();
+        let mut env = EnvState {
+            forecast_error,
+            seed,
+            step: 0,
+            status: Status::Running,
+            failed_vehicle: None,
+            rng,
+            sensor_rng,
+            measured: vec![VehicleState::default(); n],
+            leader_log: VecDeque::new(),
+            gm,
+            disturbance,
+            ctrl: vec![ControllerState::default(); n],
+            shadow: vec![ControllerState::default(); n],
+            shadow_next: vec![ControllerState::default(); n],
+            expert: vec![0.0; n * na],
+            refs: vec![Reference::default(); n],
+            previous: vec![0.0; n * na],
+            metrics: EnvMetrics::new(sc.offsets.len()),
+            nominal: episode.model_error.map(|err| nominal_models(sc, err)),
+            episode,
+            diag: vec![ControlOutput::default(); n],
+            expert_diag: vec![ControlOutput::default(); n],
+            expert_fresh: vec![false; n],
+            mpc_micros: VecDeque::new(),
+            scratch: vec![VehicleState::default(); n],
+            commands: vec![0.0; n * na],
+            dist_series: Vec::new(),
+            fault: None,
+        };
+        observe(sc, &mut env, &self.vehicles[e * n..(e + 1) * n]);
+        env
+    }
+
+    /// Reset every env; env `e` gets `seeds[e]`.
+    pub fn reset(&mut self, seeds: &[u64]) -> Result<(), SimulationError> {
+        if seeds.len() != self.num_envs {
+            return Err(SimulationError::Invalid(format!(
+                "reset: expected {} seeds (one per env), got {}",
+                self.num_envs,
+                seeds.len()
+            )));
+        }
+        for (e, &s) in seeds.iter().enumerate() {
+            self.envs[e] = self.fresh_env(s, e);
+        }
+        self.is_reset = true;
+        Ok(())
+    }
+
+    /// Reset env `e` alone with `seed` (the others are untouched).
+    pub fn reset_env(&mut self, e: usize, seed: u64) -> Result<(), SimulationError> {
+        if e >= self.num_envs {
+            return Err(SimulationError::EnvIndex {
+                index: e,
+                num_envs: self.num_envs,
+            });
+        }
+        if !self.is_reset {
+            return Err(SimulationError::NotReset);
+        }
+        self.envs[e] = self.fresh_env(seed, e);
+        Ok(())
+    }
+
+    /// Overwrite one vehicle's pose and velocity (tests, custom starts).
+    pub fn set_vehicle_state(
+        &mut self,
+        e: usize,
+        v: usize,
+        eta: [f64; 6],
+        nu: [f64; 6],
+    ) -> Result<(), SimulationError> {
+        if e >= self.num_envs || v >= self.num_vehicles() {
+            return Err(SimulationError::Invalid(format!(
+                "no vehicle ({e}, {v}) in a world of {} envs × {} vehicles",
+                self.num_envs,
+                self.num_vehicles()
+            )));
+        }
+        if eta[..3]
+            .iter()
+            .any(|x| !limits::within(*x, 10.0 * limits::MAX_MAGNITUDE))
+            || eta[3..].iter().any(|x| !limits::within(*x, 1e3))
+            || nu[..3]
+                .iter()
+                .any(|x| !limits::within(*x, limits::MAX_SPEED))
+            || nu[3..]
+                .iter()
+                .any(|x| !limits::within(*x, limits::MAX_RATE))
+        {
+            return Err(SimulationError::Invalid(format!(
+                "state must be finite, positions within ±{:e} m, angles within ±1000 rad, \
+                 velocities within ±{} m/s and ±{} rad/s",
+                10.0 * limits::MAX_MAGNITUDE,
+                limits::MAX_SPEED,
+                limits::MAX_RATE
+            )));
+        }
+        if eta[4].abs() >= 89.9f64.to_radians() {
+            return Err(SimulationError::Invalid(
+                "pitch must be within ±89.9° (Euler angles are singular at ±90°)".into(),
+            ));
+        }
+        let n = self.num_vehicles();
+        self.vehicles[e * n + v].eta = eta;
+        self.vehicles[e * n + v].nu = nu;
+        // What the controllers, the slots and the expert see follows the new state now, so the
+        // next step flies from it (the measurement is taken again; the metrics are not).
+        let sc = &self.scenario;
+        let env = &mut self.envs[e];
+        let anchored = sc
+            .config
+            .formation
+            .as_ref()
+            .is_some_and(|f| f.anchor == Anchor::LeaderState);
+        if anchored {
+            env.leader_log.pop_back();
+        }
+        let t = env.step as f64 * sc.physics_dt();
+        observe_state(sc, env, &self.vehicles[e * n..(e + 1) * n], t);
+        Ok(())
+    }
+
+    /// Make env `e`'s next step panic in `phase` (tests of the step's guards).
+    #[doc(hidden)]
+    pub fn inject_fault(&mut self, e: usize, phase: Fault) -> Result<(), SimulationError> {
+        if e >= self.num_envs {
+            return Err(SimulationError::EnvIndex {
+                index: e,
+                num_envs: self.num_envs,
+            });
+        }
+        self.envs[e].fault = Some(phase);
+        Ok(())
+    }
+
+    /// Fly vehicle `v` with `kind` from now on (its controller memory restarts).
+    pub fn set_controller(
+        &mut self,
+        v: usize,
+        kind: ControllerKind,
+    ) -> Result<(), SimulationError> {
+        if v >= self.num_vehicles() {
+            return Err(SimulationError::Invalid(format!(
+                "vehicle index {v} out of range (num_vehicles = {})",
+                self.num_vehicles()
+            )));
+        }
+        self.scenario.set_controller(v, kind);
+        for env in &mut self.envs {
+            env.ctrl[v] = ControllerState::default();
+        }
+        Ok(())
+    }
+
+    /// The adaptive SMC's command for each vehicle's current state (env-major,
+    /// `num_envs × vehicles × action_dim`), available without stepping.
+    pub fn expert_actions(&self) -> Vec<f64> {
+        let (n, na) = (self.num_vehicles(), self.action_dim());
+        let mut out = Vec::with_capacity(self.num_envs * n * na);
+        for env in &self.envs {
+            for v in 0..n {
+                let c = expert_command(&self.scenario, env, v);
+                // A frozen env's expert may be undefined: it reads as no command.
+                out.extend(c[..na].iter().map(|&x| if x.is_finite() { x } else { 0.0 }));
+            }
+        }
+        out
+    }
+
+    /// Env `e`'s metrics since reset as JSON: per-follower summaries (named `follower_i`,
+    /// in vehicle order after the leader), separation, collisions, MPC statistics.
+    pub fn metrics_json(&self, e: usize) -> String {
+        let env = &self.envs[e];
+        let m = &env.metrics;
+        let t = self.time(e);
+        let dt = self.scenario.control_dt();
+        let followers: serde_json::Map<String, serde_json::Value> = m
+            .followers
+            .iter()
+            .enumerate()
+            .map(|(f, s)| {
+                (
+                    self.scenario.config.vehicles[f + 1].name.clone(),
+                    serde_json::to_value(s.summary(t, dt)).expect("summary serialises"),
+                )
+            })
+            .collect();
+        let mut micros: Vec<f64> = env.mpc_micros.iter().copied().collect();
+        micros.sort_by(f64::total_cmp);
+        let median = if micros.is_empty() {
+            None
+        } else {
+            Some(micros[micros.len() / 2])
+        };
+        serde_json::json!({
+            "time": t,
+            "followers": followers,
+            "min_separation": if m.min_separation == f64::MAX { None } else { Some(m.min_separation) },
+            "collision_steps": m.collision_steps,
+            "mpc_solves": m.mpc_solves,
+            "mpc_fallbacks": m.mpc_fallbacks,
+            "mpc_constrained": m.mpc_constrained,
+            "mpc_median_solve_us": median,
+        })
+        .to_string()
+    }
+
+    /// Water velocity (inertial, m/s) that env `e` sees at `p` and time `t`.
+    pub fn flow_velocity(&self, e: usize, p: [f64; 3], t: f64) -> [f64; 3] {
+        let s = self.envs[e].episode.flow_scale;
+        let v = self.scenario.flow.velocity(p, t, &self.envs[e].gm);
+        [v[0] * s, v[1] * s, v[2] * s]
+    }
+
+    /// Disturbance force (inertial, N) on vehicle `v` of env `e` at time `t`.
+    pub fn disturbance_force(&self, e: usize, v: usize, t: f64) -> [f64; 3] {
+        match &self.scenario.disturbance {
+            None => [0.0; 3],
+            Some(d) => {
+                let len = 9 * d.components;
+                d.force(&self.envs[e].disturbance[v * len..(v + 1) * len], t)
+            }
+        }
+    }
+
+    /// One control step for every env: `actions` is `num_envs × vehicles × action_dim`
+    /// (env-major), held for `substeps` physics steps.
+    pub fn step(&mut self, actions: &[f64]) -> Result<(), SimulationError> {
+        if !self.is_reset {
+            return Err(SimulationError::NotReset);
+        }
+        let n = self.num_vehicles();
+        let na = self.action_dim();
+        let expected = self.num_envs * n * na;
+        if actions.len() != expected {
+            return Err(SimulationError::ActionLength {
+                expected,
+                got: actions.len(),
+                per_vehicle: na,
+            });
+        }
+        if let Some(i) = actions.iter().position(|a| !a.is_finite()) {
+            return Err(SimulationError::NonFiniteAction {
+                env: i / (n * na),
+                vehicle: (i / na) % n,
+                index: i % na,
+                value: actions[i],
+            });
+        }
+        let Self {
+            scenario,
+            vehicles,
+            envs,
+            pool,
+            num_envs,
+            kernel,
+            lanes,
+            ..
+        } = self;
+        let sc: &Scenario = scenario;
+        let (kernel, lanes) = (*kernel, &**lanes);
+        // Each phase runs under a guard: a panic (a bug) fails only the envs it touched, whose
+        // vehicles keep their state from before the step; the rest of the batch steps.
+        let block = |envs: &mut [EnvState], vs: &mut [VehicleState], acts: &[f64]| {
+            let mut any = false;
+            for (e, env) in envs.iter_mut().enumerate() {
+                let a = &acts[e * n * na..(e + 1) * n * na];
+                any |= guarded(env, |env| control_phase(sc, env, a)).unwrap_or(false);
+            }
+            if !any {
+                return;
+            }
+            let before = vs.to_vec();
+            let physics = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                assert!(
+                    !envs.iter().any(|e| e.fault == Some(Fault::Physics)),
+                    "injected fault in the physics (test)"
+                );
+                crate::kernel::dispatch::run(kernel, sc, lanes, envs, vs);
+            }));
+            if physics.is_err() {
+                vs.copy_from_slice(&before);
+                for env in envs.iter_mut() {
+                    env.fault = None;
+                    if env.status == Status::Running {
+                        env.status = Status::Failed;
+                    }
+                }
+                return;
+            }
+            for (e, env) in envs.iter_mut().enumerate() {
+                let v = &vs[e * n..(e + 1) * n];
+                if guarded(env, |env| bookkeeping_phase(sc, env, v)).is_none() {
+                    vs[e * n..(e + 1) * n].copy_from_slice(&before[e * n..(e + 1) * n]);
+                }
+            }
+        };
+        let work = *num_envs * n * sc.substeps;
+        if *num_envs > BLOCK_ENVS && work >= PARALLEL_MIN_WORK {
+            let mut run = || {
+                vehicles
+                    .par_chunks_mut(n * BLOCK_ENVS)
+                    .zip(envs.par_chunks_mut(BLOCK_ENVS))
+                    .zip(actions.par_chunks(n * na * BLOCK_ENVS))
+                    .for_each(|((vs, es), acts)| block(es, vs, acts));
+            };
+            match pool {
+                Some(p) => p.install(run),
+                None => run(),
+            }
+        } else {
+            for ((vs, es), acts) in vehicles
+                .chunks_mut(n * BLOCK_ENVS)
+                .zip(envs.chunks_mut(BLOCK_ENVS))
+                .zip(actions.chunks(n * na * BLOCK_ENVS))
+            {
+                block(es, vs, acts);
+            }
+        }
+        Ok(())
+    }
+
+    /// Rebuild a world from a scenario and its saved state (checked first).
+    pub fn from_saved(
+        scenario: Scenario,
+        saved: SavedWorld,
+        threads: Option<usize>,
+    ) -> Result<Self, ScenarioError> {
+        snapshot::validate(&saved, &scenario)?;
+        let n = scenario.num_vehicles();
+        let mut world = Self::new(scenario, saved.num_envs, threads)
+            .map_err(|e| ScenarioError::invalid("state", e.to_string()))?;
+        world.vehicles = saved.vehicles;
+        world.envs = saved.envs;
+        let na = world.action_dim();
+        for env in &mut world.envs {
+            env.scratch = vec![VehicleState::default(); n];
+            env.commands = vec![0.0; n * na];
+            env.diag = vec![ControlOutput::default(); n];
+            env.expert_diag = vec![ControlOutput::default(); n];
+            env.expert_fresh = vec![false; n];
+            env.nominal = env
+                .episode
+                .model_error
+                .map(|err| nominal_models(&world.scenario, err));
+            // Recompute the expert's diagnostics (its committed state is in the snapshot).
+            if env.status == Status::Running {
+                observe_expert(&world.scenario, env);
+            }
+        }
+        world.is_reset = saved.is_reset;
+        Ok(world)
+    }
+}

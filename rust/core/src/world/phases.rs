@@ -1,0 +1,388 @@
+//! The phases of a control step for one env, in order: the commands (`control_phase`), the
+//! physics (the kernel), then the bookkeeping and the observation of the new state
+//! (`bookkeeping_phase` → `observe`: sensing, references, the expert, the metrics sample).
+//! Each is a function of the compiled scenario and the env's data.
+
+use nalgebra::Vector3;
+
+use crate::control::{ControlInput, ControlOutput, Controller, ControllerKind, Reference};
+use crate::data::{EnvState, Fault};
+use crate::formation::{Anchor, Broadcast, slot};
+use crate::kinematics::Attitude;
+use crate::limits;
+use crate::metrics::Sample;
+use crate::scenario::Scenario;
+use crate::state::{Status, VehicleState};
+
+/// Run one phase of an env's step; a panic marks the env `Failed` (and is reported as `None`).
+pub(crate) fn guarded<R>(env: &mut EnvState, f: impl FnOnce(&mut EnvState) -> R) -> Option<R> {
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(env)));
+    if let Ok(r) = result {
+        Some(r)
+    } else {
+        env.status = Status::Failed;
+        env.fault = None;
+        None
+    }
+}
+
+/// Step 1 of a control step for one env: the commands (external ones from `actions`, analytic
+/// ones from their controllers) into `env.commands`, and the disturbance over the step into
+/// `env.dist_series`. Returns whether the env runs this step.
+pub(crate) fn control_phase(sc: &Scenario, env: &mut EnvState, actions: &[f64]) -> bool {
+    if env.status != Status::Running {
+        return false;
+    }
+    assert!(
+        env.fault != Some(Fault::Control),
+        "injected fault in the controllers (test)"
+    );
+    let na = sc.actuator.action_dim();
+    let n = sc.num_vehicles();
+    let mut commands = std::mem::take(&mut env.commands);
+    commands.copy_from_slice(actions);
+    for v in 0..n {
+        let slot = v * na..(v + 1) * na;
+        match sc.kinds[v] {
+            ControllerKind::External => env.diag[v] = ControlOutput::default(),
+            ControllerKind::AdaptiveSmc => {
+                commands[slot.clone()].copy_from_slice(&env.expert[slot]);
+                env.diag[v] = env.expert_diag[v];
+            }
+            kind => {
+                let law = sc.controllers.get(kind).expect("analytic kind");
+                let mut memory = std::mem::take(&mut env.ctrl[v]);
+                let out = law.command(&control_input(sc, env, v), &mut memory);
+                env.ctrl[v] = memory;
+                commands[slot].copy_from_slice(&out.command[..na]);
+                if out.mpc_attempted {
+                    env.metrics.mpc_solves += 1;
+                    env.metrics.mpc_fallbacks += u64::from(!out.mpc_solved);
+                    env.metrics.mpc_constrained += u64::from(out.mpc_constrained);
+                    if env.mpc_micros.len() >= limits::MPC_TIMING_WINDOW {
+                        env.mpc_micros.pop_front();
+                    }
+                    env.mpc_micros.push_back(out.mpc_micros);
+                }
+                env.diag[v] = out;
+            }
+        }
+    }
+    env.commands = commands;
+    // The expert memory advances with the vehicle, whoever flies it.
+    std::mem::swap(&mut env.shadow, &mut env.shadow_next);
+    if let Some(d) = &sc.disturbance {
+        let dt = sc.physics_dt();
+        let t0 = env.step as f64 * dt;
+        let len = 9 * d.components;
+        let points = 2 * sc.substeps + 1;
+        env.dist_series.resize(n * points * 3, 0.0);
+        for v in 0..n {
+            d.series(
+                &env.disturbance[v * len..(v + 1) * len],
+                t0,
+                0.5 * dt,
+                &mut env.dist_series[v * points * 3..(v + 1) * points * 3],
+            );
+        }
+    }
+    true
+}
+
+/// Step 3: bookkeeping and the observation of the new state, for an env that ran the whole
+/// control step.
+pub(crate) fn bookkeeping_phase(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState]) {
+    if env.status != Status::Running {
+        return;
+    }
+    assert!(
+        env.fault != Some(Fault::Bookkeeping),
+        "injected fault in the bookkeeping (test)"
+    );
+    let na = sc.actuator.action_dim();
+    let commands = std::mem::take(&mut env.commands);
+    for f in 0..sc.offsets.len() {
+        let v = f + 1;
+        let slot = v * na..(v + 1) * na;
+        env.metrics.record_command(
+            f,
+            &env.previous[slot.clone()],
+            &commands[slot],
+            &vehicles[v].tau,
+            sc.control_dt(),
+        );
+    }
+    env.previous.copy_from_slice(&commands);
+    env.commands = commands;
+    observe(sc, env, vehicles);
+}
+
+/// Inertial velocity and yaw rate of a vehicle.
+pub(crate) fn inertial_rates(v: &VehicleState) -> ([f64; 3], f64) {
+    let att = Attitude::new(v.eta[3], v.eta[4], v.eta[5]);
+    let r = att.rotation();
+    let p = r * Vector3::new(v.nu[0], v.nu[1], v.nu[2]);
+    let ctheta = att
+        .ctheta
+        .abs()
+        .max(crate::kinematics::PITCH_SINGULARITY_COS);
+    let yaw_rate = (att.sphi * v.nu[4] + att.cphi * v.nu[5]) / ctheta;
+    ([p.x, p.y, p.z], yaw_rate)
+}
+
+/// The references of every vehicle at the env's current time: the leader follows the path
+/// (or holds its start pose), followers their slots on the formation's anchor (or hold their
+/// start poses): the leader's desired path, or its oldest broadcast in the log dead-reckoned to
+/// now.
+fn references(
+    sc: &Scenario,
+    t: f64,
+    shift: [f64; 2],
+    leader: Option<&Broadcast>,
+    out: &mut [Reference],
+) {
+    let start = |v: usize| {
+        let spec = &sc.config.vehicles[v];
+        let mut eta = [0.0; 6];
+        eta[..3].copy_from_slice(&spec.position);
+        eta[0] += shift[0];
+        eta[1] += shift[1];
+        eta[5] = spec.attitude[2];
+        Reference {
+            eta,
+            ..Reference::default()
+        }
+    };
+    let mut leader_acc = [0.0; 3];
+    out[0] = match &sc.path {
+        Some(path) => {
+            let q = path.at(t);
+            let (psi, psi_dot) = q.heading();
+            leader_acc = q.acceleration;
+            let mut r = Reference::default();
+            r.eta[..3].copy_from_slice(&q.position);
+            r.eta[0] += shift[0];
+            r.eta[1] += shift[1];
+            r.eta_dot[..3].copy_from_slice(&q.velocity);
+            r.eta_ddot[..3].copy_from_slice(&q.acceleration);
+            r.eta[5] = psi;
+            r.eta_dot[5] = psi_dot;
+            r
+        }
+        None => start(0),
+    };
+    if sc.offsets.is_empty() {
+        for (v, r) in out.iter_mut().enumerate().skip(1) {
+            *r = start(v);
+        }
+        return;
+    }
+    let anchor = sc
+        .config
+        .formation
+        .as_ref()
+        .map(|f| f.anchor)
+        .unwrap_or_default();
+    let (lp, vl, psi, yaw_rate) = match anchor {
+        Anchor::LeaderPath => {
+            let r = &out[0];
+            (
+                [r.eta[0], r.eta[1], r.eta[2]],
+                [r.eta_dot[0], r.eta_dot[1], r.eta_dot[2]],
+                r.eta[5],
+                r.eta_dot[5],
+            )
+        }
+        Anchor::LeaderState => leader.expect("sensed before references").at(t),
+    };
+    for (f, offset) in sc.offsets.iter().enumerate() {
+        let (p, v, a) = slot(offset, lp, vl, leader_acc, psi, yaw_rate);
+        let mut r = Reference::default();
+        r.eta[..3].copy_from_slice(&p);
+        r.eta_dot[..3].copy_from_slice(&v);
+        r.eta_ddot[..3].copy_from_slice(&a);
+        r.eta[5] = psi;
+        r.eta_dot[5] = yaw_rate;
+        out[f + 1] = r;
+    }
+}
+
+/// What vehicle `v`'s controllers see: the env's nominal model (randomised or the scenario's),
+/// its state, reference and last command. One place, so the expert and the vehicle's own
+/// controller can never be fed differently.
+fn control_input<'a>(sc: &'a Scenario, env: &'a EnvState, v: usize) -> ControlInput<'a> {
+    let na = sc.actuator.action_dim();
+    let (nominal, refs, previous, vehicles) = (
+        env.nominal.as_deref(),
+        &env.refs,
+        &env.previous,
+        &env.measured,
+    );
+    let [gain, timing] = env.forecast_error[v];
+    ControlInput {
+        forecast: Some(crate::control::Forecast {
+            flow: &sc.flow,
+            time: env.step as f64 * sc.physics_dt(),
+            gm: env.gm,
+            scale: env.episode.flow_scale * (1.0 + gain),
+            time_error: timing,
+        }),
+        model: nominal.map_or(&sc.nominal[v], |m| &m[v]),
+        actuator: &sc.actuator,
+        eta: &vehicles[v].eta,
+        nu: &vehicles[v].nu,
+        reference: &refs[v],
+        dt: sc.control_dt(),
+        previous: &previous[v * na..(v + 1) * na],
+    }
+}
+
+/// The adaptive SMC's command for every vehicle's current state (the expert action), from a
+/// copy of its committed memory; the copy is committed when the env next steps.
+///
+/// Only the vehicles the adaptive SMC flies need its command now; for the others only its
+/// memory is advanced, and their command is worked out when someone reads it
+/// (`World::expert_actions`), from the same memory and state, so it is the same number.
+pub(crate) fn observe_expert(sc: &Scenario, env: &mut EnvState) {
+    let na = sc.actuator.action_dim();
+    for v in 0..env.measured.len() {
+        let slot = v * na..(v + 1) * na;
+        let mut memory = env.shadow[v].clone();
+        if sc.kinds[v] == ControllerKind::AdaptiveSmc {
+            let out = sc
+                .controllers
+                .adaptive
+                .command(&control_input(sc, env, v), &mut memory);
+            env.expert[slot].copy_from_slice(&out.command[..na]);
+            env.expert_diag[v] = out;
+            env.expert_fresh[v] = true;
+        } else {
+            sc.controllers
+                .adaptive
+                .advance(&control_input(sc, env, v), &mut memory);
+            env.expert_fresh[v] = false;
+        }
+        env.shadow_next[v] = memory;
+    }
+}
+
+/// Env `env`'s expert command for vehicle `v` now (see `observe_expert`).
+pub(crate) fn expert_command(sc: &Scenario, env: &EnvState, v: usize) -> [f64; 6] {
+    if env.expert_fresh[v] {
+        let na = sc.actuator.action_dim();
+        let mut c = [0.0; 6];
+        c[..na].copy_from_slice(&env.expert[v * na..(v + 1) * na]);
+        return c;
+    }
+    let mut memory = env.shadow[v].clone();
+    sc.controllers
+        .adaptive
+        .command(&control_input(sc, env, v), &mut memory)
+        .command
+}
+
+/// What the vehicles measure now, and the leader's broadcast as the followers receive it.
+fn sense(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState], t: f64) {
+    match &sc.config.sensors {
+        Some(s) => s.measure(vehicles, &mut env.sensor_rng, &mut env.measured),
+        None => env.measured.copy_from_slice(vehicles),
+    }
+    let Some(f) = sc
+        .config
+        .formation
+        .as_ref()
+        .filter(|f| f.anchor == Anchor::LeaderState)
+    else {
+        return;
+    };
+    let leader = &env.measured[0];
+    let (mut velocity, yaw_rate) = inertial_rates(leader);
+    let mut position = [leader.eta[0], leader.eta[1], leader.eta[2]];
+    if f.comm_position_noise > 0.0 || f.comm_velocity_noise > 0.0 {
+        let np = crate::rng::normal3(&mut env.sensor_rng);
+        let nv = crate::rng::normal3(&mut env.sensor_rng);
+        for k in 0..3 {
+            position[k] += f.comm_position_noise * np[k];
+            velocity[k] += f.comm_velocity_noise * nv[k];
+        }
+    }
+    env.leader_log.push_back(Broadcast {
+        time: t,
+        position,
+        velocity,
+        yaw: leader.eta[5],
+        yaw_rate,
+    });
+    let delay_steps = (f.comm_delay / sc.control_dt()).round() as usize;
+    while env.leader_log.len() > delay_steps + 1 {
+        env.leader_log.pop_front();
+    }
+}
+
+/// After a reset or a step: measurements, references, the expert's commands, and the metrics
+/// sample (of the true state).
+pub(crate) fn observe(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState]) {
+    let t = env.step as f64 * sc.physics_dt();
+    if !observe_state(sc, env, vehicles, t) {
+        return;
+    }
+    if !sc.offsets.is_empty() {
+        let mut samples = Vec::with_capacity(sc.offsets.len());
+        for f in 0..sc.offsets.len() {
+            let v = &vehicles[f + 1];
+            let r = &env.refs[f + 1];
+            let (vel, _) = inertial_rates(v);
+            samples.push(Sample {
+                position_error: [
+                    v.eta[0] - r.eta[0],
+                    v.eta[1] - r.eta[1],
+                    v.eta[2] - r.eta[2],
+                ],
+                velocity_error: [
+                    vel[0] - r.eta_dot[0],
+                    vel[1] - r.eta_dot[1],
+                    vel[2] - r.eta_dot[2],
+                ],
+            });
+        }
+        let positions: Vec<[f64; 3]> = vehicles
+            .iter()
+            .map(|v| [v.eta[0], v.eta[1], v.eta[2]])
+            .collect();
+        env.metrics
+            .record(&sc.config.metrics, t, &samples, &positions);
+    }
+}
+
+/// Measurements, references and the expert's commands for the state `vehicles` at time `t`.
+/// Returns false (and marks the env `NonFinite`) when any of them is not finite, so nothing
+/// non-finite reaches an observation, a reward or the metrics.
+pub(crate) fn observe_state(
+    sc: &Scenario,
+    env: &mut EnvState,
+    vehicles: &[VehicleState],
+    t: f64,
+) -> bool {
+    sense(sc, env, vehicles, t);
+    let mut refs = std::mem::take(&mut env.refs);
+    references(
+        sc,
+        t,
+        env.episode.path_shift,
+        env.leader_log.front(),
+        &mut refs,
+    );
+    env.refs = refs;
+    observe_expert(sc, env);
+    let finite = env
+        .refs
+        .iter()
+        .flat_map(|r| r.eta.iter().chain(&r.eta_dot).chain(&r.eta_ddot))
+        .chain(&env.expert)
+        .chain(env.measured.iter().flat_map(|m| m.eta.iter().chain(&m.nu)))
+        .all(|x| x.is_finite());
+    if !finite && env.status == Status::Running {
+        env.status = Status::NonFinite;
+    }
+    finite
+}

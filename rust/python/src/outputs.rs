@@ -1,0 +1,83 @@
+//! Output dicts: the world's state and the task's outputs as fresh NumPy arrays.
+
+use numpy::IntoPyArray;
+use numpy::ndarray::{Array1, Array2, Array3};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use shoal_core::task::TaskOutputs;
+use shoal_core::{Session, VehicleState, World as CoreWorld};
+
+pub(crate) fn observation<'py>(py: Python<'py>, w: &CoreWorld) -> PyResult<Bound<'py, PyDict>> {
+    let (e, n) = (w.num_envs(), w.num_vehicles());
+    let vs = w.vehicles();
+    let take = |k: usize, f: &dyn Fn(&VehicleState) -> &[f64]| {
+        let mut out = Vec::with_capacity(e * n * k);
+        for v in vs {
+            out.extend_from_slice(f(v));
+        }
+        Array3::from_shape_vec((e, n, k), out).expect("shape matches")
+    };
+    let d = PyDict::new(py);
+    d.set_item("position", take(3, &|v| &v.eta[..3]).into_pyarray(py))?;
+    d.set_item("attitude", take(3, &|v| &v.eta[3..]).into_pyarray(py))?;
+    d.set_item("body_velocity", take(6, &|v| &v.nu).into_pyarray(py))?;
+    d.set_item("thrust", take(3, &|v| &v.thrust).into_pyarray(py))?;
+    d.set_item("applied_wrench", take(6, &|v| &v.tau).into_pyarray(py))?;
+    let time: Array1<f64> = (0..e).map(|i| w.time(i)).collect();
+    d.set_item("time", time.into_pyarray(py))?;
+    let status: Array1<u8> = w.envs().iter().map(|s| s.status as u8).collect();
+    d.set_item("status", status.into_pyarray(py))?;
+    Ok(d)
+}
+
+pub(crate) fn task_dict<'py>(
+    py: Python<'py>,
+    s: &Session,
+    out: TaskOutputs,
+) -> PyResult<Bound<'py, PyDict>> {
+    let w = s.world();
+    let e = w.num_envs();
+    let l = s.task().map_or(1, |t| t.config.learned.len());
+    let a = w.action_dim();
+    let dim = out.obs.len() / (e * l).max(1);
+    let d = PyDict::new(py);
+    d.set_item(
+        "obs",
+        Array3::from_shape_vec((e, l, dim), out.obs)
+            .expect("shape")
+            .into_pyarray(py),
+    )?;
+    for (key, v) in [
+        ("reward", out.reward),
+        ("reward_formation", out.reward_formation),
+        ("reward_effort", out.reward_effort),
+        ("reward_smoothness", out.reward_smoothness),
+        ("reward_collision", out.reward_collision),
+        ("slot_distance", out.slot_distance),
+    ] {
+        d.set_item(
+            key,
+            Array2::from_shape_vec((e, l), v)
+                .expect("shape")
+                .into_pyarray(py),
+        )?;
+    }
+    d.set_item(
+        "expert",
+        Array3::from_shape_vec((e, l, a), out.expert)
+            .expect("shape")
+            .into_pyarray(py),
+    )?;
+    for (key, v) in [
+        ("terminated", out.terminated),
+        ("truncated", out.truncated),
+        ("collision", out.collision),
+        ("out_of_workspace", out.out_of_workspace),
+        ("diverged", out.diverged),
+    ] {
+        d.set_item(key, Array1::from(v).into_pyarray(py))?;
+    }
+    d.set_item("time", Array1::from(out.time).into_pyarray(py))?;
+    d.set_item("state", observation(py, w)?)?;
+    Ok(d)
+}
