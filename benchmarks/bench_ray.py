@@ -77,11 +77,11 @@ def bench_dataset(episodes: int, scratch: Path) -> dict[str, Any]:
 
 def _rllib(route: str, iterations: int, scratch: Path) -> dict[str, Any]:
     import ray
-    from shoal_agents.rllib import _register_env, build_config, load_rllib_config
+    from shoal_agents.rllib import build_config, load_rllib_config, register_rllib_env
 
     ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
     try:
-        _register_env()
+        register_rllib_env()
         cfg = build_config({"scenario": "paper", "action_mode": "absolute"},
                            load_rllib_config(), seed=0, num_env_runners=2,
                            num_envs_per_env_runner=8, route=route)  # fmt: skip

@@ -148,7 +148,7 @@ def make_env(env_config: dict[str, Any]) -> Any:
     raise ValueError(f"env route must be one of {ROUTES}, got {route!r}")
 
 
-def _register_env() -> None:
+def register_rllib_env() -> None:
     from ray.tune.registry import register_env
 
     register_env(ENV_NAME, make_env)
@@ -379,7 +379,7 @@ def train_rllib(
     agents = list(FormationTask(num_envs=1, **{"learned": "all", **task}).learned)
     with connect(address) as cluster:
         out.mkdir(parents=True, exist_ok=True)
-        _register_env()
+        register_rllib_env()
         if num_env_runners > cluster.cpus:
             log.warning("%d env runners of 1 CPU on %s: some will wait for a CPU",
                         num_env_runners, cluster.describe())  # fmt: skip

@@ -61,7 +61,7 @@ def write_minari(tmp: Path, scenario: str, views: list[dict[str, Any]], dataset_
                 author="Shoal",
                 author_email="n/a (generated locally by shoal-agents)",
                 code_permalink=f"shoal-agents {versions().get('shoal-agents', '?')}: "
-                "shoal_agents/dataset.py",
+                "shoal_agents/dataset/",
                 description=f"adaptive_smc flying follower_0 of scenario {scenario!r} "
                 "(shoal/Formation-v1); episode i is multi-agent episode i's follower_0",
             )

@@ -70,15 +70,31 @@ fn outputs_have_the_documented_shapes_bounds_and_reward() {
     let dim = OBS_BASE + a;
     let out = s.task_reset(&[3, 4], None).unwrap();
     assert_eq!(out.obs.len(), 2 * 2 * dim);
-    assert!(out.reward.iter().all(|&r| r == 0.0), "a reset has no reward");
+    assert!(
+        out.reward.iter().all(|&r| r == 0.0),
+        "a reset has no reward"
+    );
     let (lo, hi) = observation_bounds(a);
     assert_eq!(lo.len(), dim);
     // Zero actions: the previous action block reads zero, everything lies in its bounds.
     let out = s.task_step(&vec![0.0; 2 * 2 * a]).unwrap();
     for row in out.obs.chunks(dim) {
-        assert!(row.iter().zip(&lo).zip(&hi).all(|((x, l), h)| l <= x && x <= h));
-        assert!(row[PREVIOUS_ACTION..PREVIOUS_ACTION + a].iter().all(|&x| x == 0.0));
-        assert!(row[LEADER_VELOCITY..PREVIOUS_ACTION].iter().any(|&x| x != 0.0));
+        assert!(
+            row.iter()
+                .zip(&lo)
+                .zip(&hi)
+                .all(|((x, l), h)| l <= x && x <= h)
+        );
+        assert!(
+            row[PREVIOUS_ACTION..PREVIOUS_ACTION + a]
+                .iter()
+                .all(|&x| x == 0.0)
+        );
+        assert!(
+            row[LEADER_VELOCITY..PREVIOUS_ACTION]
+                .iter()
+                .any(|&x| x != 0.0)
+        );
     }
     // The reward is the sum of its terms; the formation term is exp(-(d / ℓ)²).
     let ell = s.world().scenario().config.metrics.score_length;
@@ -95,7 +111,11 @@ fn outputs_have_the_documented_shapes_bounds_and_reward() {
     // A clipped action is what the next observation reports as the previous one.
     let out = s.task_step(&vec![5.0; 2 * 2 * a]).unwrap();
     for row in out.obs.chunks(dim) {
-        assert!(row[PREVIOUS_ACTION..PREVIOUS_ACTION + a].iter().all(|&x| x == 1.0));
+        assert!(
+            row[PREVIOUS_ACTION..PREVIOUS_ACTION + a]
+                .iter()
+                .all(|&x| x == 1.0)
+        );
     }
     assert!(out.reward_effort.iter().all(|&r| r < 0.0));
 }

@@ -170,7 +170,3 @@ fn rk4(
     v.nu = new_nu;
     Ok(())
 }
-
-/// What the learning environments observe of one learned follower, besides its previous
-/// action: see `World::learner_outputs`.
-pub const LEARNER_OBS_BASE: usize = 24;
