@@ -35,6 +35,7 @@ import argparse
 import ast
 import re
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -264,13 +265,27 @@ def rust_edges_of(code: str, module: str, modules: set[str]) -> set[str]:
     return targets
 
 
-def rust_graph(package: str, src: Path) -> Graph:
-    files = {rust_module_name(src, p): p for p in sorted(src.rglob("*.rs"))}
+def source_graph(
+    package: str,
+    src: Path,
+    suffix: str,
+    name_of: Callable[[Path, Path], str],
+    edges_of: Callable[[Path, str, set[str]], set[str]],
+) -> Graph:
+    """The graph of the ``suffix`` files under ``src``: ``name_of`` names a file's module,
+    ``edges_of(path, module, modules)`` gives its imports."""
+    files = {name_of(src, p): p for p in sorted(src.rglob(f"*{suffix}"))}
     g = Graph(package, set(files))
     for module, path in files.items():
-        code = strip_cfg_test(strip_rust(path.read_text()))
-        g.edges[module] = rust_edges_of(code, module, g.modules)
+        g.edges[module] = edges_of(path, module, g.modules)
     return g
+
+
+def rust_graph(package: str, src: Path) -> Graph:
+    def edges(path: Path, module: str, modules: set[str]) -> set[str]:
+        return rust_edges_of(strip_cfg_test(strip_rust(path.read_text())), module, modules)
+
+    return source_graph(package, src, ".rs", rust_module_name, edges)
 
 
 # ---------------------------------------------------------------- Python
@@ -348,13 +363,11 @@ def python_edges_of(tree: ast.AST, module: str, is_package: bool, pkg: str, modu
 
 
 def python_graph(package: str, src: Path) -> Graph:
-    files = {py_module_name(src, p): p for p in sorted(src.rglob("*.py"))}
-    g = Graph(package, set(files))
-    for module, path in files.items():
+    def edges(path: Path, module: str, modules: set[str]) -> set[str]:
         tree = ast.parse(path.read_text(), str(path))
-        g.edges[module] = python_edges_of(tree, module, path.name == "__init__.py", src.name,
-                                          g.modules)  # fmt: skip
-    return g
+        return python_edges_of(tree, module, path.name == "__init__.py", src.name, modules)
+
+    return source_graph(package, src, ".py", py_module_name, edges)
 
 
 def build(package: str, root: Path = ROOT) -> Graph:

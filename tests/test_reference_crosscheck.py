@@ -10,15 +10,10 @@ damping fade, no Munk terms, fins) and a LAUV at the free surface (buoyancy × s
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-
 from reference_model import ReferenceWorld, jet_max_speed, read_vehicle_model, set_table
 
 shoal = pytest.importorskip("shoal")

@@ -14,14 +14,9 @@ surface it would keep rising into the air.
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-
 from reference_model import ReferenceWorld
 
 shoal = pytest.importorskip("shoal")
