@@ -6,8 +6,10 @@ policy of theirs is loaded."""
 
 from __future__ import annotations
 
+import io
 import json
 import logging
+import re
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -104,6 +106,107 @@ def _task_of(path: Path, record: dict[str, Any] | None) -> tuple[dict[str, Any],
     return {"action_mode": "absolute"}, "assumed", None
 
 
+class UnsafeModelError(ValueError):
+    """An SB3 zip holding a pickled object that Shoal does not rebuild itself (it is never
+    unpickled)."""
+
+
+# The entries that SB3 pickles (cloudpickle, base64 in the zip's "data" JSON) in the PPO and
+# SAC models that `train` saves. ``_safe_objects`` rebuilds each from its plain JSON fields and
+# hands them to SB3's ``load(custom_objects=...)``, which then never unpickles them; a model
+# with any other pickled entry is refused. The PyTorch files of the zip (policy.pth,
+# *.optimizer.pth, pytorch_variables.pth) are read by SB3 2.9 with ``th.load(...,
+# weights_only=True)``: tensors and plain containers only.
+_UNUSED_STATE = ("_last_obs", "_last_episode_starts", "_last_original_obs", "ep_info_buffer",
+                 "ep_success_buffer", "rollout_buffer_class", "replay_buffer_class",
+                 "lr_schedule")  # fmt: skip
+_POLICY_MODULES = {"PPO": "stable_baselines3.common.policies",
+                   "SAC": "stable_baselines3.sac.policies"}  # fmt: skip
+
+
+class _WrongAlgoError(Exception):
+    """The model is the other algorithm's: SB3 is not asked to load it with this one."""
+
+
+def _model_data(path: Path, blob: bytes) -> dict[str, Any]:
+    try:
+        with zipfile.ZipFile(io.BytesIO(blob)) as z:
+            data = json.loads(z.read("data"))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
+        raise ValueError(f"{path} is not an SB3 model: {err}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} is not an SB3 model: its data is not a JSON object")
+    return data
+
+
+def _floats(text: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
+    """A Box bound from its JSON text: a number, or numpy's printed array (every value)."""
+    if not isinstance(text, str) or "..." in text:
+        raise ValueError(f"unreadable bound {text!r}")
+    values = np.array([float(v) for v in text.replace("[", " ").replace("]", " ").split()])
+    if values.size == 1:
+        return np.full(shape, values[0])
+    if values.size != int(np.prod(shape)):
+        raise ValueError(f"bound {text!r} does not have shape {shape}")
+    return values.reshape(shape)
+
+
+def _box(entry: dict[str, Any]) -> Any:
+    from gymnasium.spaces import Box
+
+    if entry.get(":type:") != "<class 'gymnasium.spaces.box.Box'>":
+        raise ValueError(f"a {entry.get(':type:')} space (only Box spaces are read)")
+    shape = tuple(int(n) for n in entry["_shape"])
+    dtype = np.dtype(str(entry["dtype"]))
+    if dtype.kind != "f":
+        raise ValueError(f"a Box space of {dtype} (only floating-point ones are read)")
+    low, high = _floats(entry["low"], shape), _floats(entry["high"], shape)
+    return Box(low.astype(dtype), high.astype(dtype), shape, dtype)
+
+
+def _schedule(entry: dict[str, Any]) -> Any:
+    from stable_baselines3.common.utils import ConstantSchedule, FloatSchedule
+
+    m = re.fullmatch(r"ConstantSchedule\(val=([-+0-9.eE]+)\)", str(entry.get("value_schedule")))
+    if entry.get(":type:") != "<class 'stable_baselines3.common.utils.FloatSchedule'>" or not m:
+        raise ValueError("a schedule other than a constant one")
+    return FloatSchedule(ConstantSchedule(float(m.group(1))))
+
+
+def _safe_objects(cls: Any, data: dict[str, Any]) -> dict[str, Any]:
+    """``custom_objects`` replacing every pickled entry of ``data``, rebuilt without
+    unpickling; ``UnsafeModelError`` for an entry that Shoal does not know."""
+    from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
+
+    custom: dict[str, Any] = {}
+    for key, entry in data.items():
+        if not (isinstance(entry, dict) and ":serialized:" in entry):
+            continue
+        try:
+            if key in ("observation_space", "action_space"):
+                custom[key] = _box(entry)
+            elif key == "policy_class" and entry.get("__module__") in _POLICY_MODULES.values():
+                if entry["__module__"] != _POLICY_MODULES.get(cls.__name__):  # the other algo's
+                    raise _WrongAlgoError(f"its policy class is in {entry['__module__']}")
+                custom[key] = cls.policy_aliases["MlpPolicy"]
+            elif key == "clip_range":
+                custom[key] = _schedule(entry)
+            elif key == "train_freq":  # (n, unit) of further training: not read to act
+                custom[key] = TrainFreq(1, TrainFrequencyUnit.STEP)
+            elif key in _UNUSED_STATE:  # training state, rebuilt by SB3 or not used to act
+                custom[key] = None
+            else:
+                raise ValueError(f"a pickled {entry.get(':type:', 'object')}")
+        except _WrongAlgoError:
+            raise
+        except (KeyError, TypeError, ValueError) as err:
+            msg = (f"refusing model entry {key!r}: {err}; Shoal loads SB3 models without "
+                   "unpickling them, and reads only the PPO and SAC models that shoal-agents "
+                   "train saves")  # fmt: skip
+            raise UnsafeModelError(msg) from None
+    return custom
+
+
 def _load_sb3(path: Path) -> Policy:
     record = read_model_record(path)
     task, source, algo = _task_of(path, record)
@@ -113,10 +216,17 @@ def _load_sb3(path: Path) -> Policy:
     order: list[Any] = [classes[algo]] if algo in classes else [PPO, SAC]
     model: Any = None
     errors = []
+    try:
+        blob = path.read_bytes()  # read once: what is checked is what is loaded
+    except OSError as err:
+        raise ValueError(f"{path} is unreadable: {err.strerror or err}") from None
     for cls in order:
         try:
-            model = cls.load(path, device="cpu")
+            custom = _safe_objects(cls, _model_data(path, blob))
+            model = cls.load(io.BytesIO(blob), device="cpu", custom_objects=custom)
             break
+        except UnsafeModelError:
+            raise
         except Exception as e:
             errors.append(f"{cls.__name__}: {str(e).splitlines()[0] if str(e) else repr(e)}")
     if model is None:

@@ -593,6 +593,8 @@ def load_rllib_policy(path: str | os.PathLike[str]) -> Policy:
     quiet.setLevel(logging.ERROR)  # RLlib's own deprecation notice on every load
     try:
         for m in rec["modules"]:
+            if not (isinstance(m, str) and m.replace("_", "").isalnum()):
+                raise ValueError(f"{p}/{RECORD}: module {m!r} is not a module name")
             where = p / "learner_group" / "learner" / "rl_module" / m
             try:
                 modules[m] = RLModule.from_checkpoint(str(where.resolve()))
