@@ -12,8 +12,12 @@ import json
 import math
 import os
 import shutil
+import signal
 import sys
 import tempfile
+import threading
+import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +30,7 @@ from shoal_agents.dataset.episodes import episode
 from shoal_agents.dataset.local import finish
 from shoal_agents.dataset.minari_view import follower_0, minari_id
 from shoal_agents.dataset.store import MANIFEST, DatasetWriteError, load, sha256, write_file
-from shoal_agents.dataset.workers import signals_interrupt
+from shoal_agents.dataset.workers import Interrupted, signals_interrupt
 
 PROGRESS = ".progress.jsonl"
 PROGRESS_FORMAT = "shoal.dataset-progress/1"
@@ -111,7 +115,9 @@ def generate_ray(
     as it is. metadata.json, the Minari view and, last, ``multiagent/manifest.json`` (seeds,
     versions, checksums) are written when every shard is in. Raises ``ValueError`` for bad
     arguments or an ``out`` that is not this command's run, ``DatasetWriteError`` for I/O
-    errors, ``Interrupted`` on SIGINT/SIGTERM (the finished shards stay)."""
+    errors, ``Interrupted`` on SIGINT/SIGTERM (the finished shards stay). A signal while
+    shards run stops the submissions and waits up to ``DRAIN_TIMEOUT_S`` for the shards in
+    flight, which are kept too (a second signal: no wait); nothing is cancelled."""
     from shoal_agents.cluster import connect, require_ray
 
     if controller not in ANALYTIC:
@@ -196,6 +202,32 @@ def generate_ray(
     }
 
 
+# How long an interrupted run waits for its in-flight shards (a second signal: not at all).
+DRAIN_TIMEOUT_S = 20.0
+
+
+@contextlib.contextmanager
+def _signals_as_flag() -> Iterator[list[int]]:
+    """SIGINT and SIGTERM append their number to the yielded list instead of raising: a
+    ``KeyboardInterrupt`` raised inside ``ray.wait``/``ray.get`` can leave Ray's core worker
+    mid-reply (a fatal check there, exit 1). The previous handlers are restored afterwards;
+    outside the main thread nothing is changed."""
+    stop: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        stop.append(signum)
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
 def _run_shards(
     ray: Any, cluster: Any, ref: tuple[str, str], controller: str, seeds: list[int],
     done: dict[int, dict[str, Any]], multi: Path, journal: Any, workers: int | None,
@@ -215,35 +247,44 @@ def _run_shards(
                desc=f"{controller} on {cluster.describe()}")  # fmt: skip
     finished = 0
     bar.set_postfix_str(f"shards 0/{len(shards)}")
-    try:
-        while queue or pending:
-            while queue and len(pending) < width:
-                idx = queue.pop(0)
-                pending[task.remote(ref, controller, [seeds[i] for i in idx])] = idx
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            for obj in ready:
-                idx = pending.pop(obj)
-                r = ray.get(obj)
-                entries = []
-                for i, blob in zip(idx, r["episodes"], strict=True):
-                    name = f"episode_{i:04d}.npz"
-                    sums: dict[str, str] = {}
-                    size_i = write_file(multi / name, lambda f, b=blob: f.write(b), sums)
-                    entries.append({"index": i, "name": name, "seed": seeds[i],
-                                    "size": size_i, "sha256": sums[name]})  # fmt: skip
-                # The shard counts as done once its line is in the journal, after its files.
-                _journal_line(journal, {"shard": idx[0], "episodes": entries, "node": r["node"]})
-                for e in entries:
-                    done[e["index"]] = e
-                nodes.append(r["node"])
-                finished += 1
-                bar.update(len(idx))
-                bar.set_postfix_str(f"shards {finished}/{len(shards)}")
-    except BaseException:
-        for obj in pending:
-            with contextlib.suppress(Exception):
-                ray.cancel(obj, force=True)
-        raise
-    finally:
-        bar.close()
+    drain_until: float | None = None
+    with _signals_as_flag() as stop:
+        try:
+            while pending or (queue and not stop):
+                if stop and drain_until is None:  # stop submitting; let the in-flight land
+                    drain_until = time.monotonic() + DRAIN_TIMEOUT_S
+                if drain_until is not None and (len(stop) > 1
+                                                or time.monotonic() > drain_until):  # fmt: skip
+                    break  # a second signal, or the drain's time is up: leave the rest
+                while queue and not stop and len(pending) < width:
+                    idx = queue.pop(0)
+                    pending[task.remote(ref, controller, [seeds[i] for i in idx])] = idx
+                # A short timeout, so that a signal (a flag) is seen within it.
+                ready, _ = ray.wait(list(pending), num_returns=1, timeout=0.1)
+                for obj in ready:
+                    idx = pending.pop(obj)
+                    r = ray.get(obj)
+                    entries = []
+                    for i, blob in zip(idx, r["episodes"], strict=True):
+                        name = f"episode_{i:04d}.npz"
+                        sums: dict[str, str] = {}
+                        size_i = write_file(multi / name, lambda f, b=blob: f.write(b), sums)
+                        entries.append({"index": i, "name": name, "seed": seeds[i],
+                                        "size": size_i, "sha256": sums[name]})  # fmt: skip
+                    # The shard counts as done once its line is in the journal, after its files.
+                    _journal_line(journal, {"shard": idx[0], "episodes": entries,
+                                            "node": r["node"]})  # fmt: skip
+                    for e in entries:
+                        done[e["index"]] = e
+                    nodes.append(r["node"])
+                    finished += 1
+                    bar.update(len(idx))
+                    bar.set_postfix_str(f"shards {finished}/{len(shards)}")
+        finally:
+            bar.close()
+    if stop:
+        # Tasks still in flight are not cancelled: cancelling (or shutting Ray down) while
+        # their replies are on the way can trip a fatal check in Ray's core worker. They are
+        # dropped with the driver's connection; their shards are not in the journal.
+        raise Interrupted(stop[0])
     return {"generated": len(todo), "nodes": nodes}
