@@ -68,8 +68,9 @@ bench: build $(VENV)/.bench-deps   ## speed (one table of ratios) and control qu
 	$(BIN)/python benchmarks/bench_control.py
 
 FUZZ_SECONDS ?= 600
-fuzz: build                    ## scenario, binding and pickle fuzzers (corpus in fuzz/corpus)
-	$(BIN)/python fuzz/fuzz.py --seconds $(FUZZ_SECONDS) --target all
+FUZZ_DIR ?= out/fuzz
+fuzz: build                    ## scenario, binding and pickle fuzzers (seed corpus fuzz/corpus; writes to FUZZ_DIR)
+	$(BIN)/python fuzz/fuzz.py --seconds $(FUZZ_SECONDS) --target all --dir $(FUZZ_DIR)
 
 clean:
 	rm -rf $(VENV) target out

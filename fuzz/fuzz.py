@@ -1,6 +1,6 @@
 """Seeded fuzzers of Shoal: scenario TOML, the binding's arguments, and pickled state.
 
-    python fuzz/fuzz.py --seconds 300 --seed 0 --target all --corpus fuzz/corpus
+    python fuzz/fuzz.py --seconds 300 --seed 0 --target all --dir out/fuzz
 
 Cases run one at a time in worker processes (``worker.py``, ``--workers``, one per core up to
 4) under an address-space limit (``--memory-mb``); this process watches each case with a
@@ -15,9 +15,12 @@ statement it happened in, and the worker restarted. Outcomes:
   BUG_MISMATCH (a pickled copy, another kernel, another batch size or a replay with the same
   seed does not give the same state), BUG_HANG, BUG_CRASH.
 
-Inputs with a new outcome signature (class, exception, coarse message) are kept in the corpus
-(``--corpus``) and seed later runs; each distinct bug is minimised after the run and written to
-``fuzz/crashes/`` as the case (JSON), a reproducer (``.py``) and, for scenarios, its TOML.
+The seed corpus (``--corpus``, the committed ``fuzz/corpus/``) is replayed first and seeds the
+mutations; it is only read. A run writes under ``--dir`` (``$FUZZ_DIR``, default ``out/fuzz``,
+git-ignored): inputs with a new outcome signature (class, exception, coarse message) to
+``DIR/corpus/`` (replayed by later runs with the same ``--dir``), and each distinct bug,
+minimised after the run, to ``DIR/crashes/`` (``--crashes``) as the case (JSON), a reproducer
+(``.py``) and, for scenarios, its TOML.
 Exit status 1 when a bug was found.
 """
 
@@ -457,15 +460,20 @@ def reproducer(case: dict[str, Any], res: dict[str, Any]) -> str:
 class Fuzzer:
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
-        self.corpus = Path(args.corpus) if args.corpus else None
-        self.crashes = Path(args.crashes)
+        # The seed corpus (the committed fuzz/corpus) is only read; what a run finds goes to
+        # --dir: new corpus inputs to DIR/corpus (read too: they seed later runs), bugs to
+        # DIR/crashes (or --crashes).
+        self.seed_corpus = Path(args.corpus) if args.corpus else None
+        out = Path(args.dir)
+        self.corpus = None if args.no_keep else out / "corpus"
+        self.crashes = Path(args.crashes) if args.crashes else out / "crashes"
         self.crashes.mkdir(parents=True, exist_ok=True)
         if self.corpus is not None:
             self.corpus.mkdir(parents=True, exist_ok=True)
         self.log_dir = Path(tempfile.mkdtemp(prefix="shoal-fuzz-"))
         self.workers = [Worker(args.memory_mb, self.log_dir, i) for i in range(args.workers)]
         self.worker = self.workers[0]  # the one that replays and minimises
-        self.gen = gen.Generator(args.seed, self.corpus)
+        self.gen = gen.Generator(args.seed, self.corpus_folders())
         self.rng = random.Random(args.seed ^ 0x5F3759DF)
         self.counts: dict[str, Counter[str]] = {t: Counter() for t in TARGETS}
         self.secs: Counter[str] = Counter()
@@ -521,6 +529,19 @@ class Fuzzer:
             if new and self.kept_files() < self.args.corpus_max:
                 self.keep(case)
 
+    def corpus_folders(self) -> list[Path]:
+        """The folders whose inputs are replayed and seed the mutations: the seed corpus,
+        then this --dir's kept inputs."""
+        folders = [self.seed_corpus, self.corpus]
+        seen: list[Path] = []
+        for f in folders:
+            if f is not None and f.is_dir() and all(f.resolve() != g.resolve() for g in seen):
+                seen.append(f)
+        return seen
+
+    def in_seed_corpus(self, name: str) -> bool:
+        return self.seed_corpus is not None and (self.seed_corpus / name).exists()
+
     def kept_files(self) -> int:
         return sum(1 for _ in self.corpus.iterdir()) if self.corpus else 0
 
@@ -531,7 +552,7 @@ class Fuzzer:
             if len(text) > 50_000:
                 return
             path = self.corpus / f"scenario-{_hash(text)}.toml"
-            if not path.exists():
+            if not path.exists() and not self.in_seed_corpus(path.name):
                 path.write_text(text, encoding="utf-8")
                 self.gen.add_corpus(case)
                 self.kept += 1
@@ -541,7 +562,7 @@ class Fuzzer:
             if len(text) > 50_000:
                 return
             path = self.corpus / f"{case['target']}-{_hash(text)}.json"
-            if not path.exists():
+            if not path.exists() and not self.in_seed_corpus(path.name):
                 path.write_text(text + "\n", encoding="utf-8")
                 self.kept += 1
 
@@ -585,9 +606,8 @@ class Fuzzer:
         return make()
 
     def replay_corpus(self, deadline: float) -> None:
-        if self.corpus is None:
-            return
-        for f in sorted(self.corpus.iterdir()):
+        files = [f for folder in self.corpus_folders() for f in sorted(folder.iterdir())]
+        for f in files:
             if time.monotonic() > deadline:
                 return
             try:
@@ -800,8 +820,17 @@ def main() -> int:
     p.add_argument("--seconds", type=float, default=60.0, help="fuzzing time (after replay)")
     p.add_argument("--seed", type=int, default=None, help="RNG seed (default: from the clock)")
     p.add_argument("--target", choices=[*TARGETS, "all"], default="all")
-    p.add_argument("--corpus", default=str(HERE / "corpus"), help="kept inputs ('' for none)")
-    p.add_argument("--crashes", default=str(HERE / "crashes"))
+    p.add_argument(
+        "--corpus", default=str(HERE / "corpus"), help="seed corpus, only read ('' for none)"
+    )
+    p.add_argument(
+        "--dir",
+        default=os.environ.get("FUZZ_DIR") or str(REPO / "out" / "fuzz"),
+        help="where a run writes: DIR/corpus (new inputs, read by later runs), DIR/crashes "
+        "(default: $FUZZ_DIR or out/fuzz, git-ignored)",
+    )
+    p.add_argument("--crashes", default=None, help="bugs found (default: DIR/crashes)")
+    p.add_argument("--no-keep", action="store_true", help="keep no new corpus inputs")
     p.add_argument("--corpus-max", type=int, default=400, help="cap on corpus files")
     p.add_argument("--timeout", type=float, default=10.0, help="a case slower than this hangs")
     p.add_argument("--memory-mb", type=int, default=4096, help="worker address-space limit")

@@ -324,7 +324,7 @@ class Seed:
 class Generator:
     """Makes cases from a seeded RNG, the shoal presets and the kept corpus."""
 
-    def __init__(self, seed: int, corpus: Path | None) -> None:
+    def __init__(self, seed: int, corpus: Path | list[Path] | None) -> None:
         import shoal
 
         self.rng = random.Random(seed)
@@ -346,9 +346,11 @@ class Generator:
         for name in shoal.vehicle_presets():
             self.vehicle_params.append(tomllib.loads(shoal.preset_toml(name)))
         self.corpus_cases: list[dict[str, Any]] = []
-        if corpus is not None and corpus.is_dir():
-            for f in sorted(corpus.iterdir()):
-                self._load_corpus_file(f)
+        folders = [] if corpus is None else [corpus] if isinstance(corpus, Path) else corpus
+        for folder in folders:
+            if folder.is_dir():
+                for f in sorted(folder.iterdir()):
+                    self._load_corpus_file(f)
         self.pickle_shapes: dict[str, dict[str, Any]] = {}
 
     def _load_corpus_file(self, f: Path) -> None:

@@ -3,7 +3,7 @@
 A case is a list of Python statements (built by ``gen.py``) run in one namespace with numpy,
 shoal and a few helpers. The parent (``fuzz.py``) feeds cases as JSON lines on stdin and reads
 one JSON line per case back; it watches for hangs and crashes, which this process cannot report
-itself. Run standalone, ``python fuzz/worker.py --replay fuzz/crashes/X.json`` replays one case
+itself. Run standalone, ``python fuzz/worker.py --replay out/fuzz/crashes/X.json`` replays one case
 in-process and prints its outcome.
 
 Statement kinds:

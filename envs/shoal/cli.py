@@ -20,7 +20,7 @@ import sys
 import time
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -310,17 +310,60 @@ def run_open_loop(
     return result
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a bad argument as one line on stderr and exit status 2 (no usage
+    block: ``shoal run --help`` has it)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _int_at_least(low: int) -> Any:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an int, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be ≥ {low}, got {value}")
+        return value
+
+    parse.__name__ = f"int ≥ {low}"
+    return parse
+
+
+def _check_paths(args: argparse.Namespace) -> str | None:
+    """What is wrong with the output paths, before any work is done (None: nothing)."""
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        return f"--out {out}: exists and is not a folder"
+    for parent in out.parents:
+        if parent.exists() and not parent.is_dir():
+            return f"--out {out}: {parent} is not a folder"
+    if args.rerun is not None:
+        rerun: Path = args.rerun
+        if rerun.is_dir():
+            return f"--rerun {rerun}: is a folder (give a file, e.g. episode.rrd)"
+        for parent in rerun.parents:
+            if parent.exists() and not parent.is_dir():
+                return f"--rerun {rerun}: {parent} is not a folder"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="shoal", description=(__doc__ or "").splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="shoal", description=(__doc__ or "").splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p_run = sub.add_parser("run", help="run a scenario end to end and write results + figures")
     p_run.add_argument("scenario", nargs="?", default="paper", help="preset name or TOML path")
     p_run.add_argument("--out", type=Path, default=Path("out/paper"), help="output folder")
-    p_run.add_argument("--seed", type=int, default=0)
-    p_run.add_argument("--steps", type=int, default=None, help="control steps (default: duration)")
+    p_run.add_argument("--seed", type=_int_at_least(0), default=0, help="first seed (≥ 0)")
     p_run.add_argument(
-        "--seeds", type=int, default=20, help="seeds for the statistics (seed, seed + 1, …)"
+        "--steps", type=_int_at_least(1), default=None, help="control steps (default: duration)"
     )
+    p_run.add_argument(
+        "--seeds", type=_int_at_least(1), default=20,
+        help="seeds for the statistics (seed, seed + 1, …)",
+    )  # fmt: skip
     p_run.add_argument(
         "--rerun",
         type=Path,
@@ -329,6 +372,11 @@ def main(argv: list[str] | None = None) -> int:
         help="also write the seed's episode for the Rerun 3-D viewer (needs rerun-sdk)",
     )
     args = parser.parse_args(argv)
+    problem = _check_paths(args)
+    if problem is None and args.seed + args.seeds > 2**64:
+        problem = f"--seed {args.seed} --seeds {args.seeds}: seeds must be < 2**64"
+    if problem is not None:
+        p_run.error(problem)
     if args.rerun is not None:
         import importlib.util
 
@@ -347,6 +395,9 @@ def main(argv: list[str] | None = None) -> int:
             run_open_loop(args.scenario, args.out, args.seed, args.steps, rerun=args.rerun)
     except ScenarioError as e:
         print(f"shoal: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # e.g. --out not writable
+        print(f"shoal: {e.strerror or e}: {e.filename or args.out}", file=sys.stderr)
         return 2
     if args.rerun is not None:
         print(f"wrote {args.rerun} (open it with: rerun {args.rerun})")

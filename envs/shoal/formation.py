@@ -71,6 +71,16 @@ def learned_names(learned: Sequence[str] | str) -> list[str] | str:
         ) from None
 
 
+def check_seed(seed: Any, name: str = "seed") -> int:
+    """A seed as an int ≥ 0 (NumPy's and the core's range); ``name`` says which one
+    (``seed[2]`` for the third of a list)."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+        raise TypeError(f"{name} must be an int ≥ 0, got {type(seed).__name__} {seed!r}")
+    if seed < 0:
+        raise ValueError(f"{name} must be an int ≥ 0, got {seed}")
+    return int(seed)
+
+
 #: The core's largest episode length: "no limit of its own" (a wrapper truncates instead).
 UNLIMITED_STEPS = 2**53
 #: The info keys that come from a step (zero / False in a reset's info).
@@ -232,7 +242,11 @@ class FormationTask:
 
     def reset(self, seeds: Sequence[int], envs: Sequence[int] | None = None) -> None:
         """Reset all envs (``envs=None``) or the given ones, env e with ``seeds[i]``."""
-        self._out = self.world.task_reset(list(seeds), None if envs is None else list(envs))
+        seeds = list(seeds)
+        for i, s in enumerate(seeds):
+            if not (type(s) is int and s >= 0):
+                check_seed(s, f"seeds[{i}]")
+        self._out = self.world.task_reset(seeds, None if envs is None else list(envs))
         self.state = self._out["state"]
 
     def step(self, action: NDArray[np.float64]) -> None:

@@ -27,6 +27,7 @@ converted from it, ``env()`` that AEC env with PettingZoo's order-enforcing wrap
 from __future__ import annotations
 
 import functools
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -37,9 +38,9 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
-from shoal.formation import FormationTask, learned_names
+from shoal.formation import FormationTask, check_seed, learned_names
 from shoal.gym_env import TASK_ARGS, _check_actions, _task_kwargs
-from shoal.render import TaskRendering
+from shoal.render import TaskRendering, episode_state
 
 __all__ = ["FormationParallelEnv", "env", "parallel_env", "raw_env"]
 
@@ -82,17 +83,36 @@ class FormationParallelEnv(TaskRendering, ParallelEnv, EzPickle):
         self.state_space = spaces.Box(self.task.state_low, self.task.state_high, dtype=np.float32)
         self._rng = np.random.default_rng()
 
+    def __getstate__(self) -> dict[str, Any]:
+        return episode_state(self)
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+
+    def _agent_space(self, spaces_: dict[str, spaces.Box], agent: str, what: str) -> spaces.Box:
+        if isinstance(agent, str) and agent in spaces_:
+            return spaces_[agent]
+        raise (ValueError if isinstance(agent, str) else TypeError)(
+            f"{what}(agent): agent must be one of {self.possible_agents} (one name), got {agent!r}"
+        )
+
     def observation_space(self, agent: str) -> spaces.Box:
-        return self._obs_spaces[agent]
+        try:
+            return self._obs_spaces[agent]
+        except (KeyError, TypeError):
+            return self._agent_space(self._obs_spaces, agent, "observation_space")
 
     def action_space(self, agent: str) -> spaces.Box:
-        return self._act_spaces[agent]
+        try:
+            return self._act_spaces[agent]
+        except (KeyError, TypeError):
+            return self._agent_space(self._act_spaces, agent, "action_space")
 
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, NDArray[np.float32]], dict[str, dict[str, Any]]]:
         if seed is not None:
-            self._rng = np.random.default_rng(seed)
+            self._rng = np.random.default_rng(check_seed(seed))
         self.task.reset([int(self._rng.integers(0, 2**63 - 1))])
         self.agents = list(self.possible_agents)
         if self._renderer is not None:
@@ -115,6 +135,14 @@ class FormationParallelEnv(TaskRendering, ParallelEnv, EzPickle):
     ]:
         if not self.agents:
             raise RuntimeError("step() called on a finished episode: call reset()")
+        if not isinstance(actions, Mapping):
+            raise TypeError(
+                "actions must be a dict {agent name: action} for the agents "
+                f"{self.agents}, got {type(actions).__name__}"
+            )
+        bad = [k for k in actions if not isinstance(k, str)]
+        if bad:
+            raise TypeError(f"actions' keys must be agent names (str), got {bad[0]!r}")
         unknown = set(actions) - set(self.agents)
         if unknown:
             raise ValueError(f"actions for unknown or finished agents {sorted(unknown)}")

@@ -3,6 +3,7 @@ vector version (`FormationVectorEnv`, what ``gymnasium.make_vec`` returns)."""
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 import gymnasium as gym
@@ -13,8 +14,15 @@ from gymnasium.utils import EzPickle
 from gymnasium.vector import AutoresetMode, VectorEnv
 from numpy.typing import NDArray
 
-from shoal.formation import STEP_FLAGS, STEP_TERMS, FormationTask, RewardWeights, learned_names
-from shoal.render import Renderer, TaskRendering
+from shoal.formation import (
+    STEP_FLAGS,
+    STEP_TERMS,
+    FormationTask,
+    RewardWeights,
+    check_seed,
+    learned_names,
+)
+from shoal.render import Renderer, TaskRendering, episode_state, require_reset
 
 
 def _check_action(action: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
@@ -24,8 +32,11 @@ def _check_action(action: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
         raise TypeError(f"action must be a float array of shape {shape}: {e}") from None
     if a.shape != shape:
         raise ValueError(f"action must have shape {shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"action must be finite, got {a}")
+    finite = np.isfinite(a)
+    if not finite.all():
+        index = tuple(int(i) for i in np.argwhere(~finite)[0])
+        where = ", ".join(map(str, index))
+        raise ValueError(f"action[{where}] is not finite ({a[index]})")
     return a
 
 
@@ -59,6 +70,21 @@ def _task_kwargs(
     if isinstance(out.get("reward_weights"), dict):
         out["reward_weights"] = RewardWeights(**out["reward_weights"])
     return out
+
+
+_GYM_MAKE_CODE = gym.envs.registration.make.__code__
+
+
+def _check_make_steps(steps: Any) -> None:
+    """``gymnasium.make``'s ``max_episode_steps``: None (the spec's), -1 (no TimeLimit, as
+    Gymnasium documents) or an int ≥ 1."""
+    if steps is None or (isinstance(steps, int) and not isinstance(steps, bool)
+                         and (steps >= 1 or steps == -1)):  # fmt: skip
+        return
+    raise ValueError(
+        "gymnasium.make(..., max_episode_steps=…) must be an int ≥ 1 (or -1 for no time "
+        f"limit, None for the registered spec's), got {steps!r}"
+    )
 
 
 TASK_ARGS = {
@@ -177,6 +203,12 @@ class FormationEnv(TaskRendering, gym.Env[NDArray[np.float32], NDArray[np.float3
 
     @spec.setter
     def spec(self, value: EnvSpec | None) -> None:
+        # gymnasium.make assigns the spec after building the env and before wrapping it in
+        # TimeLimit(env, max_episode_steps), which only asserts (gone under python -O) that
+        # make's max_episode_steps is an int > 0: check it here, in Shoal's words.
+        caller = sys._getframe(1)
+        if caller.f_code is _GYM_MAKE_CODE:
+            _check_make_steps(caller.f_locals.get("max_episode_steps"))
         self._spec = value
         if value is not None and not self._explicit_steps and not self._wrapper_truncates:
             self._wrapper_truncates = True
@@ -188,15 +220,16 @@ class FormationEnv(TaskRendering, gym.Env[NDArray[np.float32], NDArray[np.float3
         return None if self._wrapper_truncates else self.task.max_episode_steps
 
     def __getstate__(self) -> dict[str, Any]:
-        state = EzPickle.__getstate__(self)
-        state["spec"] = self._spec
-        return state
+        return episode_state(self)
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        state = dict(state)
-        spec = state.pop("spec", None)
-        EzPickle.__setstate__(self, state)
-        self.spec = spec
+        if "task" not in state:  # EzPickle's (constructor arguments only): rebuild
+            state = dict(state)
+            spec = state.pop("spec", None)
+            EzPickle.__setstate__(self, state)
+            self.spec = spec
+        else:
+            self.__dict__.update(state)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -295,6 +328,12 @@ class FormationVectorEnv(VectorEnv):
     def max_episode_steps(self) -> int:
         return self.task.max_episode_steps
 
+    def __getstate__(self) -> dict[str, Any]:
+        return episode_state(self)
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+
     def _next_seed(self, e: int) -> int:
         return int(self._rngs[e].integers(0, 2**63 - 1))
 
@@ -312,12 +351,21 @@ class FormationVectorEnv(VectorEnv):
         n = self.num_envs
         if seed is None:
             seeds: list[int | None] = [None] * n
-        elif isinstance(seed, int):
-            seeds = [seed + e for e in range(n)]
+        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            check_seed(seed)
+            seeds = [int(seed) + e for e in range(n)]
         else:
-            if len(seed) != n:
-                raise ValueError(f"seed: expected {n} seeds, got {len(seed)}")
-            seeds = list(seed)
+            try:
+                seeds = list(seed)
+            except TypeError:
+                raise TypeError(
+                    f"seed must be None, an int or a list of {n} ints, got {type(seed).__name__}"
+                ) from None
+            if len(seeds) != n:
+                raise ValueError(f"seed: expected {n} seeds, got {len(seeds)}")
+            seeds = [
+                None if s is None else check_seed(s, f"seed[{e}]") for e, s in enumerate(seeds)
+            ]
         mask = np.ones(n, dtype=bool)
         if options is not None and "reset_mask" in options:
             mask = options["reset_mask"]
@@ -433,6 +481,7 @@ class FormationVectorEnv(VectorEnv):
     def render(self) -> tuple[NDArray[np.uint8], ...] | None:
         if self.render_mode is None:
             return None
+        require_reset(self.task, type(self).__name__)
         frames = []
         for e in range(self.num_envs):
             renderer = self._renderers[e]

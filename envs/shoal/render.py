@@ -16,6 +16,7 @@ from collections.abc import Collection
 from typing import Any
 
 import numpy as np
+from gymnasium.error import ResetNeeded
 from numpy.typing import NDArray
 from PIL import Image, ImageDraw, ImageFont
 
@@ -235,6 +236,26 @@ class HumanWindow:
             self._figure = None
 
 
+def require_reset(task: Any, owner: str) -> None:
+    """Gymnasium's ``ResetNeeded`` unless the task has a state to draw (after a reset)."""
+    if not task.state:
+        raise ResetNeeded(f"{owner}.render() called before reset(): call reset() first")
+
+
+def episode_state(env: Any) -> dict[str, Any]:
+    """An env's ``__dict__`` for pickling and ``copy.deepcopy``: everything, the world (which
+    pickles with its full state, the task's included) and the adapter's episode bookkeeping,
+    so that a copy continues the episode exactly; the renderers and the window are left out
+    (a copy's first frame starts new trails)."""
+    state = dict(env.__dict__)
+    for key in ("_renderer", "_window"):
+        if key in state:
+            state[key] = None
+    if "_renderers" in state:
+        state["_renderers"] = [None] * len(state["_renderers"])
+    return state
+
+
 class TaskRendering:
     """``render()`` and ``close()`` for the environments built on a ``FormationTask``
     (attributes ``task`` and ``render_mode``)."""
@@ -247,6 +268,7 @@ class TaskRendering:
     def render(self) -> NDArray[np.uint8] | None:
         if self.render_mode is None:
             return None
+        require_reset(self.task, type(self).__name__)
         if self._renderer is None:
             self._renderer = Renderer(self.task.world, list(self.task.learned_idx))
         frame = self._renderer.frame(self.task.state)

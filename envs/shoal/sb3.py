@@ -27,7 +27,7 @@ from gymnasium.envs.registration import EnvSpec
 from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnv
 
-from shoal.formation import FormationTask, learned_names
+from shoal.formation import FormationTask, check_seed, learned_names
 from shoal.gym_env import TASK_ARGS, _check_action, _task_kwargs
 from shoal.render import Renderer
 
@@ -75,8 +75,18 @@ class FormationVecEnv(VecEnv):
             if renderer is not None:
                 renderer.reset()
 
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """SB3's: sub-env i gets ``seed + i`` at the next reset; a seed is an int ≥ 0."""
+        if seed is not None:
+            check_seed(seed)
+        return super().seed(seed)
+
     def reset(self) -> NDArray[np.float32]:
-        seeds = [s if s is None else int(s) for s in self._seeds] if self._seeds else []
+        seeds = (
+            [s if s is None else check_seed(s, f"seed[{i}]") for i, s in enumerate(self._seeds)]
+            if self._seeds
+            else []
+        )
         for w in range(self.num_worlds):
             seed = seeds[w * self.per_world] if seeds else None
             self._rngs[w] = np.random.default_rng(seed)
@@ -221,6 +231,7 @@ class FormationVecEnv(VecEnv):
         del options  # FormationEnv takes no reset options
         worlds = list(dict.fromkeys(i // self.per_world for i in idx))
         if seed is not None:
+            check_seed(seed)
             for w in worlds:
                 self._rngs[w] = np.random.default_rng(seed)
         self._reset_worlds(worlds)
