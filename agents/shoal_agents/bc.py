@@ -76,6 +76,25 @@ def load_dataset(path: Path, view: str = "auto") -> tuple[dict[str, Any], list[d
     return load(path)
 
 
+def _check_finite(dataset: Path, meta: dict[str, Any], episodes: list[dict[str, Any]]) -> None:
+    """A ``ValueError`` naming the first episode whose observations or actions are missing, not
+    numbers, or not finite (a NaN trains a NaN policy)."""
+    seeds = meta.get("seeds") if isinstance(meta.get("seeds"), list) else []
+    for i, ep in enumerate(episodes):
+        which = f"episode {i}" + (f" (seed {seeds[i]})" if i < len(seeds) else "")
+        for key, ndim in (("observations", 3), ("actions", 3)):
+            a = ep.get(key)
+            if not (isinstance(a, np.ndarray) and a.dtype.kind in "fiu" and a.ndim == ndim):
+                raise ValueError(f"dataset {dataset}: {which} has no {ndim}-d numeric {key}")
+            if not np.isfinite(a).all():
+                raise ValueError(f"dataset {dataset}: {which} has non-finite {key} (NaN or "
+                                 "inf): nothing trained")  # fmt: skip
+        if len(ep["observations"]) != len(ep["actions"]) + 1:
+            raise ValueError(f"dataset {dataset}: {which} has {len(ep['observations'])} "
+                             f"observations for {len(ep['actions'])} actions (expected one "
+                             "more)")  # fmt: skip
+
+
 def train_bc(
     dataset: Path, out: Path, *, epochs: int = 30, hidden: tuple[int, ...] = (256, 256),
     lr: float = 1e-3, batch_size: int = 1024, seed: int = 0, dagger: int = 0,
@@ -95,6 +114,7 @@ def train_bc(
         raise ValueError(f"dataset {dataset} has no episodes")
     if dagger and meta.get("controller") != "adaptive_smc":
         raise ValueError("DAgger labels states with the adaptive SMC: use an adaptive_smc dataset")
+    _check_finite(dataset, meta, episodes)
     import torch
 
     x = np.concatenate([ep["observations"][:-1].reshape(-1, ep["observations"].shape[-1])

@@ -94,6 +94,16 @@ def load_minari(path: Path) -> tuple[dict[str, Any], list[dict[str, np.ndarray]]
         if is_partial(p.resolve()) or any(is_partial(q) for q in p.resolve().parents):
             raise ValueError(f"{p} is inside the partial folder of an interrupted or running "
                              "dataset write, not a dataset")  # fmt: skip
+    # Nothing read through a symbolic link, nothing outside the folder asked for.
+    inside = path.resolve()
+    for p in (data, *data.parents):
+        if p == path or p in path.parents:
+            break
+        if p.is_symlink():
+            raise ValueError(f"{p} is a symbolic link: not read as a Minari dataset")
+    for f in (data / "metadata.json", data / "main_data.hdf5"):
+        if f.is_symlink() or not f.resolve().is_relative_to(inside):
+            raise ValueError(f"{f} is a symbolic link or outside {path}: not read")
     try:
         import minari
 

@@ -7,7 +7,11 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
+import stat
+import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -121,22 +125,61 @@ def load(path: Path, *, verify: bool = True) -> tuple[dict[str, Any], list[dict[
         raise ValueError(msg) from None
     except (OSError, ValueError) as err:
         raise ValueError(f"{root / MANIFEST} is unreadable: {err}") from err
+    if not isinstance(manifest, dict):
+        raise ValueError(f"{root / MANIFEST}: not a {FORMAT} manifest (a JSON "
+                         f"{type(manifest).__name__}, not an object)")  # fmt: skip
     if manifest.get("format") != FORMAT or manifest.get("complete") is not True:
         raise ValueError(f"{root / MANIFEST}: not a complete {FORMAT} dataset")
-    files = manifest.get("files", {})
-    sums = manifest.get("sha256", {})
+    files, sums = manifest.get("files"), manifest.get("sha256")
+    if not (isinstance(files, dict) and isinstance(sums, dict)):
+        raise ValueError(f"{root / MANIFEST}: its files and sha256 must be JSON objects")
+    if "metadata.json" not in files:
+        raise ValueError(f"{root / MANIFEST}: does not list metadata.json")
+    inside = root.resolve()
     for name, size in files.items():
+        _check_name(root, name)
         f = root / name
-        if not f.is_file() or f.stat().st_size != size:
+        try:
+            st = os.lstat(f)
+        except OSError:
+            st = None
+        if st is not None and stat.S_ISLNK(st.st_mode):
+            raise ValueError(f"{root} is not a dataset: {name} is a symbolic link")
+        if st is None or not stat.S_ISREG(st.st_mode) or st.st_size != size:
             raise ValueError(f"{root} is not a complete dataset: {name} is missing or "
                              f"truncated (expected {size} bytes)")  # fmt: skip
-        if verify and name in sums and sha256(f) != sums[name]:
+        if f.resolve().parent != inside:
+            raise ValueError(f"{root} is not a dataset: {name} is outside its folder")
+        if not isinstance(sums.get(name), str):
+            raise ValueError(f"{root} is damaged: {name} has no SHA-256 in {MANIFEST}")
+        if verify and sha256(f) != sums[name]:
             raise ValueError(f"{root} is damaged: {name} does not match its SHA-256 in "
                              f"{MANIFEST}")  # fmt: skip
-    meta = json.loads((root / "metadata.json").read_text())
-    names = sorted(n for n in files if n.startswith("episode_"))
+    try:
+        meta = json.loads((root / "metadata.json").read_text())
+    except (OSError, ValueError) as err:
+        raise ValueError(f"{root / 'metadata.json'} is unreadable: {err}") from None
+    names = sorted((n for n in files if n != "metadata.json"), key=lambda n: int(n[8:-4]))
     if len(names) != manifest.get("episodes"):
         raise ValueError(f"{root / MANIFEST}: lists {len(names)} episodes, expected "
                          f"{manifest.get('episodes')}")  # fmt: skip
-    eps = [dict(np.load(root / n)) for n in names]
+    eps = []
+    for n in names:
+        try:
+            with open(root / n, "rb") as fh, np.load(fh, allow_pickle=False) as z:
+                eps.append(dict(z))
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as err:
+            why = str(err).splitlines()[0] if str(err) else type(err).__name__
+            raise ValueError(f"{root / n} is corrupt: {why}") from None
     return meta, eps
+
+
+# What the writers name a dataset's files (``local._generate``, ``ray_backend``).
+_NAME = re.compile(r"episode_[0-9]{4,}\.npz")
+
+
+def _check_name(root: Path, name: object) -> None:
+    """A manifest's file name must be one the writers give: no path, no other file."""
+    if not (isinstance(name, str) and (name == "metadata.json" or _NAME.fullmatch(name))):
+        raise ValueError(f"{root / MANIFEST}: lists {name!r}, not a file of a {FORMAT} "
+                         "dataset")  # fmt: skip
