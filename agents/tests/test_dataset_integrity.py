@@ -135,3 +135,45 @@ def test_the_minari_view_is_not_read_through_a_link(good, tmp_path) -> None:
     data.symlink_to(real, target_is_directory=True)
     with pytest.raises(ValueError, match="symbolic link"):
         load_minari(path)
+
+
+# ---- work submitted lazily, nothing left by a bad scenario -------------------------------------
+
+
+def test_episodes_are_submitted_lazily(tmp_path, monkeypatch) -> None:
+    from concurrent.futures import ProcessPoolExecutor
+
+    from shoal_agents.dataset import local
+
+    in_flight: list[int] = []
+
+    class Counting(ProcessPoolExecutor):
+        def submit(self, *args, **kwargs):  # type: ignore[no-untyped-def, override]
+            future = super().submit(*args, **kwargs)
+            in_flight.append(sum(1 for f in self._pending_work_items.values()
+                                 if not f.future.done()))  # fmt: skip
+            return future
+
+    monkeypatch.setattr(local, "ProcessPoolExecutor", Counting)
+    generate("pid", 7, 0, tmp_path / "lazy", workers=1)
+    assert len(in_flight) == 7 and max(in_flight) <= 2  # the window: 2 × workers
+    assert len(load(tmp_path / "lazy")[1]) == 7
+
+
+def test_too_many_episodes_is_refused_before_anything_is_built(tmp_path) -> None:
+    from shoal_agents.dataset import MAX_EPISODES, generate_ray
+
+    for gen in (generate, generate_ray):
+        with pytest.raises(ValueError, match=str(MAX_EPISODES)):
+            gen("pid", MAX_EPISODES + 1, 0, tmp_path / "a" / "b")
+        with pytest.raises(ValueError, match="episodes"):
+            gen("pid", 10**18, 0, tmp_path / "a" / "b")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_bad_scenario_creates_no_folder(tmp_path) -> None:
+    r = subprocess.run([*CLI, "dataset", "--controller", "pid", "--episodes", "1", "--scenario",
+                        "nope", "--out", str(tmp_path / "a" / "b" / "out")],
+                       capture_output=True, text=True, timeout=180)  # fmt: skip
+    assert "unknown scenario" in _one_line(r)
+    assert list(tmp_path.iterdir()) == []

@@ -70,12 +70,20 @@ from shoal_agents.dataset.ray_backend import (
     scenario_on_node,
     scenario_ref,
 )
-from shoal_agents.dataset.store import FORMAT, MANIFEST, PARTIAL, DatasetWriteError, load
+from shoal_agents.dataset.store import (
+    FORMAT,
+    MANIFEST,
+    MAX_EPISODES,
+    PARTIAL,
+    DatasetWriteError,
+    load,
+)
 from shoal_agents.dataset.workers import Interrupted, WorkerDiedError
 
 __all__ = [
     "FORMAT",
     "MANIFEST",
+    "MAX_EPISODES",
     "PARTIAL",
     "PROGRESS",
     "PROGRESS_FORMAT",

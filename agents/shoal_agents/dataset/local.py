@@ -10,6 +10,7 @@ import os
 import shutil
 import sys
 import tempfile
+from collections import deque
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
@@ -26,6 +27,7 @@ from shoal_agents.dataset.minari_view import follower_0, minari_id, write_minari
 from shoal_agents.dataset.store import (
     FORMAT,
     MANIFEST,
+    MAX_EPISODES,
     PARTIAL,
     DatasetWriteError,
     clean_partials,
@@ -52,13 +54,14 @@ def generate(
     on SIGINT/SIGTERM."""
     if controller not in ANALYTIC:
         raise ValueError(f"controller must be one of {ANALYTIC}, got {controller!r}")
-    if episodes < 1:
-        raise ValueError(f"episodes must be ≥ 1, got {episodes}")
+    if not (isinstance(episodes, int) and 1 <= episodes <= MAX_EPISODES):
+        raise ValueError(f"episodes must be an int from 1 to {MAX_EPISODES}, got {episodes!r}")
     if workers < 1:
         raise ValueError(f"workers must be ≥ 1, got {workers}")
     out = Path(out).resolve()
     if out.exists():
         raise ValueError(f"{out} exists: datasets are never overwritten")
+    shoal.World(scenario)  # a bad scenario (ScenarioError) before anything is created
     with signals_interrupt():
         tmp: Path | None = None
         where: str | None = None
@@ -118,26 +121,33 @@ def _generate(
     try:
         # Futures rather than pool.map: map's generator cancels its futures from this thread when
         # interrupted, which races the executor's own clean-up of killed workers (Python 3.11).
-        names = [f"episode_{i:04d}.npz" for i in range(episodes)]
+        # Submitted lazily: at most `window` episodes queued or running at once.
+        window = 2 * workers
+        jobs: deque[Future[None]] = deque()
+
+        def submit(i: int) -> None:
+            name = f"episode_{i:04d}.npz"
+            jobs.append(pool.submit(episode_file, scenario, controller, seeds[i],
+                                    str(multi / name)))  # fmt: skip
+
         with defer_signals():  # submit() starts the worker processes
-            jobs: list[Future[None] | None] = [
-                pool.submit(episode_file, scenario, controller, s, str(multi / name))
-                for s, name in zip(seeds, names, strict=True)
-            ]
+            for i in range(min(window, episodes)):
+                submit(i)
         for i in tqdm(range(episodes), desc=f"{controller} episodes",
                       disable=not sys.stderr.isatty()):  # fmt: skip
-            job, jobs[i] = jobs[i], None
-            assert job is not None
-            job.result()
-            raw_path = handoff(multi / names[i])
+            jobs.popleft().result()
+            if i + window < episodes:
+                submit(i + window)
+            name = f"episode_{i:04d}.npz"
+            raw_path = handoff(multi / name)
             with np.load(raw_path) as raw:
                 ep = dict(raw)
             raw_path.unlink()
             if minari_dataset and controller == "adaptive_smc":
                 views.append(follower_0(ep))
-            files[names[i]] = write_file(multi / names[i],
-                                          lambda f, ep=ep: np.savez_compressed(f, **ep),
-                                          sums)  # fmt: skip
+            files[name] = write_file(multi / name,
+                                     lambda f, ep=ep: np.savez_compressed(f, **ep),
+                                     sums)  # fmt: skip
     except BrokenProcessPool as err:
         msg = f"an episode worker died unexpectedly; nothing written to {out}"
         raise WorkerDiedError(msg) from err

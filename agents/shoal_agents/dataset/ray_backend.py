@@ -29,7 +29,14 @@ from tqdm import tqdm
 from shoal_agents.dataset.episodes import episode
 from shoal_agents.dataset.local import finish
 from shoal_agents.dataset.minari_view import follower_0, minari_id
-from shoal_agents.dataset.store import MANIFEST, DatasetWriteError, load, sha256, write_file
+from shoal_agents.dataset.store import (
+    MANIFEST,
+    MAX_EPISODES,
+    DatasetWriteError,
+    load,
+    sha256,
+    write_file,
+)
 from shoal_agents.dataset.workers import Interrupted, signals_interrupt
 
 PROGRESS = ".progress.jsonl"
@@ -126,6 +133,8 @@ def generate_ray(
                         ("episodes_per_shard", episodes_per_shard or 1)):  # fmt: skip
         if not (isinstance(value, int) and value >= 1):
             raise ValueError(f"{name} must be an int ≥ 1, got {value!r}")
+    if episodes > MAX_EPISODES:
+        raise ValueError(f"episodes must be ≤ {MAX_EPISODES}, got {episodes}")
     if not (isinstance(seed, int) and seed >= 0):
         raise ValueError(f"seed must be an int ≥ 0, got {seed!r}")
     ray = require_ray()
@@ -237,28 +246,30 @@ def _run_shards(
     todo = [i for i in range(len(seeds)) if i not in done]
     width = workers or max(cluster.cpus, 1)
     size = episodes_per_shard or max(1, min(8, math.ceil(len(todo) / (2 * width))))
-    shards = [todo[k : k + size] for k in range(0, len(todo), size)]
+    n_shards = math.ceil(len(todo) / size)
+    # Submitted lazily, at most `width` in flight: nothing is built per shard up front.
+    queue = (todo[k : k + size] for k in range(0, len(todo), size))
+    nxt = next(queue, None)
     task = ray.remote(num_cpus=1, max_retries=2, scheduling_strategy="SPREAD")(_shard)
     pending: dict[Any, list[int]] = {}
-    queue = list(shards)
     nodes: list[str] = []
     show = sys.stderr.isatty() if progress is None else progress
     bar = tqdm(total=len(seeds), initial=len(done), unit="episode", disable=not show,
                desc=f"{controller} on {cluster.describe()}")  # fmt: skip
     finished = 0
-    bar.set_postfix_str(f"shards 0/{len(shards)}")
+    bar.set_postfix_str(f"shards 0/{n_shards}")
     drain_until: float | None = None
     with _signals_as_flag() as stop:
         try:
-            while pending or (queue and not stop):
+            while pending or (nxt is not None and not stop):
                 if stop and drain_until is None:  # stop submitting; let the in-flight land
                     drain_until = time.monotonic() + DRAIN_TIMEOUT_S
                 if drain_until is not None and (len(stop) > 1
                                                 or time.monotonic() > drain_until):  # fmt: skip
                     break  # a second signal, or the drain's time is up: leave the rest
-                while queue and not stop and len(pending) < width:
-                    idx = queue.pop(0)
-                    pending[task.remote(ref, controller, [seeds[i] for i in idx])] = idx
+                while nxt is not None and not stop and len(pending) < width:
+                    pending[task.remote(ref, controller, [seeds[i] for i in nxt])] = nxt
+                    nxt = next(queue, None)
                 # A short timeout, so that a signal (a flag) is seen within it.
                 ready, _ = ray.wait(list(pending), num_returns=1, timeout=0.1)
                 for obj in ready:
@@ -279,7 +290,7 @@ def _run_shards(
                     nodes.append(r["node"])
                     finished += 1
                     bar.update(len(idx))
-                    bar.set_postfix_str(f"shards {finished}/{len(shards)}")
+                    bar.set_postfix_str(f"shards {finished}/{n_shards}")
         finally:
             bar.close()
     if stop:

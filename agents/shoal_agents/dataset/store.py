@@ -20,6 +20,9 @@ import numpy as np
 FORMAT = "shoal.multiagent/1"
 MANIFEST = "manifest.json"
 PARTIAL = ".partial-"
+# The most episodes one dataset holds (both backends refuse more, before anything is written):
+# metadata.json and the manifest list every seed, and one folder holds every episode's file.
+MAX_EPISODES = 1_000_000
 
 
 class DatasetWriteError(OSError):
