@@ -22,7 +22,8 @@ log = logging.getLogger("shoal_agents")
 PROG = "shoal-agents"
 POLICY_HELP = ("adaptive_smc, adaptive_smc_mpc, traditional_smc, pid, zero, random, the path "
                "of an SB3 model.zip written by train, of an RLlib checkpoint folder written "
-               "by train --backend rllib, or of a .pt written by bc")  # fmt: skip
+               "by train --backend rllib (RLlib checkpoints are pickles: only load those "
+               "you made or trust), or of a .pt written by bc")  # fmt: skip
 ADDRESS_HELP = ("Ray cluster address (auto or HOST:PORT); default: "
                 "$RAY_ADDRESS, else a local Ray on this machine")  # fmt: skip
 
