@@ -28,25 +28,40 @@ ADDRESS_HELP = ("Ray cluster address (auto or HOST:PORT); default: "
                 "$RAY_ADDRESS, else a local Ray on this machine")  # fmt: skip
 
 
+# The largest counts the commands take: a larger one is a usage error naming its limit.
+MAX_EPISODES = 100_000  # dataset, evaluate, leaderboard --episodes
+MAX_STEPS = 1_000_000  # control steps per episode (--steps, --episode-steps)
+MAX_TIMESTEPS = 10**10  # --timesteps, --eval-every
+MAX_COUNT = 10_000  # processes, shards, runners, threads, epochs, DAgger rounds, …
+MAX_SEED = 2**32 - 1  # the first world / environment seed
+
+
 # ---- argument types: argparse turns their errors into a usage line and exit status 2 --------
 
 
-def _int_at_least(low: int, what: str) -> Callable[[str], int]:
+def _int_in(low: int, high: int, limit: str) -> Callable[[str], int]:
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
         if value < low:
-            raise argparse.ArgumentTypeError(f"must be {what}, got {value}")
+            raise argparse.ArgumentTypeError(f"must be ≥ {low}, got {value}")
+        if value > high:
+            raise argparse.ArgumentTypeError(f"must be ≤ {high:_} ({limit}), got {value:_}")
         return value
 
     parse.__name__ = "positive int" if low == 1 else "non-negative int"
     return parse
 
 
-positive_int = _int_at_least(1, "≥ 1")
-non_negative_int = _int_at_least(0, "≥ 0")
+positive_int = _int_in(1, MAX_COUNT, "MAX_COUNT")
+non_negative_int = _int_in(0, MAX_COUNT, "MAX_COUNT")
+episodes_int = _int_in(1, MAX_EPISODES, "MAX_EPISODES")
+steps_int = _int_in(1, MAX_STEPS, "MAX_STEPS")
+timesteps_int = _int_in(1, MAX_TIMESTEPS, "MAX_TIMESTEPS")
+eval_every_int = _int_in(0, MAX_TIMESTEPS, "MAX_TIMESTEPS")
+seed_int = _int_in(0, MAX_SEED, "MAX_SEED")
 
 
 def non_negative_float(text: str) -> float:
@@ -130,15 +145,20 @@ def _evaluate(args: argparse.Namespace) -> int:
     from shoal_agents.loading import load_policy
 
     policy = load_policy(args.policy, seed=args.seed)
+    _torch_threads(args)
     r = evaluate(policy, scenario=args.scenario, episodes=args.episodes, seed=args.seed,
                  steps=args.steps)  # fmt: skip
     ci = "" if len(r.seeds) < 2 else " (± 95 % CI)"
     mode = "" if policy.is_analytic else f", {r.task.get('action_mode', 'absolute')} actions"
-    print(f"{r.policy} on {r.scenario}{mode}, {len(r.seeds)} episodes{ci}:")
-    print(
-        f"  steady-state position RMSE {_pm(r.position_rmse_ss, r.position_rmse_ss_ci95)} m, "
-        f"max error after convergence {_pm(r.max_error_after, r.max_error_after_ci95)} m"
-    )
+    print(f"{r.policy} on {r.scenario}{mode}, {_plural(len(r.seeds), 'episode')}{ci}:")
+    short = _too_short(r, args.steps)
+    if short:
+        print(f"  steady-state position RMSE and max error after convergence: none, {short}")
+    else:
+        print(
+            f"  steady-state position RMSE {_pm(r.position_rmse_ss, r.position_rmse_ss_ci95)} "
+            f"m, max error after convergence {_pm(r.max_error_after, r.max_error_after_ci95)} m"
+        )
     print(
         f"  formation score {_pm(r.formation_score, r.formation_score_ci95)} "
         f"(ℓ = {r.score_length:g} m), "
@@ -153,6 +173,28 @@ def _evaluate(args: argparse.Namespace) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(r.to_dict(), indent=2) + "\n")
     return 0
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}" + ("" if n == 1 else "s")
+
+
+def _too_short(r: Any, steps: int | None) -> str | None:
+    """Why there is no steady state when ``--steps`` ends the episodes before the convergence
+    time: the episodes' length, that time and the steps it needs; else None."""
+    if steps is None:
+        return None
+    import math
+
+    from shoal import World
+
+    dt = World(r.scenario).control_dt
+    conv = float(r.convergence_time)
+    if steps * dt >= conv - 1e-9:
+        return None
+    needed = math.ceil(conv / dt - 1e-9)
+    return (f"the episodes ({steps} steps = {steps * dt:g} s) are shorter than the "
+            f"convergence time ({conv:g} s): --steps {needed} or more")  # fmt: skip
 
 
 def _pm(mean: float, ci: float) -> str:
@@ -190,7 +232,7 @@ def _dataset(args: argparse.Namespace) -> int:
     for p in r["stale"]:
         print(f"{PROG}: left {p}", file=sys.stderr)
     minari = f" (Minari id {r['minari_id']})" if r["minari_id"] else ""
-    print(f"wrote {r['episodes']} episodes to {r['out']}{minari}")
+    print(f"wrote {_plural(r['episodes'], 'episode')} to {r['out']}{minari}")
     return 0
 
 
@@ -212,12 +254,12 @@ def _dataset_ray(args: argparse.Namespace, generate_ray: Callable[..., dict[str,
         return 2
     minari = f" (Minari id {r['minari_id']})" if r["minari_id"] else ""
     if r["already_complete"]:
-        print(f"{r['out']} is complete: {r['episodes']} episodes verified{minari}")
+        print(f"{r['out']} is complete: {_plural(r['episodes'], 'episode')} verified{minari}")
         return 0
     kept = f", {r['kept']} kept from an interrupted run" if r["kept"] else ""
     nodes = len(set(r["nodes"]))
-    print(f"wrote {r['episodes']} episodes to {r['out']}{minari}: {r['generated']} generated "
-          f"on {nodes} node(s){kept}")  # fmt: skip
+    print(f"wrote {_plural(r['episodes'], 'episode')} to {r['out']}{minari}: "
+          f"{r['generated']} generated on {nodes} node(s){kept}")  # fmt: skip
     return 0
 
 
@@ -269,13 +311,23 @@ def _sweep(args: argparse.Namespace) -> int:
 # ---- the parser ----------------------------------------------------------------------------
 
 
+class _Help(argparse.ArgumentDefaultsHelpFormatter):
+    """The default after the help text, unless the text already says it or there is none."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if action.default is None or action.default is False or "default" in text:
+            return text
+        return super()._get_help_string(action)
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> Any:  # one line, not the usage block
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    fmt = argparse.ArgumentDefaultsHelpFormatter
+    fmt = _Help
     parser = _Parser(prog=PROG, description=__doc__.split("\n\n")[0].split(": ", 1)[1],
                      formatter_class=fmt)  # fmt: skip
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
@@ -307,18 +359,19 @@ def build_parser() -> argparse.ArgumentParser:
         "once per env step).",
         formatter_class=fmt,
     )
-    p.add_argument("--backend", choices=("sb3", "rllib"), default="sb3")
+    p.add_argument("--backend", choices=("sb3", "rllib"), default="sb3",
+                   help="sb3: Stable-Baselines3 in this process; rllib: RLlib on Ray")  # fmt: skip
     p.add_argument(
         "--algo", choices=("ppo", "sac"), default="ppo", help="sb3: ppo or sac; rllib: ppo"
     )
     p.add_argument("--scenario", default="paper", help="preset name or scenario TOML path")
     p.add_argument(
         "--timesteps",
-        type=positive_int,
+        type=timesteps_int,
         default=100_000,
         help="timesteps to train (rounded up to whole rollouts, and said so)",
     )
-    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--seed", type=seed_int, default=0, help="training seed")
     p.add_argument("--out", type=Path, required=True, help="run folder")
     p.add_argument(
         "--action-mode",
@@ -334,7 +387,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--episode-steps",
-        type=positive_int,
+        type=steps_int,
         default=None,
         help="truncate training episodes after this many control steps (default: "
         "the scenario's duration)",
@@ -347,7 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--eval-every",
-        type=non_negative_int,
+        type=eval_every_int,
         default=0,
         help="timesteps between evaluations on held-out seeds (0: none); the best "
         "model is saved as best_model.zip",
@@ -361,7 +414,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=2,
         help="remote env runners of 1 CPU each (0: sample in the driver)",
     )
-    r.add_argument("--num-envs-per-env-runner", type=positive_int, default=8)
+    r.add_argument("--num-envs-per-env-runner", type=positive_int, default=8,
+                   help="vectorised envs in each env runner")  # fmt: skip
     r.add_argument(
         "--policies",
         choices=("shared", "per_follower"),
@@ -401,11 +455,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="preset or TOML path (default: the policy's own, else paper)",
     )
-    e.add_argument("--episodes", type=positive_int, default=5)
-    e.add_argument("--seed", type=non_negative_int, default=0, help="first world seed")
+    e.add_argument("--episodes", type=episodes_int, default=5, help="episodes (world seeds)")
+    e.add_argument("--seed", type=seed_int, default=0, help="first world seed")
     e.add_argument(
         "--steps",
-        type=positive_int,
+        type=steps_int,
         default=None,
         help="control steps per episode (default: the scenario's duration)",
     )
@@ -424,12 +478,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--controller",
         default="adaptive_smc",
         choices=("adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid"),
+        help="the expert that flies the episodes",
     )
     d.add_argument("--scenario", default="paper", help="preset name or scenario TOML path")
-    d.add_argument("--episodes", type=positive_int, default=10)
-    d.add_argument(
-        "--seed", type=non_negative_int, default=0, help="environment seed of the first episode"
-    )
+    d.add_argument("--episodes", type=episodes_int, default=10, help="episodes to write")
+    d.add_argument("--seed", type=seed_int, default=0, help="environment seed of the first episode")
     d.add_argument(
         "--out",
         type=Path,
@@ -480,8 +533,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="auto: the multi-agent format if present, else the Minari view",
     )
     b.add_argument("--out", type=Path, required=True, help="the policy .pt to write")
-    b.add_argument("--epochs", type=positive_int, default=30)
-    b.add_argument("--seed", type=non_negative_int, default=0)
+    b.add_argument("--epochs", type=positive_int, default=30, help="behaviour-cloning epochs")
+    b.add_argument("--seed", type=seed_int, default=0, help="training seed")
     b.add_argument(
         "--dagger",
         type=non_negative_int,
@@ -501,14 +554,16 @@ def build_parser() -> argparse.ArgumentParser:
     default_policies = ["adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid", "zero"]
     lb.add_argument("--policies", nargs="+", default=default_policies, help=POLICY_HELP)
     lb.add_argument("--scenario", default="paper", help="preset name or scenario TOML path")
-    lb.add_argument("--episodes", type=positive_int, default=5)
+    lb.add_argument("--episodes", type=episodes_int, default=5,
+                    help="episodes (world seeds) per policy and flow set")  # fmt: skip
     lb.add_argument(
         "--steps",
-        type=positive_int,
+        type=steps_int,
         default=None,
         help="control steps per episode (default: the scenario's duration)",
     )
-    lb.add_argument("--out", type=Path, default=Path("out/leaderboard"))
+    lb.add_argument("--out", type=Path, default=Path("out/leaderboard"),
+                    help="folder for leaderboard.md, .json and .png")  # fmt: skip
     lb.add_argument(
         "--backend",
         choices=("local", "ray"),
@@ -544,6 +599,39 @@ def _configure_logging(verbose: bool, quiet: bool) -> None:
     log.propagate = False
 
 
+def _torch_threads(args: argparse.Namespace) -> None:
+    """``--torch-threads``, applied once torch is imported (commands import it only after their
+    arguments are checked: a usage error never waits for torch)."""
+    if "torch" in sys.modules and _uses_torch(args):
+        sys.modules["torch"].set_num_threads(args.torch_threads)
+
+
+class _AfterImport:
+    """A ``sys.meta_path`` finder that runs ``hook(module)`` once ``name`` is imported."""
+
+    def __init__(self, name: str, hook: Callable[[Any], None]) -> None:
+        self.name, self.hook = name, hook
+
+    def find_spec(self, fullname: str, path: Any, target: Any = None) -> Any:
+        if fullname != self.name:
+            return None
+        import importlib.util
+
+        if self in sys.meta_path:
+            sys.meta_path.remove(self)
+        spec = importlib.util.find_spec(fullname)
+        if spec is None or spec.loader is None:
+            return spec
+        exec_module, hook = spec.loader.exec_module, self.hook
+
+        def run(module: Any) -> None:
+            exec_module(module)
+            hook(module)
+
+        spec.loader.exec_module = run  # type: ignore[method-assign]
+        return spec
+
+
 def _uses_torch(args: argparse.Namespace) -> bool:
     specs = [getattr(args, "policy", None), *(getattr(args, "policies", None) or [])]
     learned = any(str(s).endswith((".zip", ".pt")) or Path(str(s)).is_dir() for s in specs if s)
@@ -556,11 +644,15 @@ def main(argv: list[str] | None = None) -> int:
     _configure_logging(args.verbose, args.quiet)
     from shoal import ScenarioError
 
+    hook = None
     try:
         if _uses_torch(args):
-            import torch
-
-            torch.set_num_threads(args.torch_threads)
+            if "torch" in sys.modules:
+                _torch_threads(args)
+            else:  # set when the command imports it, after its own checks
+                n = args.torch_threads
+                hook = _AfterImport("torch", lambda torch: torch.set_num_threads(n))
+                sys.meta_path.insert(0, hook)
         return int(args.run(args))
     except (ValueError, ScenarioError, OSError) as err:
         if args.verbose:
@@ -578,6 +670,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: unexpected {type(err).__name__}: {msg} (--verbose shows the "
               "traceback)", file=sys.stderr)  # fmt: skip
         return 1
+    finally:
+        if hook is not None and hook in sys.meta_path:
+            sys.meta_path.remove(hook)
 
 
 if __name__ == "__main__":

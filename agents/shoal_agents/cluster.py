@@ -6,7 +6,9 @@ Every Ray backend (``train --backend rllib``, ``dataset --backend ray``, ``leade
 - ``address`` given (``--address``; ``auto`` or ``HOST:PORT``), else the
   ``RAY_ADDRESS`` environment variable: that running cluster (``ray start --head`` on one
   machine, ``ray start --address HEAD:6379`` on the others);
-- neither: a local Ray instance on this machine's CPUs, shut down afterwards;
+- neither: a local Ray instance of its own on this machine's CPUs (``ray.init(address=
+  "local")``: never another process's cluster running on the same machine), shut down
+  afterwards;
 - Ray already initialised in this process (a test's ``ray.cluster_utils.Cluster``, a notebook):
   used as it is and left running.
 
@@ -93,7 +95,9 @@ def connect(address: str | None = None, *, num_cpus: int | None = None) -> Itera
     if address is None:
         kwargs["num_cpus"] = num_cpus
     try:
-        ray.init(address=address, **kwargs)
+        # "local": a new Ray instance of this command's own. ``address=None`` would attach to
+        # any cluster already running on this machine (another command's, a test's).
+        ray.init(address="local" if address is None else address, **kwargs)
     except (ConnectionError, RuntimeError, ValueError) as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise ValueError(f"cannot connect to a Ray cluster at {address!r}: {first}") from None

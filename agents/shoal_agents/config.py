@@ -11,7 +11,8 @@ from typing import Any
 
 def read_config(packaged: str, path: str | Path | None) -> tuple[dict[str, Any], str]:
     """A hyperparameter TOML — ``path``, or the packaged ``configs/<packaged>`` — and how to
-    name it in errors. ``ValueError`` (one line) for an unreadable or invalid file."""
+    name it in errors. ``ValueError`` (one line) for an unreadable or invalid file. A ``[task]``
+    table (a sweep's ``best.toml`` records its task there) is not a hyperparameter: skipped."""
     if path is None:
         text = resources.files("shoal_agents").joinpath(f"configs/{packaged}").read_text()
         where = f"the packaged {packaged}"
@@ -22,6 +23,9 @@ def read_config(packaged: str, path: str | Path | None) -> tuple[dict[str, Any],
         except OSError as err:
             raise ValueError(f"cannot read config {path}: {err.strerror or err}") from None
     try:
-        return tomllib.loads(text), where
+        cfg = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ValueError(f"config {where} is not valid TOML: {err}") from None
+    if isinstance(cfg.get("task"), dict):
+        cfg.pop("task")  # a sweep's best.toml: the task it was trained on, for the reader
+    return cfg, where

@@ -14,6 +14,7 @@ The config file (see ``configs/sweep.toml``, packaged)::
     algo = "ppo"               # sb3: "ppo" or "sac"; rllib: "ppo"
     scenario = "paper"
     action_mode = "residual"   # as train's --action-mode
+    residual_scale = 0.5       # optional: as train's --residual-scale
     timesteps = 8192           # per trial (SB3: agent steps; RLlib: env steps)
     episode_steps = 300        # optional: training episodes' length
     num_samples = 4            # trials
@@ -32,8 +33,13 @@ The config file (see ``configs/sweep.toml``, packaged)::
     batch_size = { grid = [128, 256] }   # every value (× num_samples)
 
 What it writes to ``out``: ``tune/`` (Ray Tune's experiment folder, with each trial's run
-folder), ``sweep.json`` (every trial's hyperparameters and scores, the best first) and
-``best.toml`` (the best trial's hyperparameters as a config for ``train --config``).
+folder: its artifacts are synced there, so ``sweep.json``'s ``model`` paths are under
+``out``), ``sweep.json`` (every trial's hyperparameters and scores, the best first), the best
+trial's model as ``best_model.zip`` (SB3) or ``best_checkpoint/`` (RLlib), and ``best.toml``:
+the best trial's hyperparameters as a config for ``train --config``, with the whole task it
+was trained on in a ``[task]`` table (which the trainers' config loaders skip) and the
+``train`` command that reproduces it in its header. On a cluster of several machines, ``out``
+must be on a filesystem every node shares (Ray Tune's ``storage_path``).
 """
 
 from __future__ import annotations
@@ -49,8 +55,12 @@ from shoal_agents.cluster import connect, require_ray
 BACKENDS = ("sb3", "rllib")
 METRICS = {"formation_score": "max", "formation_score_tight": "max", "position_rmse_ss": "min"}
 DISTRIBUTIONS = ("loguniform", "uniform", "choice", "randint", "grid")
-SWEEP_KEYS = ("backend", "algo", "scenario", "action_mode", "timesteps", "episode_steps",
-              "num_samples", "max_concurrent", "metric", "eval_episodes", "seed")  # fmt: skip
+SWEEP_KEYS = ("backend", "algo", "scenario", "action_mode", "residual_scale", "timesteps",
+              "episode_steps", "num_samples", "max_concurrent", "metric", "eval_episodes",
+              "seed")  # fmt: skip
+# The [sweep] keys that are train's task and run arguments, as best.toml's [task] table.
+TASK_KEYS = ("backend", "algo", "scenario", "action_mode", "residual_scale", "episode_steps",
+             "timesteps", "seed")  # fmt: skip
 EVAL_SEED = 10_000
 
 
@@ -86,6 +96,11 @@ def load_sweep(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"sweep config {path}: the rllib backend trains ppo")
     if sweep["metric"] not in METRICS:
         raise ValueError(f"sweep config {path}: metric must be one of {sorted(METRICS)}")
+    rs = sweep.get("residual_scale")
+    if rs is not None and not (isinstance(rs, int | float) and not isinstance(rs, bool)
+                               and 0 <= rs < math.inf):  # fmt: skip
+        raise ValueError(f"sweep config {path}: sweep.residual_scale must be a number ≥ 0, "
+                         f"got {rs!r}")  # fmt: skip
     for key in ("timesteps", "num_samples", "eval_episodes", "max_concurrent",
                 "episode_steps"):  # fmt: skip
         v = sweep.get(key)
@@ -183,18 +198,19 @@ def _trial(config: dict[str, Any], setup: dict[str, Any]) -> None:
     common = {"scenario": sweep["scenario"], "timesteps": sweep["timesteps"],
               "seed": sweep["seed"], "out": run, "action_mode": sweep["action_mode"],
               "max_episode_steps": sweep.get("episode_steps"),
+              "residual_scale": sweep.get("residual_scale"),
               "config_path": hyper_file}  # fmt: skip
     if sweep["backend"] == "sb3":
         from shoal_agents.train import train
 
         cfg = train(algo=sweep["algo"], **common)
-        model = run / "model.zip"
+        model = "run/model.zip"
     else:
         from shoal_agents.rllib import train_rllib
 
         cfg = train_rllib(num_env_runners=0, num_envs_per_env_runner=4, **common)
-        model = run / "checkpoint"
-    policy = load_policy(str(model))
+        model = "run/checkpoint"
+    policy = load_policy(str(trial / model))
     r = evaluate(policy, scenario=sweep["scenario"], episodes=sweep["eval_episodes"],
                  seed=EVAL_SEED)  # fmt: skip
     metrics = {
@@ -204,7 +220,7 @@ def _trial(config: dict[str, Any], setup: dict[str, Any]) -> None:
         "max_error_after": r.max_error_after if math.isfinite(r.max_error_after) else 1e9,
         "timesteps": int(cfg["timesteps"]),
         "wall_time_s": float(cfg["training_wall_time_s"]),
-        "model": str(model),
+        "model": model,  # relative to the trial folder, which Tune syncs under --out
     }
     tune.report(metrics)
 
@@ -230,7 +246,14 @@ def sweep(config_path: str | Path, out: Path, *, address: str | None = None) -> 
                 num_samples=s["num_samples"],
                 max_concurrent_trials=s.get("max_concurrent"),
             ),
-            run_config=tune.RunConfig(name="tune", storage_path=str(out), verbose=0),
+            # The trials' folders (their models) are synced to out/tune/, not left in Ray's
+            # session folder (on another machine's disk, on a cluster).
+            run_config=tune.RunConfig(
+                name="tune",
+                storage_path=str(out),
+                verbose=0,
+                sync_config=tune.SyncConfig(sync_artifacts=True),
+            ),
         )
         grid = tuner.fit()
     trials = []
@@ -242,6 +265,8 @@ def sweep(config_path: str | Path, out: Path, *, address: str | None = None) -> 
         for k in ("formation_score", "formation_score_tight", "position_rmse_ss",
                   "max_error_after", "timesteps", "wall_time_s", "model"):  # fmt: skip
             row[k] = m.get(k)
+        if row["model"] is not None:
+            row["model"] = str(Path(r.path) / row["model"])  # the trial's folder under out
         trials.append(row)
     ok = [t for t in trials if t["error"] is None and t[metric] is not None]
     if not ok:
@@ -251,10 +276,15 @@ def sweep(config_path: str | Path, out: Path, *, address: str | None = None) -> 
     ok.sort(key=lambda t: sign * t[metric])
     failed = [t for t in trials if t not in ok]
     best = ok[0]
+    best_model = _keep_best_model(best, out, s["backend"])
     header = {"algo": s["algo"]} if s["backend"] == "sb3" else {}
+    task = {k: s[k] for k in TASK_KEYS if s.get(k) is not None}
     (out / "best.toml").write_text(
         f"# best of {len(trials)} trials by {metric} ({mode}): {best[metric]:.6g}\n"
+        f"# {train_command(task, out / 'best.toml')}\n"
         + toml_text({**header, **best["config"]})
+        + "\n[task]  # the task and run the trials trained (read by you, skipped by train)\n"
+        + toml_text(task)
     )
     result = {
         "config": str(config_path),
@@ -264,7 +294,35 @@ def sweep(config_path: str | Path, out: Path, *, address: str | None = None) -> 
         "mode": mode,
         "cluster": {"nodes": cluster.nodes, "cpus": cluster.cpus},
         "best": best,
+        "best_model": best_model,
         "trials": ok + failed,
     }
     (out / "sweep.json").write_text(json.dumps(result, indent=2, default=str) + "\n")
     return result
+
+
+def train_command(task: dict[str, Any], config: Path) -> str:
+    """The ``shoal-agents train`` command line of ``task`` (best.toml's ``[task]``)."""
+    flags = {"backend": "--backend", "algo": "--algo", "scenario": "--scenario",
+             "action_mode": "--action-mode", "residual_scale": "--residual-scale",
+             "episode_steps": "--episode-steps", "timesteps": "--timesteps",
+             "seed": "--seed"}  # fmt: skip
+    args = [f"{flags[k]} {task[k]}" for k in flags if k in task]
+    return f"shoal-agents train {' '.join(args)} --config {config} --out RUN"
+
+
+def _keep_best_model(best: dict[str, Any], out: Path, backend: str) -> str | None:
+    """Copy the best trial's model to ``out/best_model.zip`` or ``out/best_checkpoint``."""
+    import shutil
+
+    src = Path(best["model"]) if best.get("model") else None
+    if src is None or not src.exists():
+        return None
+    dst = out / ("best_model.zip" if backend == "sb3" else "best_checkpoint")
+    if dst.is_dir():
+        shutil.rmtree(dst)
+    if src.is_dir():
+        shutil.copytree(src, dst)
+    else:
+        shutil.copy2(src, dst)
+    return str(dst)

@@ -241,6 +241,17 @@ def test_an_interrupted_dataset_run_keeps_its_shards_and_resumes(cluster, tmp_pa
     assert meta["seeds"] == list(range(40)) and len(eps) == 40
 
 
+def test_the_local_backend_starts_its_own_ray_beside_a_running_cluster(cluster) -> None:
+    # ray.init(address=None) would attach to the cluster this module runs (2 nodes).
+    code = ("from shoal_agents.cluster import connect\n"
+            "with connect(num_cpus=1) as c:\n    print(c.nodes, c.address)\n")  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=180, env=env)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["1", "None"], p.stdout
+
+
 def test_leaderboard_on_the_cluster_equals_the_local_one(cluster, rllib_run, tmp_path) -> None:
     from shoal_agents.leaderboard import leaderboard
 
@@ -288,6 +299,22 @@ def test_sweep_on_the_cluster_optimises_the_formation_score(cluster, tmp_path, b
 
         best = load_rllib_config(tmp_path / "sw" / "best.toml")
     assert best[key] == r["best"]["config"][key]
+    # Every trial's model is under --out (not in Ray's session folder); the best one is kept.
+    sw = (tmp_path / "sw").resolve()
+    for t in r["trials"]:
+        assert Path(t["model"]).is_relative_to(sw / "tune") and Path(t["model"]).exists(), t
+    kept = sw / ("best_model.zip" if backend == "sb3" else "best_checkpoint")
+    assert r["best_model"] == str(kept) and kept.exists()
+    # best.toml carries the whole task the trials trained on, and the train command.
+    import tomllib
+
+    text = (sw / "best.toml").read_text()
+    task = tomllib.loads(text)["task"]
+    sweep_table = tomllib.loads(SWEEPS[backend])["sweep"]
+    assert task["action_mode"] == sweep_table.get("action_mode", "absolute")
+    assert task["episode_steps"] == sweep_table["episode_steps"]
+    assert task["scenario"] == "paper" and task["timesteps"] == sweep_table["timesteps"]
+    assert f"--episode-steps {task['episode_steps']}" in text.splitlines()[1]
 
 
 def test_the_cluster_shuts_down_and_leaves_no_process(cluster) -> None:
