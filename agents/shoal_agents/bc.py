@@ -79,7 +79,7 @@ def load_dataset(path: Path, view: str = "auto") -> tuple[dict[str, Any], list[d
 def _check_finite(dataset: Path, meta: dict[str, Any], episodes: list[dict[str, Any]]) -> None:
     """A ``ValueError`` naming the first episode whose observations or actions are missing, not
     numbers, or not finite (a NaN trains a NaN policy)."""
-    seeds = meta.get("seeds") if isinstance(meta.get("seeds"), list) else []
+    seeds: list[Any] = meta["seeds"] if isinstance(meta.get("seeds"), list) else []
     for i, ep in enumerate(episodes):
         which = f"episode {i}" + (f" (seed {seeds[i]})" if i < len(seeds) else "")
         for key, ndim in (("observations", 3), ("actions", 3)):

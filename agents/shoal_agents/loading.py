@@ -161,7 +161,7 @@ def _box(entry: dict[str, Any]) -> Any:
     if dtype.kind != "f":
         raise ValueError(f"a Box space of {dtype} (only floating-point ones are read)")
     low, high = _floats(entry["low"], shape), _floats(entry["high"], shape)
-    return Box(low.astype(dtype), high.astype(dtype), shape, dtype)
+    return Box(low.astype(dtype), high.astype(dtype), shape, dtype.type)
 
 
 def _schedule(entry: dict[str, Any]) -> Any:

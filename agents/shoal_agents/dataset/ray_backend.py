@@ -275,7 +275,7 @@ def _run_shards(
                 for obj in ready:
                     idx = pending.pop(obj)
                     r = ray.get(obj)
-                    entries = []
+                    entries: list[dict[str, Any]] = []
                     for i, blob in zip(idx, r["episodes"], strict=True):
                         name = f"episode_{i:04d}.npz"
                         sums: dict[str, str] = {}
