@@ -25,7 +25,7 @@ fn session(envs: usize, cfg: TaskConfig) -> Session {
     s
 }
 
-fn invalid(cfg: TaskConfig) -> String {
+fn invalid(cfg: &TaskConfig) -> String {
     match cfg.validate(3) {
         Err(SimulationError::Invalid(m)) => m,
         other => panic!("expected an invalid-config error, got {other:?}"),
@@ -35,25 +35,25 @@ fn invalid(cfg: TaskConfig) -> String {
 #[test]
 fn the_rules_refuse_what_cannot_be_a_task() {
     assert!(config(vec![1, 2]).validate(3).is_ok());
-    assert!(invalid(config(vec![])).contains("at least one learned follower"));
-    assert!(invalid(config(vec![0])).contains("not a follower"));
-    assert!(invalid(config(vec![3])).contains("not a follower"));
-    assert!(invalid(config(vec![1, 1])).contains("listed twice"));
+    assert!(invalid(&config(vec![])).contains("at least one learned follower"));
+    assert!(invalid(&config(vec![0])).contains("not a follower"));
+    assert!(invalid(&config(vec![3])).contains("not a follower"));
+    assert!(invalid(&config(vec![1, 1])).contains("listed twice"));
     let mut c = config(vec![1]);
     c.max_episode_steps = 0;
-    assert!(invalid(c).contains("max_episode_steps"));
+    assert!(invalid(&c).contains("max_episode_steps"));
     let mut c = config(vec![1]);
     c.observation_noise = -1.0;
-    assert!(invalid(c).contains("observation_noise"));
+    assert!(invalid(&c).contains("observation_noise"));
     let mut c = config(vec![1]);
     c.weights.effort = f64::NAN;
-    assert!(invalid(c).contains("weights[1]"));
+    assert!(invalid(&c).contains("weights[1]"));
     let mut c = config(vec![1]);
     c.residual = Some(0.0);
-    assert!(invalid(c).contains("residual_scale"));
+    assert!(invalid(&c).contains("residual_scale"));
     let mut c = config(vec![1]);
     c.leader_delay = usize::MAX;
-    assert!(invalid(c).contains("leader_delay"));
+    assert!(invalid(&c).contains("leader_delay"));
     // The session refuses it too, and the learned followers keep their controllers.
     let world = World::new(Scenario::load("paper").unwrap(), 1, None).unwrap();
     let mut s = Session::new(world);
