@@ -29,7 +29,7 @@ ADDRESS_HELP = ("Ray cluster address (auto or HOST:PORT); default: "
 
 
 # The largest counts the commands take: a larger one is a usage error naming its limit.
-MAX_EPISODES = 100_000  # dataset, evaluate, leaderboard --episodes
+MAX_EPISODES = 1_000_000  # --episodes: shoal_agents.dataset.MAX_EPISODES (not imported here)
 MAX_STEPS = 1_000_000  # control steps per episode (--steps, --episode-steps)
 MAX_TIMESTEPS = 10**10  # --timesteps, --eval-every
 MAX_COUNT = 10_000  # processes, shards, runners, threads, epochs, DAgger rounds, …

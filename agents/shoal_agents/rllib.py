@@ -77,58 +77,75 @@ def _multi_agent_env_base() -> type:
     return MultiAgentEnv
 
 
-class FormationMultiAgentEnv(_multi_agent_env_base()):  # type: ignore[misc]
-    """The learned followers of a formation as an RLlib ``MultiAgentEnv``, straight over
-    ``FormationTask(num_envs=1)``: observations, actions, rewards and episode ends of
-    ``shoal.formation_v1`` (all agents end together), the same episode for the same reset seed.
-    ``config``: ``FormationTask`` keyword arguments (``learned`` defaults to every follower)."""
+def _define_env() -> type:
+    """Define the env class on first use: its base, RLlib's ``MultiAgentEnv``, imports Ray and
+    torch, which an argument error or ``--help`` should not wait for."""
 
-    def __init__(self, config: dict[str, Any] | None = None) -> None:
-        super().__init__()
-        kwargs = dict(config or {})
-        kwargs.setdefault("learned", "all")
-        self.task = FormationTask(num_envs=1, **kwargs)
-        self.possible_agents = list(self.task.learned)
-        self.agents = list(self.possible_agents)
-        obs = spaces.Box(self.task.obs_low, self.task.obs_high, dtype=np.float32)
-        act = spaces.Box(-1.0, 1.0, (self.task.action_dim,), dtype=np.float32)
-        self.observation_spaces = dict.fromkeys(self.possible_agents, obs)
-        self.action_spaces = dict.fromkeys(self.possible_agents, act)
-        self._rng = np.random.default_rng()
+    class FormationMultiAgentEnv(_multi_agent_env_base()):  # type: ignore[misc]
+        """The learned followers of a formation as an RLlib ``MultiAgentEnv``, straight over
+        ``FormationTask(num_envs=1)``: observations, actions, rewards and episode ends of
+        ``shoal.formation_v1`` (all agents end together), the same episode for the same reset seed.
+        ``config``: ``FormationTask`` keyword arguments (``learned`` defaults to every follower)."""
 
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[dict[str, NDArray[np.float32]], dict[str, dict[str, Any]]]:
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        # The world seed as formation_v1.parallel_env draws it: the same episode.
-        self.task.reset([int(self._rng.integers(0, 2**63 - 1))])
-        self.agents = list(self.possible_agents)
-        obs = self.task.observations()[0]
-        return {a: obs[i] for i, a in enumerate(self.agents)}, {}
+        def __init__(self, config: dict[str, Any] | None = None) -> None:
+            super().__init__()
+            kwargs = dict(config or {})
+            kwargs.setdefault("learned", "all")
+            self.task = FormationTask(num_envs=1, **kwargs)
+            self.possible_agents = list(self.task.learned)
+            self.agents = list(self.possible_agents)
+            obs = spaces.Box(self.task.obs_low, self.task.obs_high, dtype=np.float32)
+            act = spaces.Box(-1.0, 1.0, (self.task.action_dim,), dtype=np.float32)
+            self.observation_spaces = dict.fromkeys(self.possible_agents, obs)
+            self.action_spaces = dict.fromkeys(self.possible_agents, act)
+            self._rng = np.random.default_rng()
 
-    def step(self, action_dict: dict[str, Any]) -> tuple[dict[str, Any], ...]:
-        agents = self.agents
-        try:
-            a = np.stack([np.asarray(action_dict[ag], dtype=np.float64) for ag in agents])
-        except KeyError as err:
-            raise ValueError(f"actions missing for agent {err.args[0]!r}") from None
-        if a.shape != (len(agents), self.task.action_dim):
-            raise ValueError(f"each action must have shape ({self.task.action_dim},)")
-        self.task.step(np.clip(a, -1.0, 1.0)[None])
-        out = self.task.outcome()
-        obs = self.task.observations()[0]
-        term, trunc = bool(out["terminated"][0]), bool(out["truncated"][0])
-        rewards = out["reward"][0].tolist()
-        if term or trunc:
-            self.agents = []
-        return (
-            {ag: obs[i] for i, ag in enumerate(agents)},
-            {ag: rewards[i] for i, ag in enumerate(agents)},
-            {**dict.fromkeys(agents, term), "__all__": term},
-            {**dict.fromkeys(agents, trunc), "__all__": trunc},
-            {},
-        )
+        def reset(
+            self, *, seed: int | None = None, options: dict[str, Any] | None = None
+        ) -> tuple[dict[str, NDArray[np.float32]], dict[str, dict[str, Any]]]:
+            if seed is not None:
+                self._rng = np.random.default_rng(seed)
+            # The world seed as formation_v1.parallel_env draws it: the same episode.
+            self.task.reset([int(self._rng.integers(0, 2**63 - 1))])
+            self.agents = list(self.possible_agents)
+            obs = self.task.observations()[0]
+            return {a: obs[i] for i, a in enumerate(self.agents)}, {}
+
+        def step(self, action_dict: dict[str, Any]) -> tuple[dict[str, Any], ...]:
+            agents = self.agents
+            try:
+                a = np.stack([np.asarray(action_dict[ag], dtype=np.float64) for ag in agents])
+            except KeyError as err:
+                raise ValueError(f"actions missing for agent {err.args[0]!r}") from None
+            if a.shape != (len(agents), self.task.action_dim):
+                raise ValueError(f"each action must have shape ({self.task.action_dim},)")
+            self.task.step(np.clip(a, -1.0, 1.0)[None])
+            out = self.task.outcome()
+            obs = self.task.observations()[0]
+            term, trunc = bool(out["terminated"][0]), bool(out["truncated"][0])
+            rewards = out["reward"][0].tolist()
+            if term or trunc:
+                self.agents = []
+            return (
+                {ag: obs[i] for i, ag in enumerate(agents)},
+                {ag: rewards[i] for i, ag in enumerate(agents)},
+                {**dict.fromkeys(agents, term), "__all__": term},
+                {**dict.fromkeys(agents, trunc), "__all__": trunc},
+                {},
+            )
+
+    FormationMultiAgentEnv.__qualname__ = "FormationMultiAgentEnv"  # pickled by reference
+    FormationMultiAgentEnv.__module__ = __name__
+    return FormationMultiAgentEnv
+
+
+def __getattr__(name: str) -> Any:
+    """``FormationMultiAgentEnv``, defined (Ray imported) when first asked for."""
+    if name == "FormationMultiAgentEnv":
+        cls = globals().get("_env_class") or _define_env()
+        globals()["_env_class"] = cls
+        return cls
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def make_env(env_config: dict[str, Any]) -> Any:
@@ -138,7 +155,7 @@ def make_env(env_config: dict[str, Any]) -> Any:
     route = cfg.get("route", "native")
     task = dict(cfg.get("task", {}))
     if route == "native":
-        return FormationMultiAgentEnv(task)
+        return __getattr__("FormationMultiAgentEnv")(task)
     if route == "pettingzoo":
         from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
         from shoal.formation_v1 import parallel_env

@@ -54,6 +54,12 @@ def test_counts_are_bounded_with_the_limit_named(capsys) -> None:
         assert e.value.code == 2 and "(MAX_" in capsys.readouterr().err
 
 
+def test_the_episode_limit_is_the_datasets() -> None:
+    import shoal_agents.dataset as dataset
+
+    assert getattr(dataset, "MAX_EPISODES", MAX_EPISODES) == MAX_EPISODES
+
+
 def test_every_option_has_help_and_one_default() -> None:
     parser = build_parser()
     (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
