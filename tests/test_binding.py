@@ -265,7 +265,7 @@ def test_scenario_errors_name_the_field(tmp_path) -> None:
         "mass = 18.0": ("mass = -3.0", "vehicles[0].params.mass"),
         "position = [36.0, 16.0, 4.0]": ("position = [36.0, 95.0, 4.0]", "vehicles[1].position"),
         "layer_divisors = [1.0, 2.4, 4.0]": ("layer_divisors = [1.0, 0.0, 4.0]", "layer_divisors"),
-        "peak_speed = 0.5": ("peak_sped = 0.5", "unknown field `peak_sped`"),
+        "peak_speed = 0.5": ("peak_sped = 0.5", "an unknown field, expected one of `peak_speed`"),
     }
     for old, (new, needle) in cases.items():
         assert old in text, old

@@ -12,8 +12,10 @@ __all__ = [
     "MAX_FILE_BYTES",
     "MAX_LANES",
     "MAX_MAGNITUDE",
+    "MAX_STATE_BYTES",
     "MAX_STEP_WORK",
     "MAX_SUBSTEPS",
+    "MAX_TEXT_BYTES",
     "MAX_THREADS",
     "MAX_VEHICLES",
     "MAX_VEHICLE_SLOTS",
@@ -50,6 +52,10 @@ MAX_LANES: int
 MAX_ARRAY_LEN: int
 MAX_MAGNITUDE: float
 MAX_FILE_BYTES: int
+#: Largest scenario TOML text parsed (`World.from_toml`, a pickle's scenario).
+MAX_TEXT_BYTES: int
+#: Largest saved-state JSON read (a pickle's state): MAX_VEHICLE_SLOTS × 4096 bytes.
+MAX_STATE_BYTES: int
 #: Observation values of a learned follower besides its previous action.
 OBS_BASE: int
 #: Index of the leader's velocity (3 values) in the observation.

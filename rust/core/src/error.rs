@@ -14,6 +14,9 @@ pub enum ScenarioError {
     /// A preset or file that does not exist.
     #[error("{0}")]
     NotFound(String),
+    /// An allocation sized by the input that the system refused.
+    #[error("out of memory: {0}")]
+    Memory(String),
 }
 
 impl ScenarioError {
@@ -28,8 +31,9 @@ impl ScenarioError {
 /// A request the world cannot carry out (bad action buffer, stepping before reset, ...).
 #[derive(Debug, Clone, Error, PartialEq)]
 pub enum SimulationError {
-    #[error("step() called before reset(): call reset(seed) first")]
-    NotReset,
+    /// A call (its name) that needs a reset world.
+    #[error("{0}() called before reset(): call reset(seed) first")]
+    NotReset(&'static str),
     #[error("actions: expected {expected} values (num_envs × vehicles × {per_vehicle}), got {got}")]
     ActionLength {
         expected: usize,

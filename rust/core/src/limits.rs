@@ -44,6 +44,17 @@ pub const MAX_RATE: f64 = 20.0;
 pub const MIN_LENGTH: f64 = 1e-3;
 /// Largest scenario or vehicle file read (bytes).
 pub const MAX_FILE_BYTES: u64 = 1 << 20;
+/// Largest scenario TOML text parsed (`World.from_toml`, a pickle's scenario): 4 files' worth,
+/// room for a resolved scenario (its `base` files merged, vehicle models inline) written back
+/// out. The parsed tree takes a few tens of bytes per byte of text, so this bounds a parse to
+/// about 100 MB.
+pub const MAX_TEXT_BYTES: usize = 4 << 20;
+/// JSON bytes of saved state allowed per vehicle slot: the paper preset's state is about
+/// 3.1 KB per slot, so the largest world fits with room.
+pub const STATE_BYTES_PER_SLOT: usize = 4096;
+/// Largest saved-state JSON read (a pickle's state): [`MAX_VEHICLE_SLOTS`] ×
+/// [`STATE_BYTES_PER_SLOT`] = 1 GiB, the state of the largest world a pickle can hold.
+pub const MAX_STATE_BYTES: usize = MAX_VEHICLE_SLOTS * STATE_BYTES_PER_SLOT;
 /// Samples kept for the MPC's solve-time statistics (a ring of the latest solves per env).
 pub const MPC_TIMING_WINDOW: usize = 4096;
 
@@ -55,7 +66,12 @@ pub fn check_tree(value: &toml::Value, field: &str) -> Result<(), ScenarioError>
             if !x.is_finite() || x.abs() > MAX_MAGNITUDE {
                 return Err(ScenarioError::invalid(
                     field,
-                    format!("must be finite and within ±{MAX_MAGNITUDE:e}, got {x}"),
+                    // Only a non-finite value is shown: numbers of a file are its contents.
+                    if x.is_finite() {
+                        format!("must be finite and within ±{MAX_MAGNITUDE:e}")
+                    } else {
+                        format!("must be finite and within ±{MAX_MAGNITUDE:e}, got {x}")
+                    },
                 ));
             }
         }
@@ -63,7 +79,7 @@ pub fn check_tree(value: &toml::Value, field: &str) -> Result<(), ScenarioError>
             if i.unsigned_abs() as f64 > MAX_MAGNITUDE {
                 return Err(ScenarioError::invalid(
                     field,
-                    format!("must be within ±{MAX_MAGNITUDE:e}, got {i}"),
+                    format!("must be within ±{MAX_MAGNITUDE:e}"),
                 ));
             }
         }

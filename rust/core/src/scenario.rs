@@ -56,13 +56,76 @@ pub const VEHICLE_PRESETS: &[(&str, &str)] = &[
 ];
 
 fn parse<T: for<'de> Deserialize<'de>>(text: &str, origin: &str) -> Result<T, ScenarioError> {
+    if text.len() > limits::MAX_TEXT_BYTES {
+        return Err(ScenarioError::Parse {
+            origin: origin.to_string(),
+            message: format!(
+                "{} bytes of TOML, more than the limit of {} (shoal._core.MAX_TEXT_BYTES)",
+                text.len(),
+                limits::MAX_TEXT_BYTES
+            ),
+        });
+    }
     toml::from_str(text).map_err(|e| parse_error(&e, text, origin))
 }
 
-/// A TOML error as the origin, the line and column, and the parser's message with any string
-/// value it quotes left out: an error never echoes the file's contents.
+/// Deserialise a merged tree (`base` resolved). Its values have no place in a file, so on an
+/// error the tree is written out and read again to find the section the error is in.
+fn from_merged<T: for<'de> Deserialize<'de>>(
+    merged: &toml::Table,
+    origin: &str,
+) -> Result<T, ScenarioError> {
+    let e = match merged.clone().try_into::<T>() {
+        Ok(v) => return Ok(v),
+        Err(e) => e,
+    };
+    let located = toml::to_string(merged)
+        .ok()
+        .and_then(|text| toml::from_str::<T>(&text).err().map(|e| (text, e)));
+    let section = located.and_then(|(text, e)| {
+        let start = e.span()?.start.min(text.len());
+        let line_end = text[start..].find('\n').map_or(text.len(), |i| start + i);
+        // The last table header at or before the error's line, quoted only if it is one of
+        // Shoal's own sections (a header of a preset), never a name from the file.
+        let header = text[..line_end]
+            .lines()
+            .rev()
+            .map(str::trim)
+            .find(|l| l.starts_with('['))?;
+        let path = header.trim_matches(|c| c == '[' || c == ']').trim();
+        is_shoal_section(path).then(|| format!("[{path}]"))
+    });
+    let message = redact_message(e.message().trim_end());
+    Err(ScenarioError::Parse {
+        origin: origin.to_string(),
+        message: match section {
+            Some(s) => format!("in {s}: {message} (merged with its base)"),
+            None => format!("{message} (merged with its base)"),
+        },
+    })
+}
+
+/// A table path that Shoal defines: a header of a preset's file or of its resolved scenario.
+fn is_shoal_section(path: &str) -> bool {
+    let has = |text: &str| {
+        text.lines().any(|l| {
+            let l = l.trim();
+            l.starts_with('[') && l.trim_matches(|c| c == '[' || c == ']').trim() == path
+        })
+    };
+    SCENARIO_PRESETS
+        .iter()
+        .chain(VEHICLE_PRESETS)
+        .any(|(_, t)| has(t))
+        || SCENARIO_PRESETS
+            .iter()
+            .any(|(_, t)| Scenario::from_toml(t, "preset", None).is_ok_and(|sc| has(&sc.to_toml())))
+}
+
+/// A TOML error as the origin, the line and column, and the parser's message with any value
+/// or unknown name it quotes left out: an error never echoes the file's contents.
 fn parse_error(e: &toml::de::Error, text: &str, origin: &str) -> ScenarioError {
-    let mut message = redact_strings(e.message().trim_end());
+    let mut message = redact_message(e.message().trim_end());
     if let Some(span) = e.span() {
         let start = span.start.min(text.len());
         let before = &text.as_bytes()[..start];
@@ -76,19 +139,35 @@ fn parse_error(e: &toml::de::Error, text: &str, origin: &str) -> ScenarioError {
     }
 }
 
-/// `invalid type: string "…"` → `invalid type: a string`; messages are cut at 200 characters.
-fn redact_strings(message: &str) -> String {
-    let mut out = String::new();
-    let mut rest = message;
-    while let Some(i) = rest.find("string \"") {
-        out.push_str(&rest[..i]);
-        out.push_str("a string");
-        let tail = &rest[i + "string \"".len()..];
-        rest = tail.find('"').map_or("", |j| &tail[j + 1..]);
-    }
-    out.push_str(rest);
-    if out.chars().count() > 200 {
-        out = out.chars().take(200).collect::<String>() + "…";
+/// A serde or parser message with the contents it quotes left out (docs/robustness.md: errors
+/// never quote a file's contents). serde puts the offending thing last before `, expected …`
+/// (`unknown field `x``, `invalid type: integer `5``, `string "…"`): everything from the
+/// first quote of that part is dropped; what follows `expected` is Shoal's schema and is kept
+/// (the last `, expected ` is serde's, whatever the quoted part contains). `missing field`
+/// and `duplicate field` quote a field Shoal defines, which stays. Messages are cut at 300
+/// characters.
+pub(crate) fn redact_message(message: &str) -> String {
+    let (head, tail) = match message.rfind(", expected ") {
+        Some(i) => message.split_at(i),
+        None => (message, ""),
+    };
+    let keeps_name = head.starts_with("missing field `") || head.starts_with("duplicate field `");
+    // serde_json adds ` at line L column C` after the name.
+    let name_end = head.rfind(" at line ").unwrap_or(head.len());
+    let head = if keeps_name && head[..name_end].ends_with('`') && head.matches('`').count() == 2 {
+        head.to_string()
+    } else {
+        let cut = head.find(['`', '"', '\'']).unwrap_or(head.len());
+        let h = head[..cut].trim_end();
+        match h {
+            "unknown field" => "an unknown field".to_string(),
+            "unknown variant" => "an unknown variant".to_string(),
+            _ => h.to_string(),
+        }
+    };
+    let mut out = format!("{head}{tail}");
+    if out.chars().count() > 300 {
+        out = out.chars().take(300).collect::<String>() + "…";
     }
     out
 }
@@ -156,7 +235,7 @@ pub fn vehicle_preset(name: &str) -> Result<VehicleParams, ScenarioError> {
     let Some((_, text)) = VEHICLE_PRESETS.iter().find(|(n, _)| *n == name) else {
         let names: Vec<_> = VEHICLE_PRESETS.iter().map(|(n, _)| *n).collect();
         return Err(ScenarioError::NotFound(format!(
-            "unknown vehicle model {name:?}: not a preset ({}) nor a .toml file",
+            "unknown vehicle model (its name is left out): not a preset ({}) nor a .toml file",
             names.join(", ")
         )));
     };
@@ -175,9 +254,7 @@ fn parse_vehicle(
         return parse(text, origin);
     }
     let merged = resolve_base_in(table, origin, base_dir, 0, VEHICLE_PRESETS)?;
-    merged
-        .try_into()
-        .map_err(|e: toml::de::Error| parse_error(&e, "", origin))
+    from_merged(&merged, origin)
 }
 
 fn default_physics_dt() -> f64 {
@@ -438,9 +515,7 @@ impl Scenario {
             return Self::from_config(config, base_dir);
         }
         let merged = resolve_base(table, origin, base_dir, 0)?;
-        let config: ScenarioConfig = merged
-            .try_into()
-            .map_err(|e: toml::de::Error| parse_error(&e, "", origin))?;
+        let config: ScenarioConfig = from_merged(&merged, origin)?;
         Self::from_config(config, base_dir)
     }
 
@@ -557,7 +632,12 @@ impl Scenario {
                 }
                 (None, Some(p)) => p,
                 (Some(m), None) => {
-                    let p = resolve_model(&m, base_dir)?;
+                    let p = resolve_model(&m, base_dir).map_err(|e| match e {
+                        ScenarioError::NotFound(msg) => {
+                            ScenarioError::invalid(format!("{field}.model"), msg)
+                        }
+                        other => other,
+                    })?;
                     limits::check_serialised(&p, &format!("{field}.params"))?;
                     p
                 }
@@ -614,7 +694,7 @@ impl Scenario {
                 if config.vehicles[i].name == config.vehicles[j].name {
                     return Err(ScenarioError::invalid(
                         format!("vehicles[{i}].name"),
-                        format!("duplicate vehicle name {:?}", config.vehicles[i].name),
+                        format!("the same name as vehicles[{j}]"),
                     ));
                 }
             }
@@ -793,7 +873,11 @@ fn resolve_base_in(
     if let (Some(d), Some(toml::Value::Array(vs))) = (&dir, parent.get_mut("vehicles")) {
         for v in vs.iter_mut() {
             if let Some(toml::Value::String(m)) = v.get_mut("model") {
-                if !is_preset(m, VEHICLE_PRESETS) && Path::new(m.as_str()).is_relative() {
+                // A name that is not a path is a preset's name (the one rule), left as it is.
+                if looks_like_path(m)
+                    && !is_preset(m, VEHICLE_PRESETS)
+                    && Path::new(m.as_str()).is_relative()
+                {
                     *m = d.join(m.as_str()).display().to_string();
                 }
             }

@@ -98,6 +98,9 @@ impl Session {
         if envs.len() == world.num_envs() && envs.iter().enumerate().all(|(i, &e)| i == e) {
             world.reset(seeds)?;
         } else {
+            if !world.is_reset() {
+                return Err(SimulationError::NotReset("task_reset"));
+            }
             for (&e, &s) in envs.iter().zip(seeds) {
                 world.reset_env(e, s)?;
             }
@@ -109,7 +112,7 @@ impl Session {
     /// One step of the task with normalised actions (num_envs × learned × action_dim).
     pub fn task_step(&mut self, actions: &[f64]) -> Result<TaskOutputs, SimulationError> {
         if !self.world.is_reset() {
-            return Err(SimulationError::NotReset);
+            return Err(SimulationError::NotReset("task_step"));
         }
         let task = self.task.as_mut().ok_or_else(|| {
             SimulationError::Invalid("no task configured: call configure_task first".into())
@@ -147,17 +150,38 @@ impl Session {
         json: &str,
         threads: Option<usize>,
     ) -> Result<Self, ScenarioError> {
+        let limit = crate::limits::MAX_STATE_BYTES;
+        if json.len() > limit {
+            return Err(ScenarioError::Parse {
+                origin: "world state".into(),
+                message: format!(
+                    "{} bytes of JSON, more than the limit of {limit} (shoal._core.MAX_STATE_BYTES)",
+                    json.len()
+                ),
+            });
+        }
+        // The parsed state takes at most a few bytes per byte of JSON (a number of ≥ 2 bytes,
+        // `0,`, becomes 8, in vectors that grow by doubling): probe that much first, so a state
+        // the system cannot hold is an error, not an abort.
+        let mut probe: Vec<u8> = Vec::new();
+        probe
+            .try_reserve_exact(json.len().saturating_mul(8))
+            .map_err(|_| {
+                ScenarioError::Memory(format!(
+                    "a world state of {} bytes of JSON needs about {} MB to read",
+                    json.len(),
+                    json.len().saturating_mul(8) >> 20
+                ))
+            })?;
+        drop(probe);
         let snap: SnapshotIn = serde_json::from_str(json).map_err(|e| ScenarioError::Parse {
             origin: "world state".into(),
-            message: e.to_string(),
+            message: crate::scenario::redact_message(&e.to_string()),
         })?;
         if snap.schema != STATE_SCHEMA {
             return Err(ScenarioError::invalid(
                 "state.schema",
-                format!(
-                    "{:?} is not a state this Shoal reads ({STATE_SCHEMA})",
-                    snap.schema
-                ),
+                format!("is not a state this Shoal reads ({STATE_SCHEMA})"),
             ));
         }
         let task = snap.task;

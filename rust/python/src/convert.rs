@@ -42,30 +42,47 @@ pub(crate) fn usize_arg(obj: &Bound<'_, PyAny>, name: &str, max: usize) -> PyRes
     Ok(int_arg(obj, name, max as u64)? as usize)
 }
 
-/// A list of non-negative ints below `bound` (an int alone is refused: a list is expected).
+/// A list of distinct non-negative ints below `bound` (an int alone is refused: a list is
+/// expected). At most `bound` items are read: more, or a repeated index, is a `ValueError`
+/// naming the argument, so one call's work is bounded by the batch.
 pub(crate) fn index_list(obj: &Bound<'_, PyAny>, name: &str, bound: usize) -> PyResult<Vec<usize>> {
     if obj.is_instance_of::<pyo3::types::PyString>() || obj.hasattr("__index__")? {
         return Err(PyTypeError::new_err(format!(
             "{name} must be a sequence of ints"
         )));
     }
-    let items: Vec<Bound<'_, PyAny>> = obj
+    let too_many = || {
+        PyValueError::new_err(format!(
+            "{name}: more than {bound} indices (there are {bound}; each may appear once)"
+        ))
+    };
+    if obj.len().is_ok_and(|n| n > bound) {
+        return Err(too_many());
+    }
+    let iter = obj
         .try_iter()
-        .map_err(|_| PyTypeError::new_err(format!("{name} must be a sequence of ints")))?
-        .collect::<PyResult<_>>()?;
-    items
-        .iter()
-        .enumerate()
-        .map(|(i, x)| {
-            let v = usize_arg(x, &format!("{name}[{i}]"), usize::MAX)?;
-            if v >= bound {
-                return Err(PyValueError::new_err(format!(
-                    "{name}[{i}] = {v} out of range (must be < {bound})"
-                )));
-            }
-            Ok(v)
-        })
-        .collect()
+        .map_err(|_| PyTypeError::new_err(format!("{name} must be a sequence of ints")))?;
+    // `bound` is a batch's env or vehicle count, itself bounded (MAX_VEHICLE_SLOTS).
+    let mut seen = vec![false; bound];
+    let mut out = Vec::new();
+    for (i, x) in iter.enumerate() {
+        if i >= bound {
+            return Err(too_many());
+        }
+        let v = usize_arg(&x?, &format!("{name}[{i}]"), usize::MAX)?;
+        if v >= bound {
+            return Err(PyValueError::new_err(format!(
+                "{name}[{i}] = {v} out of range (must be < {bound})"
+            )));
+        }
+        if std::mem::replace(&mut seen[v], true) {
+            return Err(PyValueError::new_err(format!(
+                "{name}[{i}] = {v} appears more than once (each index may appear once)"
+            )));
+        }
+        out.push(v);
+    }
+    Ok(out)
 }
 
 pub(crate) fn entropy_seed() -> u64 {

@@ -26,12 +26,15 @@ create_exception!(
 );
 
 pub fn scenario_err(e: &CoreScenarioError) -> PyErr {
-    ScenarioError::new_err(e.to_string())
+    match e {
+        CoreScenarioError::Memory(_) => PyMemoryError::new_err(e.to_string()),
+        _ => ScenarioError::new_err(e.to_string()),
+    }
 }
 
 pub fn simulation_err(e: &CoreSimulationError) -> PyErr {
     match e {
-        CoreSimulationError::NotReset => SimulationError::new_err(e.to_string()),
+        CoreSimulationError::NotReset(_) => SimulationError::new_err(e.to_string()),
         CoreSimulationError::Memory(_) => PyMemoryError::new_err(e.to_string()),
         CoreSimulationError::Internal(_) => InternalError::new_err(e.to_string()),
         _ => PyValueError::new_err(e.to_string()),

@@ -110,5 +110,7 @@ fn limits(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("MAX_ARRAY_LEN", l::MAX_ARRAY_LEN)?;
     m.add("MAX_MAGNITUDE", l::MAX_MAGNITUDE)?;
     m.add("MAX_FILE_BYTES", l::MAX_FILE_BYTES)?;
+    m.add("MAX_TEXT_BYTES", l::MAX_TEXT_BYTES)?;
+    m.add("MAX_STATE_BYTES", l::MAX_STATE_BYTES)?;
     Ok(())
 }

@@ -7,6 +7,7 @@ use std::sync::atomic::AtomicBool;
 use pyo3::prelude::*;
 use shoal_core::{Scenario, Session};
 
+use crate::convert::usize_arg;
 use crate::error::{catch, scenario_err};
 use crate::world::World;
 
@@ -16,8 +17,13 @@ use crate::world::World;
 pub(crate) fn _world_from_state(
     scenario_toml: &str,
     state_json: &str,
-    threads: Option<usize>,
+    threads: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<World> {
+    // As `World(threads=…)`: a non-negative int (TypeError, ValueError naming `threads`).
+    let threads = threads
+        .filter(|t| !t.is_none())
+        .map(|t| usize_arg(t, "threads", usize::MAX))
+        .transpose()?;
     let inner = catch(|| {
         let sc = Scenario::from_toml(scenario_toml, "pickled scenario", None)
             .map_err(|e| scenario_err(&e))?;

@@ -442,6 +442,11 @@ impl World {
         seeds: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyDict>> {
         with_world(self, false, |w| {
+            if !w.is_reset() {
+                return Err(simulation_err(&shoal_core::SimulationError::NotReset(
+                    "reset_envs",
+                )));
+            }
             let indices = index_list(indices, "indices", w.num_envs())?;
             let seeds = seed_list(seeds, indices.len())?;
             for (&i, &s) in indices.iter().zip(&seeds) {
@@ -642,11 +647,10 @@ impl World {
                 Some(x) => env_arg(w, x)?,
                 None => 0,
             };
-            let mut out = [
-                Vec::with_capacity(n),
-                Vec::with_capacity(n),
-                Vec::with_capacity(n),
-            ];
+            let mut out = [Vec::new(), Vec::new(), Vec::new()];
+            for o in &mut out {
+                reserve(o, n, "flow_velocity's outputs")?;
+            }
             for i in 0..n {
                 let v = w.flow_velocity(e, [x[i], y[i], z[i]], t[i]);
                 for k in 0..3 {
@@ -678,7 +682,12 @@ impl World {
         let out = with_world(self, false, |w| {
             let e = env_arg(w, env)?;
             let v = vehicle_index(w, vehicle)?;
-            let mut out = Vec::with_capacity(3 * t.len());
+            let mut out = Vec::new();
+            reserve(
+                &mut out,
+                t.len().saturating_mul(3),
+                "disturbance_force's output",
+            )?;
             for &ti in &t {
                 out.extend_from_slice(&w.disturbance_force(e, v, ti));
             }
@@ -717,7 +726,22 @@ impl World {
         let ctor = module.getattr("_world_from_state")?;
         let args = with_session(self, false, |s| {
             let w = s.world();
-            Ok((w.scenario().to_toml(), s.state_json(), w.threads()))
+            let (toml, json) = (w.scenario().to_toml(), s.state_json());
+            // A pickle that could not be loaded again is refused here, when it is made.
+            let (text_limit, state_limit) = (
+                shoal_core::limits::MAX_TEXT_BYTES,
+                shoal_core::limits::MAX_STATE_BYTES,
+            );
+            if toml.len() > text_limit || json.len() > state_limit {
+                return Err(PyValueError::new_err(format!(
+                    "this World's saved form ({} bytes of scenario TOML, {} of state JSON) is \
+                     more than the limits a pickle is loaded with (shoal._core.MAX_TEXT_BYTES = \
+                     {text_limit}, shoal._core.MAX_STATE_BYTES = {state_limit})",
+                    toml.len(),
+                    json.len()
+                )));
+            }
+            Ok((toml, json, w.threads()))
         })?;
         PyTuple::new(py, [ctor, args.into_pyobject(py)?.into_any()])
     }
@@ -733,6 +757,15 @@ impl World {
             ))
         })
     }
+}
+
+/// Room for `n` values in `v`, or a `MemoryError` naming `what` (an output sized by the input).
+fn reserve(v: &mut Vec<f64>, n: usize, what: &str) -> PyResult<()> {
+    v.try_reserve_exact(n).map_err(|_| {
+        pyo3::exceptions::PyMemoryError::new_err(format!(
+            "out of memory allocating {what} ({n} values)"
+        ))
+    })
 }
 
 fn actuation_mode(w: &CoreWorld) -> &'static str {

@@ -8,7 +8,8 @@ mod snapshot;
 pub use snapshot::SavedWorld;
 
 use std::collections::VecDeque;
-use std::sync::Arc;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
 
 use rayon::prelude::*;
 
@@ -38,6 +39,9 @@ pub struct World {
     vehicles: Vec<VehicleState>,
     envs: Vec<EnvState>,
     pool: Option<Arc<rayon::ThreadPool>>,
+    /// The process that built `pool`: a child forked after the pool ran has none of its threads
+    /// and builds its own (see [`fork_safe_pool`]).
+    pool_pid: u32,
     threads: Option<usize>,
     is_reset: bool,
     /// The physics path (resolved: never `Auto`) and the lane parameters it uses.
@@ -124,6 +128,7 @@ impl World {
             scenario,
             num_envs,
             pool,
+            pool_pid: std::process::id(),
             threads,
             is_reset: false,
             kernel: Kernel::Auto.resolve(),
@@ -311,7 +316,7 @@ impl World {
             });
         }
         if !self.is_reset {
-            return Err(SimulationError::NotReset);
+            return Err(SimulationError::NotReset("reset_envs"));
         }
         self.envs[e] = self.fresh_env(seed, e);
         Ok(())
@@ -483,7 +488,7 @@ impl World {
     /// (env-major), held for `substeps` physics steps.
     pub fn step(&mut self, actions: &[f64]) -> Result<(), SimulationError> {
         if !self.is_reset {
-            return Err(SimulationError::NotReset);
+            return Err(SimulationError::NotReset("step"));
         }
         let n = self.num_vehicles();
         let na = self.action_dim();
@@ -508,6 +513,8 @@ impl World {
             vehicles,
             envs,
             pool,
+            pool_pid,
+            threads,
             num_envs,
             kernel,
             lanes,
@@ -553,6 +560,8 @@ impl World {
         };
         let work = *num_envs * n * sc.substeps;
         if *num_envs > BLOCK_ENVS && work >= PARALLEL_MIN_WORK {
+            // Resolved before any env is touched: an error here leaves the step undone.
+            let pool = fork_safe_pool(pool, pool_pid, *threads)?;
             let mut run = || {
                 vehicles
                     .par_chunks_mut(n * BLOCK_ENVS)
@@ -606,5 +615,72 @@ impl World {
         }
         world.is_reset = saved.is_reset;
         Ok(world)
+    }
+}
+
+/// The process whose global rayon pool a world has stepped in (0: none yet).
+static GLOBAL_POOL_PID: AtomicU32 = AtomicU32::new(0);
+/// A forked child's stand-in for the global pool, and the process that built it.
+static CHILD_POOL: Mutex<Option<(u32, Arc<rayon::ThreadPool>)>> = Mutex::new(None);
+
+/// The pool to step in, safe after `fork`: a forked child inherits a pool's state but none of
+/// its threads, so work sent to it would wait forever. A private pool built by another process
+/// is rebuilt here (the stale one is leaked: dropping it would signal threads that do not
+/// exist, through locks that a parent thread may have held at the fork); the global pool of a
+/// parent that used it is replaced by a pool of this process. `None`: the global pool, safe in
+/// this process. Which threads step which envs never changes the results.
+fn fork_safe_pool(
+    pool: &mut Option<Arc<rayon::ThreadPool>>,
+    pool_pid: &mut u32,
+    threads: Option<usize>,
+) -> Result<Option<Arc<rayon::ThreadPool>>, SimulationError> {
+    let pid = std::process::id();
+    if let Some(p) = pool {
+        if *pool_pid != pid {
+            let fresh = build_pool(threads)?;
+            std::mem::forget(std::mem::replace(p, fresh));
+            *pool_pid = pid;
+        }
+        return Ok(Some(Arc::clone(p)));
+    }
+    match GLOBAL_POOL_PID.compare_exchange(0, pid, Ordering::AcqRel, Ordering::Acquire) {
+        Ok(_) => return Ok(None),
+        Err(owner) if owner == pid => return Ok(None),
+        Err(_) => {}
+    }
+    let mut slot = CHILD_POOL.lock().unwrap_or_else(PoisonError::into_inner);
+    match slot.as_ref() {
+        Some((owner, p)) if *owner == pid => Ok(Some(Arc::clone(p))),
+        _ => {
+            let fresh = build_pool(None)?;
+            if let Some(stale) = slot.replace((pid, Arc::clone(&fresh))) {
+                std::mem::forget(stale);
+            }
+            Ok(Some(fresh))
+        }
+    }
+}
+
+/// A pool of `threads` threads (rayon's default count when `None`).
+fn build_pool(threads: Option<usize>) -> Result<Arc<rayon::ThreadPool>, SimulationError> {
+    let mut builder = rayon::ThreadPoolBuilder::new();
+    if let Some(n) = threads {
+        builder = builder.num_threads(n);
+    }
+    builder
+        .build()
+        .map(Arc::new)
+        .map_err(|e| SimulationError::Invalid(format!("thread pool: {e}")))
+}
+
+impl Drop for World {
+    /// A private pool built by another process (this one is a forked child) is leaked, not
+    /// dropped: see [`fork_safe_pool`].
+    fn drop(&mut self) {
+        if self.pool_pid != std::process::id() {
+            if let Some(p) = self.pool.take() {
+                std::mem::forget(p);
+            }
+        }
     }
 }
