@@ -1034,7 +1034,12 @@ mod tests {
         let err = Scenario::from_toml(&text, "typo", None)
             .unwrap_err()
             .to_string();
-        assert!(err.contains("peak_sped"), "{err}");
+        // The unknown name is not echoed; Shoal's own field names are listed.
+        assert!(!err.contains("peak_sped"), "{err}");
+        assert!(
+            err.contains("an unknown field") && err.contains("`peak_speed`"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -1075,7 +1080,8 @@ max_thrust = 40.0
         let err = Scenario::from_toml("base = \"paper\"\n[flow]\npeak_sped = 1.0\n", "t", None)
             .unwrap_err()
             .to_string();
-        assert!(err.contains("peak_sped"), "{err}");
+        assert!(!err.contains("peak_sped"), "{err}");
+        assert!(err.contains("in [flow]: an unknown field"), "{err}");
     }
 
     #[test]
