@@ -207,6 +207,11 @@ HOSTILE = {
     "vehicle_field": (f'[[vehicles]]\nname = "a"\n{VEHICLE}{MARK} = 2\n', None),
     "duplicate_key": (f"[flow]\n{MARK} = 1\n{MARK} = 2\n", None),
     "number_out_of_range": ("[time]\nduration = 7777777.0\n", None),
+    # Within ±MAX_MAGNITUDE but refused by the section's own check (a negative time step).
+    "number_refused_by_its_section": ("[time]\nphysics_dt = -0.7777777\n", None),
+    "vehicle_number_refused": (
+        f'[[vehicles]]\nname = "a"\n{VEHICLE}[vehicles.params]\nmass = -7777777.0\n', None
+    ),
 }
 
 

@@ -20,10 +20,21 @@ pub enum ScenarioError {
 }
 
 impl ScenarioError {
+    /// A field with a value the model cannot accept. The message says what the field must be;
+    /// the offending value itself (a trailing `, got …`) is dropped, so an error never quotes
+    /// a file's contents (docs/robustness.md) — only a non-finite number is named.
     pub fn invalid(field: impl Into<String>, message: impl Into<String>) -> Self {
+        let mut message = message.into();
+        if let Some(i) = message.find(", got ") {
+            let value = message[i + ", got ".len()..].trim();
+            let non_finite = matches!(value, "NaN" | "inf" | "-inf");
+            if !non_finite {
+                message.truncate(i);
+            }
+        }
         Self::Invalid {
             field: field.into(),
-            message: message.into(),
+            message,
         }
     }
 }

@@ -138,7 +138,7 @@ pub(super) fn validate(snap: &SavedWorld, sc: &Scenario) -> Result<(), ScenarioE
             .chain(std::iter::once(&env.episode.flow_scale));
         for x in numbers {
             if !(x.is_finite() && x.abs() <= 10.0 * big) {
-                return bad(f("*"), format!("a value {x} is not finite or beyond ±1e7"));
+                return bad(f("*"), "a value is not finite or beyond ±1e7".into());
             }
         }
         for c in env.ctrl.iter().chain(&env.shadow).chain(&env.shadow_next) {
