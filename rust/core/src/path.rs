@@ -176,9 +176,7 @@ impl Path {
                 if !(depth_rate.is_finite() && depth_rate.abs() < *speed) {
                     return Err(ScenarioError::invalid(
                         "path.depth_rate",
-                        format!(
-                            "must be finite and slower than the speed ({speed}), got {depth_rate}"
-                        ),
+                        "must be finite and slower than path.speed",
                     ));
                 }
                 let horizontal = (speed * speed - depth_rate * depth_rate).sqrt();

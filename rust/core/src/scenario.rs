@@ -553,8 +553,8 @@ impl Scenario {
             return Err(ScenarioError::invalid(
                 "time.control_dt",
                 format!(
-                    "{} physics steps per control step, more than the limit of {}",
-                    ratio.round(),
+                    "control_dt / physics_dt is more than the limit of {} physics steps per \
+                     control step",
                     limits::MAX_SUBSTEPS
                 ),
             ));
@@ -563,8 +563,8 @@ impl Scenario {
             return Err(ScenarioError::invalid(
                 "time.duration",
                 format!(
-                    "{:e} physics steps in an episode, more than the limit of {:e}",
-                    t.duration / t.physics_dt,
+                    "duration / physics_dt is more than the limit of {:e} physics steps in an \
+                     episode",
                     limits::MAX_EPISODE_STEPS
                 ),
             ));
@@ -573,10 +573,7 @@ impl Scenario {
         if substeps < 1.0 || (ratio - substeps).abs() > 1e-9 * ratio.max(1.0) {
             return Err(ScenarioError::invalid(
                 "time.control_dt",
-                format!(
-                    "must be an integer multiple of time.physics_dt ({}), got {}",
-                    t.physics_dt, t.control_dt
-                ),
+                "must be an integer multiple of time.physics_dt",
             ));
         }
         let ws = &config.workspace;
