@@ -210,7 +210,8 @@ HOSTILE = {
     # Within ±MAX_MAGNITUDE but refused by the section's own check (a negative time step).
     "number_refused_by_its_section": ("[time]\nphysics_dt = -0.7777777\n", None),
     "vehicle_number_refused": (
-        f'[[vehicles]]\nname = "a"\n{VEHICLE}[vehicles.params]\nmass = -7777777.0\n', None
+        f'[[vehicles]]\nname = "a"\n{VEHICLE}[vehicles.params]\nmass = -7777777.0\n',
+        None,
     ),
 }
 
