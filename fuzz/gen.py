@@ -1738,8 +1738,10 @@ class Generator:
             if r.random() < 0.5:
                 k = r.randrange(len(v)) if v else 0
                 return f"{ref} = {ref}[:{k}]", f"shrink:{label}"
+            # At most 1,000 entries: two dups of the same list would otherwise grow it 10,000×
+            # and the harness's own json.dumps of it, not Shoal, would take the time.
             times = r.choice([2, 3, 100])
-            return f"{ref} = {ref} * {times}", f"dup:{label}"
+            return f"{ref} = ({ref} * {times})[:1000]", f"dup:{label}"
         if isinstance(path[-1], str) and choice < 0.6:
             return f"del {ref}", f"del:{label}"
         if isinstance(v, int | float) and not isinstance(v, bool):
