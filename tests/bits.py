@@ -184,13 +184,7 @@ def cases() -> dict[str, Callable[[], str]]:
     for name in shoal.scenario_presets():
         out[f"preset/{name}"] = lambda n=name: preset_world(n)
         out[f"external/{name}"] = lambda n=name: external_world(n)
-    for env_id in (
-        "shoal/Formation-v1",
-        "shoal/FormationResidual-v1",
-        "shoal/FormationWrench-v1",
-        "shoal/FormationTorpedo-v1",
-        "shoal/FormationCurrentStep-v1",
-    ):
+    for env_id in shoal._GYM_VARIANTS:  # every registered Gymnasium id
         out[f"gym/{env_id}"] = lambda i=env_id: gym_env(i)
     out["vector/Formation-v1"] = vector_env
     out["pettingzoo/formation-v1"] = parallel_env
