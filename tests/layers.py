@@ -48,8 +48,8 @@ FLOORS: dict[str, dict[str, int]] = {
         # 1 ground
         "error": 1, "rng": 1, "kinematics": 1, "limits": 1, "state": 1,
         # 2 models
-        "vehicle": 2, "actuation": 2, "flow": 2, "disturbance": 2, "path": 2, "formation": 2,
-        "sensors": 2, "metrics": 2,
+        "vehicle": 2, "actuation": 2, "grid": 2, "flow": 2, "disturbance": 2, "path": 2,
+        "formation": 2, "sensors": 2, "metrics": 2,
         # 3 controllers (the submodules may import control and each other, without a cycle)
         "control": 3, "control::*": 3,
         # 4 the scenario, 5 per-env mutable state
@@ -67,13 +67,13 @@ FLOORS: dict[str, dict[str, int]] = {
     "rust/python": {
         # 1 conversions and errors, 2 the World class (world.rs; pickle.rs adds its pickling
         # methods), 3 the module registration
-        "error": 1, "convert": 1, "outputs": 1,
+        "error": 1, "convert": 1, "outputs": 1, "fields": 1,
         "world": 2, "pickle": 2,
         "lib": 3,
     },
     "envs/shoal": {
         # 1 leaves: no shoal imports of their own
-        "kinematics": 1, "stats": 1,
+        "kinematics": 1, "stats": 1, "currents": 1,
         # 2 the batched task over the core's World
         "formation": 2,
         # 3 what draws or records a task

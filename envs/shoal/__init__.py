@@ -17,6 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from shoal import currents as _currents
 from shoal._core import (
     STATUS_FAILED,
     STATUS_NON_FINITE,
@@ -27,10 +28,13 @@ from shoal._core import (
     SimulationError,
     World,
     __version__,
+    _register_field_reader,
     preset_toml,
     scenario_presets,
     vehicle_presets,
 )
+
+_register_field_reader(_currents.read_field, str(_currents.data_dir()))
 
 __all__ = [
     "STATUS_FAILED",

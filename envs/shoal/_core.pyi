@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 __all__ = [
     "MAX_ARRAY_LEN",
     "MAX_FILE_BYTES",
+    "MAX_GRID_VALUES",
     "MAX_LANES",
     "MAX_MAGNITUDE",
     "MAX_STATE_BYTES",
@@ -32,6 +33,7 @@ __all__ = [
     "SimulationError",
     "World",
     "__version__",
+    "_register_field_reader",
     "_world_from_state",
     "observation_bounds",
     "preset_toml",
@@ -56,6 +58,7 @@ MAX_FILE_BYTES: int
 MAX_TEXT_BYTES: int
 #: Largest saved-state JSON read (a pickle's state): MAX_VEHICLE_SLOTS × 4096 bytes.
 MAX_STATE_BYTES: int
+MAX_GRID_VALUES: int
 #: Observation values of a learned follower besides its previous action.
 OBS_BASE: int
 #: Index of the leader's velocity (3 values) in the observation.
@@ -136,6 +139,8 @@ class World:
     @property
     def scenario_toml(self) -> str: ...
     @property
+    def flow_fields(self) -> list[dict[str, Any]]: ...
+    @property
     def vehicle_names(self) -> list[str]: ...
     @property
     def workspace(self) -> tuple[list[float], list[float]]: ...
@@ -193,3 +198,4 @@ def observation_bounds(
 def scenario_presets() -> list[str]: ...
 def vehicle_presets() -> list[str]: ...
 def preset_toml(name: str) -> str: ...
+def _register_field_reader(reader: Any, data_dir: str | os.PathLike[str] | None = None) -> None: ...

@@ -191,7 +191,11 @@ def run_formation(
     water = World.from_toml(condition_text(scenario, "water"), 1)
     water.reset(seed=seed)
     smc = recordings[("adaptive_smc", "water")]
-    figures.flow_2d(water, out / "flow_2d.png")
+    if cfg.get("flow", {}).get("kind") == "gridded":
+        figures.flow_2d(water, out / "flow_2d.png", title="Gridded current (one depth per third)")
+        figures.flow_field(water, out / "flow_field.png")
+    else:
+        figures.flow_2d(water, out / "flow_2d.png")
     figures.flow_3d(water, out / "flow_3d.png")
     figures.formation_3d(water, smc, out / "formation_3d.png")
     figures.control_inputs(smc, out / "control_inputs.png")

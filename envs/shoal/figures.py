@@ -27,7 +27,13 @@ def _layer_depths(world: World, n: int = 3) -> list[float]:
     return [lo[2] + (i + 0.5) * (hi[2] - lo[2]) / n for i in range(n)]
 
 
-def flow_2d(world: World, path: Path, t: float = 0.0, step: float = 2.0) -> Path:
+def flow_2d(
+    world: World,
+    path: Path,
+    t: float = 0.0,
+    step: float = 2.0,
+    title: str = "Layered meandering-jet flow",
+) -> Path:
     """Paper Fig. 4a: the current of each depth layer as arrows over its speed."""
     gx, gy = _grid(world, step)
     depths = _layer_depths(world)
@@ -50,8 +56,61 @@ def flow_2d(world: World, path: Path, t: float = 0.0, step: float = 2.0) -> Path
         ax.set_aspect("equal")
     axes[0].set_ylabel("x north (m)")
     fig.colorbar(im, ax=axes, label="current speed (m/s)", shrink=0.85)
-    fig.suptitle(f"Layered meandering-jet flow at t = {t:.0f} s (paper Fig. 4a)")
+    fig.suptitle(f"{title} at t = {t:.0f} s (paper Fig. 4a)")
     fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def flow_field(
+    world: World,
+    path: Path,
+    times: tuple[float, ...] | None = None,
+    depths: tuple[float, ...] | None = None,
+    step: float = 4.0,
+    env: int = 0,
+) -> Path:
+    """A gridded current as env ``env`` flies it: arrows over speed at three depths (columns)
+    and three times of the episode (rows), on one colour scale."""
+    lo, hi = world.workspace
+    if times is None:
+        times = (0.0, world.duration / 2, world.duration)
+    if depths is None:
+        depths = (lo[2], (lo[2] + hi[2]) / 2, hi[2])
+    gx, gy = _grid(world, step)
+    fields = {}
+    for t in times:
+        for z in depths:
+            u, v, w = world.flow_velocity(
+                gx.ravel(), gy.ravel(), np.full(gx.size, z), np.full(gx.size, t), env=env
+            )
+            fields[t, z] = (u.reshape(gx.shape), v.reshape(gx.shape), w.reshape(gx.shape))
+    vmax = max(float(np.hypot(u, v).max()) for u, v, _ in fields.values())
+    fig, axes = plt.subplots(
+        len(times), len(depths), figsize=(4.2 * len(depths), 3.9 * len(times)), squeeze=False
+    )
+    im = None
+    for i, t in enumerate(times):
+        for j, z in enumerate(depths):
+            u, v, w = fields[t, z]
+            ax = axes[i, j]
+            speed = np.hypot(u, v)
+            im = ax.pcolormesh(gy, gx, speed, shading="auto", cmap="viridis", vmin=0, vmax=vmax)
+            ax.quiver(gy, gx, v, u, color="white", scale=max(vmax, 1e-6) * 25, width=0.004)
+            ax.set_title(
+                f"t = {t:.0f} s, depth {z:.1f} m\nmax {speed.max():.2f} m/s, "
+                f"|w| ≤ {np.abs(w).max() * 1000:.1f} mm/s",
+                fontsize=9,
+            )
+            ax.set_aspect("equal")
+            if i == len(times) - 1:
+                ax.set_xlabel("y east (m)")
+            if j == 0:
+                ax.set_ylabel("x north (m)")
+    assert im is not None
+    fig.colorbar(im, ax=axes, label="horizontal current speed (m/s)", shrink=0.8)
+    fig.suptitle(f"Gridded current flown by env {env} (its window of the field)")
+    fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
 

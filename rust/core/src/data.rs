@@ -42,8 +42,10 @@ pub struct EnvState {
     /// The leader's broadcasts, oldest first, as long as the communication delay (one entry
     /// without a delay): what the followers' slots are built from with `anchor = "leader_state"`.
     pub leader_log: VecDeque<Broadcast>,
-    /// Gauss–Markov current state (inertial, m/s).
-    pub gm: [f64; 3],
+    /// The flow's state: the Gauss–Markov current (inertial, m/s), or a gridded field's
+    /// window ([`crate::flow::FlowState`]).
+    #[serde(with = "crate::flow::flow_state_serde")]
+    pub gm: crate::flow::FlowState,
     /// Disturbance series of every vehicle (amplitude, angular frequency, phase triples).
     pub(crate) disturbance: Vec<f64>,
     /// Memory of each vehicle's own controller (unused for external and adaptive-SMC ones).

@@ -1,5 +1,6 @@
 //! Water flow: the paper's meandering jet (eq. 8–9) with analytic velocity, depth layers and
-//! optional rasterisation; uniform and Gauss–Markov currents. See docs/model.md.
+//! optional rasterisation; uniform and Gauss–Markov currents; gridded fields read from files
+//! (`crate::grid`). See docs/model.md and docs/currents.md.
 
 use rand_pcg::Pcg64;
 
@@ -7,6 +8,38 @@ use crate::rng::normal3;
 use serde::{Deserialize, Serialize};
 
 use crate::error::ScenarioError;
+use crate::grid::GridFields;
+pub use crate::grid::GriddedFlow;
+
+/// An env's flow state: the Gauss–Markov current (north, east, down m/s, 0), or a gridded
+/// field's window (time offset s, north offset m, east offset m, field index); zeros for the
+/// deterministic analytic fields.
+pub type FlowState = [f64; 4];
+
+/// (De)serialise a [`FlowState`] as its first three numbers when the fourth is 0 (every flow
+/// but a gridded one with several files), so saved states read as before.
+pub mod flow_state_serde {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(s: &crate::flow::FlowState, ser: S) -> Result<S::Ok, S::Error> {
+        if s[3] == 0.0 {
+            s[..3].serialize(ser)
+        } else {
+            s.serialize(ser)
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(
+        de: D,
+    ) -> Result<crate::flow::FlowState, D::Error> {
+        let v: Vec<f64> = Vec::deserialize(de)?;
+        match v.len() {
+            3 => Ok([v[0], v[1], v[2], 0.0]),
+            4 => Ok([v[0], v[1], v[2], v[3]]),
+            n => Err(serde::de::Error::invalid_length(n, &"3 or 4 numbers")),
+        }
+    }
+}
 
 /// The paper's three layers: |V1| = 2.4 |V2| = 4 |V3|.
 pub const PAPER_LAYER_DIVISORS: [f64; 3] = [1.0, 2.4, 4.0];
@@ -123,6 +156,8 @@ pub enum FlowConfig {
     Uniform(UniformFlow),
     MeanderingJet(MeanderingJet),
     GaussMarkov(GaussMarkovFlow),
+    /// A 4-D field read from CF NetCDF files (docs/currents.md).
+    Gridded(GriddedFlow),
 }
 
 #[derive(Debug, Clone)]
@@ -140,6 +175,7 @@ pub(crate) enum Field {
         tau: f64,
         max_speed: f64,
     },
+    Gridded(GridFields),
 }
 
 /// The jet in the form evaluated at run time.
@@ -340,8 +376,27 @@ fn finite(field: &str, v: &[f64]) -> Result<(), ScenarioError> {
 impl Flow {
     /// Compile a flow for a workspace given by its lower and upper corners.
     pub fn new(cfg: &FlowConfig, lo: [f64; 3], hi: [f64; 3]) -> Result<Self, ScenarioError> {
+        Self::with_fields(cfg, lo, hi, None)
+    }
+
+    /// [`Flow::new`] with the fields of a gridded flow, loaded by [`crate::grid::load`].
+    pub fn with_fields(
+        cfg: &FlowConfig,
+        lo: [f64; 3],
+        hi: [f64; 3],
+        fields: Option<GridFields>,
+    ) -> Result<Self, ScenarioError> {
         let (field, divisors): (Field, &[f64]) = match cfg {
             FlowConfig::None => (Field::None, &[]),
+            FlowConfig::Gridded(_) => match fields {
+                Some(f) => (Field::Gridded(f), &[]),
+                None => {
+                    return Err(ScenarioError::invalid(
+                        "flow.kind",
+                        "a gridded flow is compiled from its loaded fields (Scenario loads them)",
+                    ));
+                }
+            },
             FlowConfig::Uniform(u) => {
                 speeds("flow.velocity", &u.velocity)?;
                 let (change_time, after) = match (u.change_time, u.velocity_after) {
@@ -463,6 +518,14 @@ impl Flow {
         matches!(self.field, Field::GaussMarkov { .. })
     }
 
+    /// The fields of a gridded flow, if this is one.
+    pub fn grid(&self) -> Option<&GridFields> {
+        match &self.field {
+            Field::Gridded(g) => Some(g),
+            _ => None,
+        }
+    }
+
     /// True when there is no current at all.
     pub fn is_still(&self) -> bool {
         matches!(self.field, Field::None)
@@ -532,13 +595,13 @@ impl Flow {
     /// Inertial water velocity at position `p` and time `t`. `gm` is the env's Gauss–Markov
     /// state (ignored by deterministic fields).
     #[inline]
-    pub fn velocity(&self, p: [f64; 3], t: f64, gm: &[f64; 3]) -> [f64; 3] {
+    pub fn velocity(&self, p: [f64; 3], t: f64, gm: &FlowState) -> [f64; 3] {
         self.velocity_at(p, &self.clock(t), gm)
     }
 
     /// [`Flow::velocity`] with the time-dependent part precomputed by [`Flow::clock`].
     #[inline]
-    pub fn velocity_at(&self, p: [f64; 3], clock: &FlowClock, gm: &[f64; 3]) -> [f64; 3] {
+    pub fn velocity_at(&self, p: [f64; 3], clock: &FlowClock, gm: &FlowState) -> [f64; 3] {
         let base = match &self.field {
             Field::None => return [0.0; 3],
             Field::Uniform {
@@ -552,7 +615,8 @@ impl Flow {
                     *before
                 }
             }
-            Field::GaussMarkov { .. } => *gm,
+            Field::GaussMarkov { .. } => [gm[0], gm[1], gm[2]],
+            Field::Gridded(g) => g.velocity(p, clock.t, gm),
             Field::Jet(j) => {
                 let (mut x, mut y) = (p[0], p[1]);
                 if j.raster > 0.0 {
@@ -591,9 +655,21 @@ impl Flow {
         Some(j.speed_scale * c / j.inv_l)
     }
 
-    /// Initial Gauss–Markov state (a stationary draw), or zeros.
-    pub fn gm_initial(&self, rng: &mut Pcg64) -> [f64; 3] {
-        match &self.field {
+    /// Initial flow state: a stationary Gauss–Markov draw, a gridded field's window (start
+    /// time, offset, file: four uniform draws), or zeros.
+    pub fn gm_initial(&self, rng: &mut Pcg64) -> FlowState {
+        use rand::RngExt;
+        let gm = match &self.field {
+            Field::Gridded(g) => {
+                let u: [f64; 4] = std::array::from_fn(|_| rng.random::<f64>());
+                let n = g.fields.len();
+                return [
+                    g.random_start * u[0],
+                    g.random_offset[0] * (2.0 * u[1] - 1.0),
+                    g.random_offset[1] * (2.0 * u[2] - 1.0),
+                    ((u[3] * n as f64) as usize).min(n - 1) as f64,
+                ];
+            }
             Field::GaussMarkov {
                 mean,
                 std,
@@ -611,11 +687,12 @@ impl Flow {
                 )
             }
             _ => [0.0; 3],
-        }
+        };
+        [gm[0], gm[1], gm[2], 0.0]
     }
 
     /// Advance the Gauss–Markov state by `dt` (exact OU discretisation), capped.
-    pub fn gm_advance(&self, state: &mut [f64; 3], dt: f64, rng: &mut Pcg64) {
+    pub fn gm_advance(&self, state: &mut FlowState, dt: f64, rng: &mut Pcg64) {
         if let Field::GaussMarkov {
             mean,
             std,
@@ -629,7 +706,8 @@ impl Flow {
             for i in 0..3 {
                 state[i] = mean[i] + (state[i] - mean[i]) * phi + std[i] * kick * n[i];
             }
-            *state = cap(*state, *max_speed);
+            let c = cap([state[0], state[1], state[2]], *max_speed);
+            state[..3].copy_from_slice(&c);
         }
     }
 }
@@ -700,7 +778,7 @@ mod tests {
             let psi = |x: f64, y: f64| flow.stream_function(x, y, t).unwrap();
             let u_num = -(psi(x, y + h) - psi(x, y - h)) / (2.0 * h);
             let v_num = (psi(x + h, y) - psi(x - h, y)) / (2.0 * h);
-            let v = flow.velocity([x, y, 1.0], t, &[0.0; 3]);
+            let v = flow.velocity([x, y, 1.0], t, &[0.0; 4]);
             assert!((v[0] - u_num).abs() < 1e-6, "U {} vs {u_num}", v[0]);
             assert!((v[1] - v_num).abs() < 1e-6, "V {} vs {v_num}", v[1]);
         }
@@ -713,7 +791,7 @@ mod tests {
         let h = 1e-4;
         for _ in 0..500 {
             let (x, y, t) = (80.0 * r.next(), 80.0 * r.next(), 200.0 * r.next());
-            let vel = |x: f64, y: f64| flow.velocity([x, y, 1.0], t, &[0.0; 3]);
+            let vel = |x: f64, y: f64| flow.velocity([x, y, 1.0], t, &[0.0; 4]);
             let div = (vel(x + h, y)[0] - vel(x - h, y)[0]) / (2.0 * h)
                 + (vel(x, y + h)[1] - vel(x, y - h)[1]) / (2.0 * h);
             assert!(div.abs() < 1e-6, "divergence {div} at ({x}, {y}, {t})");
@@ -754,9 +832,9 @@ mod tests {
     fn layer_ratios_are_exact() {
         let flow = paper_jet(0.0);
         let (x, y, t) = (33.3, 41.7, 12.5);
-        let v1 = flow.velocity([x, y, 2.0], t, &[0.0; 3]);
-        let v2 = flow.velocity([x, y, 10.0], t, &[0.0; 3]);
-        let v3 = flow.velocity([x, y, 18.0], t, &[0.0; 3]);
+        let v1 = flow.velocity([x, y, 2.0], t, &[0.0; 4]);
+        let v2 = flow.velocity([x, y, 10.0], t, &[0.0; 4]);
+        let v3 = flow.velocity([x, y, 18.0], t, &[0.0; 4]);
         let s = |v: [f64; 3]| v[0].hypot(v[1]);
         assert_relative_eq!(s(v1), 2.4 * s(v2), max_relative = 1e-14);
         assert_relative_eq!(s(v1), 4.0 * s(v3), max_relative = 1e-14);
@@ -769,7 +847,7 @@ mod tests {
         let mut best: f64 = 0.0;
         for _ in 0..200_000 {
             let (x, y, t) = (80.0 * r.next(), 80.0 * r.next(), 400.0 * r.next());
-            let v = flow.velocity([x, y, 0.5], t, &[0.0; 3]);
+            let v = flow.velocity([x, y, 0.5], t, &[0.0; 4]);
             let s = v[0].hypot(v[1]);
             assert!(s <= 0.5 * (1.0 + 1e-12), "speed {s} > peak");
             best = best.max(s);
@@ -786,8 +864,8 @@ mod tests {
             let (x, y, t) = (80.0 * r.next(), 80.0 * r.next(), 100.0 * r.next());
             let c = [x.floor() + 0.5, y.floor() + 0.5, 3.0];
             assert_eq!(
-                rast.velocity([x, y, 3.0], t, &[0.0; 3]),
-                cont.velocity(c, t, &[0.0; 3])
+                rast.velocity([x, y, 3.0], t, &[0.0; 4]),
+                cont.velocity(c, t, &[0.0; 4])
             );
         }
     }
@@ -805,8 +883,8 @@ mod tests {
             ];
             if flow.raster_cell(p) == flow.raster_cell(q) {
                 assert_eq!(
-                    flow.velocity(p, 7.0, &[0.0; 3]),
-                    flow.velocity(q, 7.0, &[0.0; 3])
+                    flow.velocity(p, 7.0, &[0.0; 4]),
+                    flow.velocity(q, 7.0, &[0.0; 4])
                 );
             }
         }

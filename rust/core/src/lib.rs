@@ -6,7 +6,8 @@
 //! 1. ground: [`error`], [`rng`] (seeded streams), [`kinematics`], [`limits`], [`state`]
 //!    (the plain state types);
 //! 2. models: [`vehicle`] (Fossen 6-DOF), [`actuation`] (eq. 24 thrusters, wrench, torpedo),
-//!    [`flow`] (the meandering jet, layers, raster, uniform, Gauss–Markov), [`disturbance`],
+//!    [`grid`] (gridded fields read from files, checked and interpolated) under [`flow`] (the
+//!    meandering jet, layers, raster, uniform, Gauss–Markov, gridded), [`disturbance`],
 //!    [`path`], [`formation`], [`sensors`], [`metrics`];
 //! 3. controllers: [`control`] (the trait and its inputs and outputs; gains as data in
 //!    `control::gains`; guidance and allocation maths in `control::guidance`; SMC, MPC, PID);
@@ -28,6 +29,7 @@ pub mod disturbance;
 pub mod error;
 pub mod flow;
 pub mod formation;
+pub mod grid;
 pub mod kernel;
 pub mod kinematics;
 pub mod limits;

@@ -37,6 +37,7 @@ pub const SCENARIO_PRESETS: &[(&str, &str)] = &[
         "current_step",
         include_str!("../../../scenarios/current_step.toml"),
     ),
+    ("gridded", include_str!("../../../scenarios/gridded.toml")),
 ];
 
 /// Vehicle presets shipped with Shoal: (name, TOML text).
@@ -696,7 +697,17 @@ impl Scenario {
                 }
             }
         }
-        let flow = Flow::new(&config.flow, lo, hi)?;
+        let fields = match &mut config.flow {
+            crate::flow::FlowConfig::Gridded(g) => Some(crate::grid::load(
+                g,
+                base_dir,
+                lo,
+                hi,
+                config.time.duration,
+            )?),
+            _ => None,
+        };
+        let flow = Flow::with_fields(&config.flow, lo, hi, fields)?;
         let actuator = Actuator::new(&config.actuation)?;
         if let Some(d) = &config.disturbance {
             d.validate()?;

@@ -1,6 +1,7 @@
 //! `shoal._core`: the PyO3 binding of `shoal-core`, one file per concept — module
 //! registration here; the `World` class (`world.rs`), argument conversion (`convert.rs`),
-//! output dicts (`outputs.rs`), pickling (`pickle.rs`), errors (`error.rs`). It converts and
+//! output dicts (`outputs.rs`), pickling (`pickle.rs`), errors (`error.rs`), the field reader
+//! of gridded flows (`fields.rs`). It converts and
 //! validates arrays, releases the GIL while stepping and maps errors; all physics, control and
 //! task rules live in `shoal-core`.
 
@@ -9,6 +10,7 @@
 
 mod convert;
 mod error;
+mod fields;
 mod outputs;
 mod pickle;
 mod world;
@@ -50,6 +52,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(scenario_presets, m)?)?;
     m.add_function(wrap_pyfunction!(vehicle_presets, m)?)?;
     m.add_function(wrap_pyfunction!(preset_toml, m)?)?;
+    m.add_function(wrap_pyfunction!(fields::_register_field_reader, m)?)?;
     m.add("ScenarioError", py.get_type::<ScenarioError>())?;
     m.add("SimulationError", py.get_type::<SimulationError>())?;
     m.add("InternalError", py.get_type::<InternalError>())?;
@@ -112,5 +115,6 @@ fn limits(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("MAX_FILE_BYTES", l::MAX_FILE_BYTES)?;
     m.add("MAX_TEXT_BYTES", l::MAX_TEXT_BYTES)?;
     m.add("MAX_STATE_BYTES", l::MAX_STATE_BYTES)?;
+    m.add("MAX_GRID_VALUES", shoal_core::grid::MAX_GRID_VALUES)?;
     Ok(())
 }

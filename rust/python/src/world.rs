@@ -396,6 +396,28 @@ impl World {
     fn scenario_toml(&self) -> PyResult<String> {
         with_world(self, false, |w| Ok(w.scenario().to_toml()))
     }
+    /// The fields of a gridded flow (empty for the analytic flows), one dict per file flown:
+    /// `file` (absolute path), `sha256` (of its bytes, what a saved world is checked against),
+    /// `shape` (time, depth, north, east nodes), `description`.
+    #[getter]
+    fn flow_fields<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyDict>>> {
+        with_world(self, false, |w| {
+            let Some(g) = w.scenario().flow.grid() else {
+                return Ok(Vec::new());
+            };
+            g.fields
+                .iter()
+                .map(|f| {
+                    let d = PyDict::new(py);
+                    d.set_item("file", f.file.display().to_string())?;
+                    d.set_item("sha256", &f.sha256)?;
+                    d.set_item("shape", f.shape().to_vec())?;
+                    d.set_item("description", &f.description)?;
+                    Ok(d)
+                })
+                .collect()
+        })
+    }
     #[getter]
     fn vehicle_names(&self) -> PyResult<Vec<String>> {
         with_world(self, false, |w| Ok(vehicle_names(w)))

@@ -90,7 +90,7 @@ pub struct Forecast<'a> {
     /// Time now (s).
     pub time: f64,
     /// The env's Gauss–Markov state (held over the horizon).
-    pub gm: [f64; 3],
+    pub gm: crate::flow::FlowState,
     /// Velocity scale: the episode's flow scale times (1 + gain error).
     pub scale: f64,
     /// Timing error (s): the forecast is the field at t + this.

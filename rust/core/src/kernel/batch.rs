@@ -137,7 +137,7 @@ fn rk4<const N: usize>(
     tau: &[L<N>; 6],
     t: L<N>,
     dt: f64,
-    gm: &[L<N>; 3],
+    gm: &[L<N>; 4],
     dist: &[[L<N>; 3]; 3],
 ) -> ([L<N>; 6], [L<N>; 6], Failures<N>) {
     let h = 0.5 * dt;
@@ -277,12 +277,12 @@ pub fn physics<const N: usize>(
             let p = &model.phases[g.phase];
             let lane = |i: usize| g.lanes[i].unwrap_or(g.lanes[0].expect("real lane"));
             let mut t = [0.0; N];
-            let mut gm: [[f64; N]; 3] = [[0.0; N]; 3];
+            let mut gm: [[f64; N]; 4] = [[0.0; N]; 4];
             let mut dist: [[[f64; N]; 3]; 3] = [[[0.0; N]; 3]; 3];
             for i in 0..N {
                 let (e, v) = lane(i);
                 t[i] = (steps0[e] + s as u64) as f64 * dt;
-                for k in 0..3 {
+                for k in 0..4 {
                     gm[k][i] = envs[e].gm[k];
                 }
                 if let Some(len) = dist_len {
@@ -294,7 +294,7 @@ pub fn physics<const N: usize>(
                     }
                 }
             }
-            let gm: [L<N>; 3] = gm.map(L);
+            let gm: [L<N>; 4] = gm.map(L);
             let dist: [[L<N>; 3]; 3] = dist.map(|d| d.map(L));
             let mut thrust = g.thrust;
             let tau = actuate(&sc.actuator, lag, &g.cmd, &mut thrust);

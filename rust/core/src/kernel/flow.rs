@@ -57,7 +57,7 @@ pub fn velocity<const N: usize>(
     flow: &Flow,
     p: [L<N>; 3],
     c: &LaneClock<N>,
-    gm: &[L<N>; 3],
+    gm: &[L<N>; 4],
     scale: L<N>,
 ) -> [L<N>; 3] {
     let base: [L<N>; 3] = match &flow.field {
@@ -74,7 +74,19 @@ pub fn velocity<const N: usize>(
             }
             v
         }
-        Field::GaussMarkov { .. } => *gm,
+        Field::GaussMarkov { .. } => [gm[0], gm[1], gm[2]],
+        // A gather per lane: the scalar sampler, so every path gives the same bits.
+        Field::Gridded(g) => {
+            let mut v = [L::ZERO; 3];
+            for i in 0..N {
+                let w = [gm[0].0[i], gm[1].0[i], gm[2].0[i], gm[3].0[i]];
+                let s = g.velocity([p[0].0[i], p[1].0[i], p[2].0[i]], c.t.0[i], &w);
+                for k in 0..3 {
+                    v[k].0[i] = s[k];
+                }
+            }
+            v
+        }
         Field::Jet(j) => {
             let (mut x, mut y) = (p[0], p[1]);
             if j.raster > 0.0 {

@@ -104,7 +104,7 @@ fn rk4(
     v: &mut VehicleState,
     clocks: &[FlowClock; 3],
     dt: f64,
-    gm: &[f64; 3],
+    gm: &crate::flow::FlowState,
     flow_scale: f64,
     dist: Option<[[f64; 3]; 3]>,
 ) -> Result<(), Status> {

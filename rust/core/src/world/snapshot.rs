@@ -160,6 +160,17 @@ pub(super) fn validate(snap: &SavedWorld, sc: &Scenario) -> Result<(), ScenarioE
                 );
             }
         }
+        if let Some(g) = sc.flow.grid() {
+            let i = env.gm[3];
+            if !(i >= 0.0 && i.fract() == 0.0 && (i as usize) < g.fields.len()) {
+                return bad(
+                    f("gm"),
+                    format!("field index {i} is not one of the {} files", g.fields.len()),
+                );
+            }
+        } else if env.gm[3] != 0.0 {
+            return bad(f("gm"), "a fourth number only with a gridded flow".into());
+        }
         if env.episode.flow_scale < 0.0 {
             return bad(f("episode.flow_scale"), "must be ≥ 0".into());
         }

@@ -1,0 +1,698 @@
+//! Gridded currents: a 4-D field (time, depth, north, east) of water velocities, read from
+//! CF NetCDF files by the field reader that the host registers (the Python package registers
+//! one built on xarray), checked here, and interpolated linearly in each axis (trilinear in
+//! space, linear in time). See docs/currents.md.
+//!
+//! The core never parses NetCDF: it asks the registered [`FieldReader`] for arrays already on
+//! Shoal's axes (seconds from the episode's time origin, metres down / north / east) and checks
+//! everything it is handed (shapes, monotonic finite axes, finite values, size against
+//! [`MAX_GRID_VALUES`], coverage of the workspace and the episode).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, RwLock};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::ScenarioError;
+
+/// Largest gridded field accepted: this many stored velocity components (f32) over all the
+/// files of a world (4 bytes each: 64 Mi values are 256 MiB).
+pub const MAX_GRID_VALUES: usize = 1 << 26;
+
+/// Which of the flow's file lists a world flies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Split {
+    /// `files` (or `path`): the training fields.
+    #[default]
+    Train,
+    /// `test_files`: the held-out fields.
+    Test,
+}
+
+/// What to do with missing values (land, below the sea floor, `_FillValue`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum LandPolicy {
+    /// Refuse the field, naming the file, the variable and the first missing node.
+    #[default]
+    Error,
+    /// Still water at missing nodes (counted in the field's description).
+    Zero,
+}
+
+/// The time origin of an episode in the file: seconds after its first record, or a date.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum StartTime {
+    Seconds(f64),
+    /// An ISO 8601 date and time in the file's calendar, e.g. "2024-03-01T06:00:00".
+    Date(String),
+}
+
+/// Names of the velocity variables, when the file's `standard_name`s and the common names do
+/// not find them.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct Variables {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub east: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub north: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub up: Option<String>,
+}
+
+impl Variables {
+    fn is_empty(&self) -> bool {
+        self.east.is_none() && self.north.is_none() && self.up.is_none()
+    }
+}
+
+/// `[flow] kind = "gridded"`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct GriddedFlow {
+    /// One field file (shorthand for `files = [path]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path: Option<String>,
+    /// The training fields: each env draws one at reset (seeded).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub files: Vec<String>,
+    /// Held-out fields, flown instead with `split = "test"`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub test_files: Vec<String>,
+    #[serde(default)]
+    pub split: Split,
+    /// Geographic files: the (latitude, longitude) in degrees of the workspace's origin
+    /// (x = 0, y = 0). Metric files: the (north, east) in metres of the file's coordinates that
+    /// Shoal's origin sits at (default 0, 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub origin: Option<[f64; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_time: Option<StartTime>,
+    #[serde(default, skip_serializing_if = "Variables::is_empty")]
+    pub variables: Variables,
+    #[serde(default)]
+    pub land: LandPolicy,
+    /// Each env's episode starts a uniform draw in [0, random_start] s later in the field.
+    #[serde(default)]
+    pub random_start: f64,
+    /// Each env's field is shifted by a uniform draw in ±random_offset (north, east) metres.
+    #[serde(default)]
+    pub random_offset: [f64; 2],
+    /// SHA-256 of each file flown, by its absolute path: filled in at load, checked when given
+    /// (a saved world, or a scenario that pins its data).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub sha256: BTreeMap<String, String>,
+}
+
+impl GriddedFlow {
+    /// The files of the split in use.
+    pub fn flown(&self) -> &[String] {
+        match self.split {
+            Split::Train => &self.files,
+            Split::Test => &self.test_files,
+        }
+    }
+
+    /// The region a field must cover for this workspace and episode length, on Shoal's axes.
+    pub fn region(&self, lo: [f64; 3], hi: [f64; 3], duration: f64) -> Region {
+        let [dn, de] = self.random_offset;
+        Region {
+            north: [lo[0] - dn, hi[0] + dn],
+            east: [lo[1] - de, hi[1] + de],
+            depth: [lo[2], hi[2]],
+            time: [0.0, duration + self.random_start],
+        }
+    }
+}
+
+/// What a field must cover (Shoal's axes: m north, m east, m down, s from the time origin).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Region {
+    pub north: [f64; 2],
+    pub east: [f64; 2],
+    pub depth: [f64; 2],
+    pub time: [f64; 2],
+}
+
+/// One field as the reader hands it over.
+#[derive(Debug, Clone)]
+pub struct RawField {
+    /// Seconds from the time origin, increasing (one record: a steady field).
+    pub time: Vec<f64>,
+    /// Metres, positive down, increasing (one level: no depth structure).
+    pub depth: Vec<f64>,
+    /// Metres north of Shoal's origin, increasing.
+    pub north: Vec<f64>,
+    /// Metres east of Shoal's origin, increasing.
+    pub east: Vec<f64>,
+    /// Velocity (north, east, down) in m/s at every node, C order (time, depth, north, east, 3).
+    pub velocity: Vec<f32>,
+    /// SHA-256 of the file's bytes (hex).
+    pub sha256: String,
+    /// A one-line description (variables used, nodes filled as land).
+    pub description: String,
+}
+
+/// What the core asks of a field reader.
+#[derive(Debug, Clone, Serialize)]
+pub struct FieldRequest<'a> {
+    /// The file, absolute.
+    pub file: &'a Path,
+    pub config: &'a GriddedFlow,
+    /// The region the field must cover; the reader may cut the file down to it (keeping one
+    /// node beyond each side where the file has one).
+    pub region: Region,
+    /// Most velocity components the reader may hand over for this file.
+    pub max_values: usize,
+}
+
+impl FieldRequest<'_> {
+    /// The flow's configuration as JSON (what a reader in another language parses).
+    pub fn config_json(&self) -> String {
+        serde_json::to_string(self.config).expect("a flow configuration serialises")
+    }
+}
+
+/// Reads field files: registered once by the host (see [`set_reader`]).
+pub trait FieldReader: Send + Sync {
+    /// Read one file for `request`; errors name the file and the variable.
+    fn read(&self, request: &FieldRequest<'_>) -> Result<RawField, ScenarioError>;
+    /// The folder that relative field paths of presets and of TOML text without a folder
+    /// resolve against.
+    fn data_dir(&self) -> Option<PathBuf> {
+        None
+    }
+}
+
+type Reader = Arc<dyn FieldReader>;
+
+static READER: RwLock<Option<Reader>> = RwLock::new(None);
+
+/// Register the field reader used by every gridded flow from now on.
+pub fn set_reader(reader: Arc<dyn FieldReader>) {
+    *READER
+        .write()
+        .unwrap_or_else(std::sync::PoisonError::into_inner) = Some(reader);
+}
+
+fn reader() -> Result<Reader, ScenarioError> {
+    READER
+        .read()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+        .clone()
+        .ok_or_else(|| {
+            ScenarioError::invalid(
+                "flow.kind",
+                "a gridded flow needs a field reader: the Python package `shoal` registers one \
+                 (xarray); the Rust core alone reads no NetCDF",
+            )
+        })
+}
+
+/// A field on Shoal's axes, checked.
+#[derive(Debug, Clone)]
+pub struct GridField {
+    pub(crate) time: Vec<f64>,
+    pub(crate) depth: Vec<f64>,
+    pub(crate) north: Vec<f64>,
+    pub(crate) east: Vec<f64>,
+    values: Vec<f32>,
+    strides: [usize; 4],
+    /// The file it came from and its content hash.
+    pub file: PathBuf,
+    pub sha256: String,
+    pub description: String,
+}
+
+fn axis(file: &Path, name: &str, a: &[f64]) -> Result<(), ScenarioError> {
+    let bad = |m: String| {
+        ScenarioError::invalid(
+            "flow.files",
+            format!("{}: coordinate {name}: {m}", file.display()),
+        )
+    };
+    if a.is_empty() {
+        return Err(bad("has no values".into()));
+    }
+    if let Some(x) = a.iter().find(|x| !x.is_finite()) {
+        return Err(bad(format!("holds a non-finite value ({x})")));
+    }
+    if let Some(i) = (1..a.len()).find(|&i| a[i] <= a[i - 1]) {
+        return Err(bad(format!(
+            "must be strictly monotonic, but value {i} ({}) does not follow value {} ({})",
+            a[i],
+            i - 1,
+            a[i - 1]
+        )));
+    }
+    Ok(())
+}
+
+fn covers(
+    file: &Path,
+    name: &str,
+    a: &[f64],
+    need: [f64; 2],
+    unit: &str,
+) -> Result<(), ScenarioError> {
+    // One node: uniform along this axis, nothing to cover.
+    if a.len() == 1 || (a[0] <= need[0] + 1e-9 && a[a.len() - 1] >= need[1] - 1e-9) {
+        return Ok(());
+    }
+    Err(ScenarioError::invalid(
+        "flow.files",
+        format!(
+            "{}: the field covers {}–{}{unit} along {name}, but the workspace and the episode \
+             need {}–{}{unit} (random offsets and start times included)",
+            file.display(),
+            a[0],
+            a[a.len() - 1],
+            need[0],
+            need[1],
+        ),
+    ))
+}
+
+impl GridField {
+    /// Check a reader's arrays against the region they must cover.
+    pub fn new(file: &Path, raw: RawField, region: &Region) -> Result<Self, ScenarioError> {
+        for (name, a) in [
+            ("time", &raw.time),
+            ("depth", &raw.depth),
+            ("north", &raw.north),
+            ("east", &raw.east),
+        ] {
+            axis(file, name, a)?;
+        }
+        let dims = [
+            raw.time.len(),
+            raw.depth.len(),
+            raw.north.len(),
+            raw.east.len(),
+        ];
+        let n = dims.iter().try_fold(3usize, |acc, &d| acc.checked_mul(d));
+        if n.is_none_or(|n| n > MAX_GRID_VALUES) {
+            return Err(ScenarioError::invalid(
+                "flow.files",
+                format!(
+                    "{}: a field of {dims:?} nodes × 3 components is more than the limit of \
+                     {MAX_GRID_VALUES} values; cut the file down to the workspace and the \
+                     episode",
+                    file.display()
+                ),
+            ));
+        }
+        let n = n.unwrap_or(0);
+        if raw.velocity.len() != n {
+            return Err(ScenarioError::invalid(
+                "flow.files",
+                format!(
+                    "{}: {} velocity values for {dims:?} nodes × 3 components",
+                    file.display(),
+                    raw.velocity.len()
+                ),
+            ));
+        }
+        if let Some(i) = raw.velocity.iter().position(|v| !v.is_finite()) {
+            return Err(ScenarioError::invalid(
+                "flow.files",
+                format!(
+                    "{}: velocity value {i} is not finite ({})",
+                    file.display(),
+                    raw.velocity[i]
+                ),
+            ));
+        }
+        let m = crate::limits::MAX_SPEED as f32;
+        if let Some(v) = raw.velocity.iter().find(|v| v.abs() > m) {
+            return Err(ScenarioError::invalid(
+                "flow.files",
+                format!(
+                    "{}: a velocity of {v} m/s is beyond ±{m} m/s (wrong units?)",
+                    file.display()
+                ),
+            ));
+        }
+        covers(file, "time", &raw.time, region.time, " s")?;
+        covers(file, "north", &raw.north, region.north, " m")?;
+        covers(file, "east", &raw.east, region.east, " m")?;
+        // Above the shallowest level the shallowest level's current holds (ocean models'
+        // top level sits 0.5–1 m down); the deepest point must be covered.
+        let deep = [region.depth[1], region.depth[1]];
+        covers(file, "depth", &raw.depth, deep, " m")?;
+        let strides = [
+            dims[1] * dims[2] * dims[3] * 3,
+            dims[2] * dims[3] * 3,
+            dims[3] * 3,
+            3,
+        ];
+        Ok(Self {
+            time: raw.time,
+            depth: raw.depth,
+            north: raw.north,
+            east: raw.east,
+            values: raw.velocity,
+            strides,
+            file: file.to_path_buf(),
+            sha256: raw.sha256,
+            description: raw.description,
+        })
+    }
+
+    /// Nodes per axis (time, depth, north, east).
+    pub fn shape(&self) -> [usize; 4] {
+        [
+            self.time.len(),
+            self.depth.len(),
+            self.north.len(),
+            self.east.len(),
+        ]
+    }
+
+    /// Stored velocity components.
+    pub fn len(&self) -> usize {
+        self.values.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.values.is_empty()
+    }
+
+    /// Velocity (north, east, down) at `p` (x north, y east, z down, m) and time `t` (s):
+    /// linear in each axis between the nodes around the point, the edge values beyond the
+    /// grid (constant extrapolation).
+    #[inline]
+    pub fn sample(&self, p: [f64; 3], t: f64) -> [f64; 3] {
+        let (it, wt) = bracket(&self.time, t);
+        let (iz, wz) = bracket(&self.depth, p[2]);
+        let (ix, wx) = bracket(&self.north, p[0]);
+        let (iy, wy) = bracket(&self.east, p[1]);
+        let s = self.strides;
+        let mut out = [0.0; 3];
+        for (c, o) in out.iter_mut().enumerate() {
+            let at = |a: usize, b: usize, x: usize, y: usize| -> f64 {
+                f64::from(self.values[a * s[0] + b * s[1] + x * s[2] + y * s[3] + c])
+            };
+            let plane = |a: usize, b: usize| {
+                let row = |x: usize| lerp(at(a, b, x, iy.0), at(a, b, x, iy.1), wy);
+                lerp(row(ix.0), row(ix.1), wx)
+            };
+            let cube = |a: usize| lerp(plane(a, iz.0), plane(a, iz.1), wz);
+            *o = lerp(cube(it.0), cube(it.1), wt);
+        }
+        out
+    }
+}
+
+#[inline]
+fn lerp(a: f64, b: f64, w: f64) -> f64 {
+    a + (b - a) * w
+}
+
+/// The nodes (i, i + 1) around `q` on axis `a` and the weight of the second, clamped to the
+/// axis's ends.
+#[inline]
+fn bracket(a: &[f64], q: f64) -> ((usize, usize), f64) {
+    let n = a.len();
+    if n == 1 || q <= a[0] {
+        return ((0, 0), 0.0);
+    }
+    if q >= a[n - 1] {
+        return ((n - 1, n - 1), 0.0);
+    }
+    // First index with a[i] > q, in 1..n: the cell is (i - 1, i).
+    let i = a.partition_point(|&x| x <= q);
+    let lo = i - 1;
+    ((lo, i), (q - a[lo]) / (a[i] - a[lo]))
+}
+
+/// The fields of a gridded flow, one per file of the split flown.
+#[derive(Debug, Clone)]
+pub struct GridFields {
+    pub fields: Vec<Arc<GridField>>,
+    pub random_start: f64,
+    pub random_offset: [f64; 2],
+}
+
+impl GridFields {
+    /// Velocity for window `w` = (time offset s, north offset m, east offset m, field index).
+    #[inline]
+    pub fn velocity(&self, p: [f64; 3], t: f64, w: &[f64; 4]) -> [f64; 3] {
+        let i = (w[3] as usize).min(self.fields.len() - 1);
+        self.fields[i].sample([p[0] + w[1], p[1] + w[2], p[2]], t + w[0])
+    }
+}
+
+/// Resolve a field path: absolute as given; relative against the scenario's folder, then
+/// against the reader's data folder (where the shipped fields live; presets and text without a
+/// folder have only that).
+fn resolve(
+    name: &str,
+    base_dir: Option<&Path>,
+    reader: &Reader,
+    field: &str,
+) -> Result<PathBuf, ScenarioError> {
+    let p = Path::new(name);
+    let candidates: Vec<PathBuf> = if p.is_absolute() {
+        vec![p.to_path_buf()]
+    } else {
+        base_dir
+            .into_iter()
+            .map(Path::to_path_buf)
+            .chain(reader.data_dir())
+            .map(|d| d.join(p))
+            .collect()
+    };
+    if candidates.is_empty() {
+        return Err(ScenarioError::invalid(
+            field,
+            format!("{name:?} is relative and there is no folder to resolve it against"),
+        ));
+    }
+    match candidates.iter().find(|c| c.is_file()) {
+        Some(c) => Ok(std::path::absolute(c).unwrap_or_else(|_| c.clone())),
+        None => Err(ScenarioError::invalid(
+            field,
+            format!(
+                "no field file {name:?} (looked for {})",
+                candidates
+                    .iter()
+                    .map(|c| c.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        )),
+    }
+}
+
+fn check_config(g: &GriddedFlow) -> Result<(), ScenarioError> {
+    let big = crate::limits::MAX_MAGNITUDE;
+    crate::limits::check_range("flow.random_start", g.random_start, 0.0, big, " s")?;
+    for (i, &o) in g.random_offset.iter().enumerate() {
+        crate::limits::check_range(&format!("flow.random_offset[{i}]"), o, 0.0, big, " m")?;
+    }
+    if let Some(o) = g.origin {
+        for (i, &x) in o.iter().enumerate() {
+            crate::limits::check_range(&format!("flow.origin[{i}]"), x, -big, big, "")?;
+        }
+    }
+    if let Some(StartTime::Seconds(s)) = g.start_time {
+        crate::limits::check_range("flow.start_time", s, -1e12, 1e12, " s")?;
+    }
+    Ok(())
+}
+
+/// Resolve the files of a gridded flow, read them through the registered reader and check
+/// them; the configuration comes back self-contained (absolute paths, `path` folded into
+/// `files`, every flown file's SHA-256 pinned).
+pub fn load(
+    g: &mut GriddedFlow,
+    base_dir: Option<&Path>,
+    lo: [f64; 3],
+    hi: [f64; 3],
+    duration: f64,
+) -> Result<GridFields, ScenarioError> {
+    check_config(g)?;
+    if let Some(p) = g.path.take() {
+        if !g.files.is_empty() {
+            return Err(ScenarioError::invalid(
+                "flow.path",
+                "give either `path` or `files`, not both",
+            ));
+        }
+        g.files = vec![p];
+    }
+    if g.files.is_empty() {
+        return Err(ScenarioError::invalid(
+            "flow.files",
+            "a gridded flow needs `path = \"field.nc\"` or `files = [...]`",
+        ));
+    }
+    if g.split == Split::Test && g.test_files.is_empty() {
+        return Err(ScenarioError::invalid(
+            "flow.test_files",
+            "split = \"test\" needs held-out `test_files`",
+        ));
+    }
+    let reader = reader()?;
+    let absolute = |list: &mut Vec<String>, name: &str| -> Result<(), ScenarioError> {
+        if list.len() > 1024 {
+            return Err(ScenarioError::invalid(
+                format!("flow.{name}"),
+                format!("{} files, more than the limit of 1024", list.len()),
+            ));
+        }
+        for (i, f) in list.iter_mut().enumerate() {
+            let p = resolve(f, base_dir, &reader, &format!("flow.{name}[{i}]"))?;
+            *f = p.display().to_string();
+        }
+        Ok(())
+    };
+    absolute(&mut g.files, "files")?;
+    absolute(&mut g.test_files, "test_files")?;
+    if let Some(f) = g.test_files.iter().find(|f| g.files.contains(f)) {
+        return Err(ScenarioError::invalid(
+            "flow.test_files",
+            format!("{f} is also a training file: held-out fields must not be trained on"),
+        ));
+    }
+    // Pins given with relative paths resolve like the files.
+    let mut pins = BTreeMap::new();
+    for (k, v) in std::mem::take(&mut g.sha256) {
+        let p = Path::new(&k);
+        let key = if p.is_absolute() {
+            k.clone()
+        } else {
+            match base_dir
+                .map(|d| d.join(p))
+                .or_else(|| reader.data_dir().map(|d| d.join(p)))
+            {
+                Some(a) => std::path::absolute(&a).unwrap_or(a).display().to_string(),
+                None => k.clone(),
+            }
+        };
+        pins.insert(key, v);
+    }
+    let region = g.region(lo, hi, duration);
+    let mut budget = MAX_GRID_VALUES;
+    let mut fields = Vec::new();
+    for f in g.flown().to_vec() {
+        let path = PathBuf::from(&f);
+        let request = FieldRequest {
+            file: &path,
+            config: g,
+            region,
+            max_values: budget,
+        };
+        let raw = reader.read(&request)?;
+        if let Some(want) = pins.get(&f)
+            && !want.eq_ignore_ascii_case(&raw.sha256)
+        {
+            return Err(ScenarioError::invalid(
+                "flow.sha256",
+                format!(
+                    "{f} changed since it was pinned (SHA-256 {} ≠ {want}): restore the file \
+                     or build a new world from the scenario",
+                    raw.sha256
+                ),
+            ));
+        }
+        let field = GridField::new(&path, raw, &region)?;
+        budget = budget.saturating_sub(field.len());
+        pins.insert(f.clone(), field.sha256.clone());
+        fields.push(Arc::new(field));
+    }
+    g.sha256 = pins;
+    Ok(GridFields {
+        fields,
+        random_start: g.random_start,
+        random_offset: g.random_offset,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn linear(t: &[f64], z: &[f64], x: &[f64], y: &[f64]) -> RawField {
+        let mut v = Vec::new();
+        for &a in t {
+            for &b in z {
+                for &c in x {
+                    for &d in y {
+                        v.push((0.01 * a + 0.02 * b - 0.003 * c + 0.004 * d) as f32);
+                        v.push((0.5 - 0.001 * c) as f32);
+                        v.push((0.0001 * b) as f32);
+                    }
+                }
+            }
+        }
+        RawField {
+            time: t.to_vec(),
+            depth: z.to_vec(),
+            north: x.to_vec(),
+            east: y.to_vec(),
+            velocity: v,
+            sha256: "0".into(),
+            description: String::new(),
+        }
+    }
+
+    fn region() -> Region {
+        Region {
+            north: [0.0, 10.0],
+            east: [0.0, 10.0],
+            depth: [0.0, 5.0],
+            time: [0.0, 3.0],
+        }
+    }
+
+    #[test]
+    fn linear_fields_interpolate_exactly_and_clamp_outside() {
+        let raw = linear(
+            &[0.0, 2.0, 5.0],
+            &[0.0, 1.0, 7.0],
+            &[-1.0, 4.0, 11.0],
+            &[0.0, 10.0],
+        );
+        let f = GridField::new(Path::new("x.nc"), raw, &region()).unwrap();
+        let v = f.sample([3.0, 2.5, 4.0], 1.5);
+        let want = 0.01 * 1.5 + 0.02 * 4.0 - 0.003 * 3.0 + 0.004 * 2.5;
+        assert!((v[0] - want).abs() < 1e-6, "{v:?}");
+        assert!((v[1] - (0.5 - 0.003)).abs() < 1e-6);
+        // Beyond the grid: the edge's values.
+        assert_eq!(
+            f.sample([3.0, 2.5, 4.0], 9.0),
+            f.sample([3.0, 2.5, 4.0], 5.0)
+        );
+        assert_eq!(
+            f.sample([50.0, 2.5, 4.0], 1.0),
+            f.sample([11.0, 2.5, 4.0], 1.0)
+        );
+    }
+
+    #[test]
+    fn bad_grids_are_refused_naming_the_file() {
+        let mut raw = linear(&[0.0, 5.0], &[0.0, 7.0], &[0.0, 11.0], &[0.0, 10.0]);
+        raw.north = vec![0.0, 0.0];
+        let e = GridField::new(Path::new("a.nc"), raw, &region()).unwrap_err();
+        assert!(
+            e.to_string().contains("a.nc") && e.to_string().contains("monotonic"),
+            "{e}"
+        );
+        let mut raw = linear(&[0.0, 5.0], &[0.0, 7.0], &[0.0, 11.0], &[0.0, 10.0]);
+        raw.velocity[4] = f32::NAN;
+        let e = GridField::new(Path::new("a.nc"), raw, &region()).unwrap_err();
+        assert!(e.to_string().contains("not finite"), "{e}");
+        let raw = linear(&[0.0, 5.0], &[0.0, 7.0], &[2.0, 11.0], &[0.0, 10.0]);
+        let e = GridField::new(Path::new("a.nc"), raw, &region()).unwrap_err();
+        assert!(e.to_string().contains("covers 2–11 m along north"), "{e}");
+        let raw = linear(&[0.0, 2.0], &[0.0, 7.0], &[0.0, 11.0], &[0.0, 10.0]);
+        let e = GridField::new(Path::new("a.nc"), raw, &region()).unwrap_err();
+        assert!(e.to_string().contains("along time"), "{e}");
+    }
+}
