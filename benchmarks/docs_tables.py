@@ -533,6 +533,77 @@ def render_ms(r: Results) -> str:
     return f"{x['median_ms']:.1f} ms a frame (median)"
 
 
+# ---------------------------------------------------------------- gridded.json
+
+
+def gridded_table(r: Results) -> str:
+    """The gridded-flow benchmark: velocity and trajectory error against the analytic jet per grid
+    spacing, the closed loop's own spread, and the vector env's speed on the grid."""
+    g = r["gridded"]
+    acc, spd = g["accuracy"], g["speed"]
+    by = {(row["variant"], row["spacing_m"]): row for row in acc["rows"]}
+    spacings = sorted({row["spacing_m"] for row in acc["rows"] if row["variant"] == "continuous"})
+
+    def cells(variant: str, h: float) -> list[str]:
+        row = by.get((variant, h))
+        if row is None:
+            return ["", ""]
+        v = row["velocity_error_m_s"]
+        return [
+            f"{sig(v['rms'], 2)} ({sig(v['rms_away_from_layer_jumps'], 2)})",
+            sig(row["end_position_difference_m"], 2),
+        ]
+
+    rows = [[f"{h:g} m / {h:g} s", *cells("continuous", h), *cells("raster", h)]
+            for h in spacings]  # fmt: skip
+    if ("raster, cell centres", 1.0) in by:
+        rows.append(["1 m / 1 s, nodes at the raster's cell centres", "", "",
+                     *cells("raster, cell centres", 1.0)])  # fmt: skip
+    seeds = g["seeds"]
+    flown = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {seeds[0]}–{seeds[-1]}"
+    intro = (
+        "The paper's jet sampled on grids (depth levels as far apart as the horizontal nodes) and "
+        'flown as `kind = "gridded"` beside the analytic field with the built-in controllers, '
+        f"{flown} (`python benchmarks/bench_gridded.py`, `benchmarks/results/gridded.json` and "
+        "`gridded.png`). Velocity: the RMS of \\|v_gridded − v_analytic\\| at random points of "
+        "the workspace and the episode, in brackets outside the two depth cells that hold a "
+        "layer jump; position: the largest \\|p_gridded − p_analytic\\| over the vehicles and "
+        "seeds at the end of the episode:"
+    )
+    header = ["grid spacing", "continuous jet: velocity RMS error (m/s)",
+              "continuous: position difference (m)", "paper raster: velocity RMS error (m/s)",
+              "raster: position difference (m)"]  # fmt: skip
+    spread = acc["closed_loop_sensitivity"]
+
+    def span(values: list[float]) -> str:
+        lo, hi = metres(min(values)), metres(max(values))
+        return lo if lo == hi else f"{lo}–{hi}"
+
+    slots = [row["max_slot_distance_after_m"] for row in acc["rows"]]
+    analytic = [v["max_slot_distance_after_m"] for v in acc["analytic"].values()]
+    closed = (
+        "For scale, raising the continuous jet's peak speed by a factor 1 + "
+        f"{spread['relative_peak_speed_change']:g} moves the vehicles by up to "
+        f"{sig(spread['max_position_difference_m'], 2)} m in the closed loop "
+        f"({sig(spread['end_position_difference_m'], 2)} m at the end). The followers' largest "
+        f"slot distance after convergence is {span(analytic)} m in the analytic flows and "
+        f"{span(slots)} m in the gridded ones."
+    )
+    best = spd["best_env_steps_per_s"]
+    m = g["machine"]
+    cpu = m["cpu_model"].replace("(R)", "").replace(" Processor", "")
+    speed = (
+        f"Speed, the native vector env with {spd['num_envs']} envs ({cpu}, "
+        f"{m['logical_cpus']} cores{', quick run' if g.get('quick') else ''}): "
+        f"{rate(best['jet'])} env-steps/s on the analytic jet, {rate(best['gridded'])} on its "
+        f"1 m / 1 s grid: {ratio(spd['ratio_gridded_over_jet'])} (target ≥ "
+        f"{spd['target_ratio']:g}×{'' if spd['met'] else ', **not met**'}); "
+        f"{ratio(spd['ratio_gridded_4m_over_jet'])} on the 4 m / 4 s grid; on one thread in CPU "
+        f"time, {ratio(spd['one_thread_cpu_time']['ratio_gridded_over_jet'])} on the 1 m grid."
+    )
+    return "\n\n".join([intro, table(header, rows), closed, speed])
+
+
 RENDERERS: dict[str, Callable[..., str]] = {
     "control-table": control_table,
     "still-water": still_water,
@@ -552,7 +623,12 @@ RENDERERS: dict[str, Callable[..., str]] = {
     "physics-dt-table": physics_dt_table,
     "step-seconds": step_seconds,
     "render-ms": render_ms,
+    "gridded-table": gridded_table,
 }
+
+#: Renderers whose doc block is still being written: not counted as unused by ``run``. Remove a
+#: name here once a doc carries its block.
+AWAITING_DOC = frozenset({"gridded-table"})
 
 
 def wrap(text: str, width: int = 100) -> str:
@@ -603,7 +679,7 @@ def run(check: bool, root: Path = ROOT, results_dir: Path | None = None) -> list
         changed += diff
         if diff and not check:
             path.write_text(new)
-    unused = set(RENDERERS) - used
+    unused = set(RENDERERS) - used - AWAITING_DOC
     if unused:
         raise ValueError(f"renderers used by no doc: {', '.join(sorted(unused))}")
     return changed
