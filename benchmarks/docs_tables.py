@@ -626,10 +626,6 @@ RENDERERS: dict[str, Callable[..., str]] = {
     "gridded-table": gridded_table,
 }
 
-#: Renderers whose doc block is still being written: not counted as unused by ``run``. Remove a
-#: name here once a doc carries its block.
-AWAITING_DOC = frozenset({"gridded-table"})
-
 
 def wrap(text: str, width: int = 100) -> str:
     """Fill a block's prose paragraphs to ``width`` columns; tables stay one row a line."""
@@ -679,7 +675,7 @@ def run(check: bool, root: Path = ROOT, results_dir: Path | None = None) -> list
         changed += diff
         if diff and not check:
             path.write_text(new)
-    unused = set(RENDERERS) - used - AWAITING_DOC
+    unused = set(RENDERERS) - used
     if unused:
         raise ValueError(f"renderers used by no doc: {', '.join(sorted(unused))}")
     return changed
