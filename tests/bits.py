@@ -24,6 +24,15 @@ DIGESTS = Path(__file__).with_name("data") / "digests.json"
 STEPS = 120
 
 
+def _portable(text: str) -> str:
+    """The text with the checkout's own folder left out: a gridded flow's saved state names
+    its field file by absolute path, which differs from clone to clone."""
+    import shoal.currents
+
+    data = str(shoal.currents.data_dir().resolve())
+    return text.replace(data, "<shoal data>") if data in text else text
+
+
 class Digest:
     """A SHA-256 over arrays, numbers, strings and nested dicts/lists, by value and type."""
 
@@ -44,9 +53,12 @@ class Digest:
                 self.add(v)
             h.update(b"]")
         elif isinstance(x, str):
-            h.update(b"s" + x.encode())
+            h.update(b"s" + _portable(x).encode())
         elif isinstance(x, bytes):
-            h.update(b"b" + x)
+            h.update(
+                b"b"
+                + _portable(x.decode(errors="surrogateescape")).encode(errors="surrogateescape")
+            )
         elif isinstance(x, np.ndarray | np.generic | bool | int | float):
             a = np.asarray(x)
             h.update(f"a{a.dtype.str}{a.shape}".encode())

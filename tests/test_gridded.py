@@ -395,3 +395,27 @@ def test_the_projection_is_the_local_tangent_plane(tmp_path) -> None:
     assert v[1] == pytest.approx(
         np.degrees(70.0 / (EARTH_RADIUS * np.cos(np.radians(60.0)))) * 1e3, rel=1e-5
     )
+
+
+def test_a_base_file_s_fields_resolve_against_its_folder(tmp_path) -> None:
+    """A scenario built on a gridded scenario file (as `shoal run` builds its still-water
+    twin, from TOML text) finds the base's field next to the base."""
+    (tmp_path / "sub").mkdir()
+    write_field(
+        tmp_path / "sub" / "f.nc", time=TIME, depth=DEPTH, north=NORTH, east=EAST,
+        velocity=field(),
+    )  # fmt: skip
+    base = scenario(tmp_path / "sub", 'path = "f.nc"\n')
+    world = shoal.World.from_toml(f'base = "{base}"\n[time]\nduration = 60.0\n', 1)
+    assert Path(world.flow_fields[0]["file"]) == (tmp_path / "sub" / "f.nc").resolve()
+
+
+def test_the_gymnasium_and_pettingzoo_envs_fly_a_gridded_scenario() -> None:
+    import gymnasium as gym
+    import shoal.formation_v1
+    from gymnasium.utils.env_checker import check_env
+    from pettingzoo.test import parallel_api_test
+
+    env = gym.make("shoal/Formation-v1", scenario="gridded")
+    check_env(env.unwrapped)
+    parallel_api_test(shoal.formation_v1.parallel_env(scenario="gridded"), num_cycles=20)

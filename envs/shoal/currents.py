@@ -57,7 +57,10 @@ _SPEED_UNITS = {
 }  # fmt: skip
 
 _CACHE: OrderedDict[tuple[Any, ...], dict[str, Any]] = OrderedDict()
+#: Fields kept for the next world that reads the same file (vector envs, resets): at most
+#: this many, and this many bytes of velocities.
 _CACHE_SIZE = 8
+_CACHE_BYTES = 512 << 20
 _HASHES: dict[tuple[str, int, int], str] = {}
 
 
@@ -259,7 +262,10 @@ def read_field(request: Mapping[str, Any]) -> dict[str, Any]:
         return _CACHE[key]
     out = _read(path, cfg, region, int(request["max_values"]))
     _CACHE[key] = out
-    while len(_CACHE) > _CACHE_SIZE:
+    while len(_CACHE) > 1 and (
+        len(_CACHE) > _CACHE_SIZE
+        or sum(v["velocity"].nbytes for v in _CACHE.values()) > _CACHE_BYTES
+    ):
         _CACHE.popitem(last=False)
     return out
 

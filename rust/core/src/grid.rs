@@ -213,13 +213,65 @@ fn reader() -> Result<Reader, ScenarioError> {
         })
 }
 
+/// One axis of a field: its nodes, and for evenly spaced nodes the step that finds a point's
+/// cell without a search.
+#[derive(Debug, Clone)]
+pub(crate) struct Axis {
+    nodes: Vec<f64>,
+    /// 1 / spacing when the nodes are evenly spaced (to 1e-9 of the spacing), else 0.
+    inv_step: f64,
+}
+
+impl Axis {
+    fn new(nodes: Vec<f64>) -> Self {
+        let n = nodes.len();
+        let mut inv_step = 0.0;
+        if n >= 3 {
+            let h = (nodes[n - 1] - nodes[0]) / (n - 1) as f64;
+            if (1..n).all(|i| ((nodes[i] - nodes[i - 1]) - h).abs() <= 1e-9 * h) {
+                inv_step = 1.0 / h;
+            }
+        }
+        Self { nodes, inv_step }
+    }
+
+    /// The nodes (i, i + 1) around `q` and the weight of the second, clamped to the axis's
+    /// ends. Evenly spaced axes guess the cell from the step and correct the guess against
+    /// the nodes, so both ways find the same cell and the same weight (the same bits).
+    #[inline]
+    fn bracket(&self, q: f64) -> ((usize, usize), f64) {
+        let a = &self.nodes;
+        let n = a.len();
+        if n == 1 || q <= a[0] {
+            return ((0, 0), 0.0);
+        }
+        if q >= a[n - 1] {
+            return ((n - 1, n - 1), 0.0);
+        }
+        // The cell (lo, lo + 1) with a[lo] ≤ q < a[lo + 1], lo in 0..n − 1.
+        let lo = if self.inv_step > 0.0 {
+            let mut i = (((q - a[0]) * self.inv_step) as usize).min(n - 2);
+            while i > 0 && a[i] > q {
+                i -= 1;
+            }
+            while i + 2 < n && a[i + 1] <= q {
+                i += 1;
+            }
+            i
+        } else {
+            a.partition_point(|&x| x <= q) - 1
+        };
+        ((lo, lo + 1), (q - a[lo]) / (a[lo + 1] - a[lo]))
+    }
+}
+
 /// A field on Shoal's axes, checked.
 #[derive(Debug, Clone)]
 pub struct GridField {
-    pub(crate) time: Vec<f64>,
-    pub(crate) depth: Vec<f64>,
-    pub(crate) north: Vec<f64>,
-    pub(crate) east: Vec<f64>,
+    time: Axis,
+    depth: Axis,
+    north: Axis,
+    east: Axis,
     values: Vec<f32>,
     strides: [usize; 4],
     /// The file it came from and its content hash.
@@ -351,10 +403,10 @@ impl GridField {
             3,
         ];
         Ok(Self {
-            time: raw.time,
-            depth: raw.depth,
-            north: raw.north,
-            east: raw.east,
+            time: Axis::new(raw.time),
+            depth: Axis::new(raw.depth),
+            north: Axis::new(raw.north),
+            east: Axis::new(raw.east),
             values: raw.velocity,
             strides,
             file: file.to_path_buf(),
@@ -366,10 +418,10 @@ impl GridField {
     /// Nodes per axis (time, depth, north, east).
     pub fn shape(&self) -> [usize; 4] {
         [
-            self.time.len(),
-            self.depth.len(),
-            self.north.len(),
-            self.east.len(),
+            self.time.nodes.len(),
+            self.depth.nodes.len(),
+            self.north.nodes.len(),
+            self.east.nodes.len(),
         ]
     }
 
@@ -387,47 +439,31 @@ impl GridField {
     /// grid (constant extrapolation).
     #[inline]
     pub fn sample(&self, p: [f64; 3], t: f64) -> [f64; 3] {
-        let (it, wt) = bracket(&self.time, t);
-        let (iz, wz) = bracket(&self.depth, p[2]);
-        let (ix, wx) = bracket(&self.north, p[0]);
-        let (iy, wy) = bracket(&self.east, p[1]);
+        let (it, wt) = self.time.bracket(t);
+        let (iz, wz) = self.depth.bracket(p[2]);
+        let (ix, wx) = self.north.bracket(p[0]);
+        let (iy, wy) = self.east.bracket(p[1]);
         let s = self.strides;
-        let mut out = [0.0; 3];
-        for (c, o) in out.iter_mut().enumerate() {
-            let at = |a: usize, b: usize, x: usize, y: usize| -> f64 {
-                f64::from(self.values[a * s[0] + b * s[1] + x * s[2] + y * s[3] + c])
-            };
-            let plane = |a: usize, b: usize| {
-                let row = |x: usize| lerp(at(a, b, x, iy.0), at(a, b, x, iy.1), wy);
-                lerp(row(ix.0), row(ix.1), wx)
-            };
-            let cube = |a: usize| lerp(plane(a, iz.0), plane(a, iz.1), wz);
-            *o = lerp(cube(it.0), cube(it.1), wt);
-        }
-        out
+        let v = &self.values;
+        // The three components of a node sit side by side: each row reads two nodes (six
+        // values) and blends them along east; the rows then blend along north, depth, time.
+        let row = |a: usize, b: usize, x: usize| -> [f64; 3] {
+            let i0 = a * s[0] + b * s[1] + x * s[2] + iy.0 * s[3];
+            let i1 = a * s[0] + b * s[1] + x * s[2] + iy.1 * s[3];
+            std::array::from_fn(|c| lerp(f64::from(v[i0 + c]), f64::from(v[i1 + c]), wy))
+        };
+        let mix = |p: [f64; 3], q: [f64; 3], w: f64| -> [f64; 3] {
+            std::array::from_fn(|c| lerp(p[c], q[c], w))
+        };
+        let plane = |a: usize, b: usize| mix(row(a, b, ix.0), row(a, b, ix.1), wx);
+        let cube = |a: usize| mix(plane(a, iz.0), plane(a, iz.1), wz);
+        mix(cube(it.0), cube(it.1), wt)
     }
 }
 
 #[inline]
 fn lerp(a: f64, b: f64, w: f64) -> f64 {
     a + (b - a) * w
-}
-
-/// The nodes (i, i + 1) around `q` on axis `a` and the weight of the second, clamped to the
-/// axis's ends.
-#[inline]
-fn bracket(a: &[f64], q: f64) -> ((usize, usize), f64) {
-    let n = a.len();
-    if n == 1 || q <= a[0] {
-        return ((0, 0), 0.0);
-    }
-    if q >= a[n - 1] {
-        return ((n - 1, n - 1), 0.0);
-    }
-    // First index with a[i] > q, in 1..n: the cell is (i - 1, i).
-    let i = a.partition_point(|&x| x <= q);
-    let lo = i - 1;
-    ((lo, i), (q - a[lo]) / (a[i] - a[lo]))
 }
 
 /// The fields of a gridded flow, one per file of the split flown.
@@ -486,6 +522,39 @@ fn resolve(
                     .join(", ")
             ),
         )),
+    }
+}
+
+/// In a base file's `[flow]` table, make the relative field paths that exist next to the file
+/// absolute (the base's own files resolve against its folder, like its vehicle files).
+pub(crate) fn absolutize(flow: &mut toml::Table, dir: &Path) {
+    if flow.get("kind").and_then(toml::Value::as_str) != Some("gridded") {
+        return;
+    }
+    let fix = |s: &mut String| {
+        let p = Path::new(s.as_str());
+        if p.is_relative() && dir.join(p).is_file() {
+            *s = dir.join(p).display().to_string();
+        }
+    };
+    if let Some(toml::Value::String(s)) = flow.get_mut("path") {
+        fix(s);
+    }
+    for key in ["files", "test_files"] {
+        if let Some(toml::Value::Array(a)) = flow.get_mut(key) {
+            for v in a.iter_mut() {
+                if let toml::Value::String(s) = v {
+                    fix(s);
+                }
+            }
+        }
+    }
+    if let Some(toml::Value::Table(pins)) = flow.get_mut("sha256") {
+        let old = std::mem::take(pins);
+        for (mut k, v) in old {
+            fix(&mut k);
+            pins.insert(k, v);
+        }
     }
 }
 

@@ -891,6 +891,11 @@ fn resolve_base_in(
             }
         }
     }
+    // So do its gridded flow's field files (a name not found there falls back to Shoal's
+    // data folder, as in the file itself).
+    if let (Some(d), Some(toml::Value::Table(flow))) = (&dir, parent.get_mut("flow")) {
+        crate::grid::absolutize(flow, d);
+    }
     let parent = resolve_base_in(parent, &shown, dir.as_deref(), depth + 1, presets)?;
     Ok(merge(parent, table))
 }
@@ -972,9 +977,12 @@ mod tests {
 
     #[test]
     fn presets_load() {
-        for (name, _) in SCENARIO_PRESETS {
+        // `gridded` needs a field reader: rust/core/tests/grid.rs registers one and loads it.
+        for (name, _) in SCENARIO_PRESETS.iter().filter(|(n, _)| *n != "gridded") {
             Scenario::load(name).unwrap_or_else(|e| panic!("{name}: {e}"));
         }
+        let e = Scenario::load("gridded").unwrap_err().to_string();
+        assert!(e.contains("needs a field reader"), "{e}");
         for (name, _) in VEHICLE_PRESETS {
             VehicleModel::new(vehicle_preset(name).unwrap(), name).unwrap();
         }
