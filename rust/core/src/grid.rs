@@ -8,6 +8,9 @@
 //! everything it is handed (shapes, monotonic finite axes, finite values, size against
 //! [`MAX_GRID_VALUES`], coverage of the workspace and the episode).
 
+// The sampler runs in the lane kernel's innermost loop: its pieces are inlined there.
+#![allow(clippy::inline_always)]
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, RwLock};
@@ -235,21 +238,27 @@ impl Axis {
         Self { nodes, inv_step }
     }
 
-    /// The nodes (i, i + 1) around `q` and the weight of the second, clamped to the axis's
-    /// ends. Evenly spaced axes guess the cell from the step and correct the guess against
-    /// the nodes, so both ways find the same cell and the same weight (the same bits).
-    #[inline]
-    fn bracket(&self, q: f64) -> ((usize, usize), f64) {
+    /// The nodes (lo, hi) around `q` and the weight of `hi`: hi = lo + 1 on an axis of two or
+    /// more nodes (clamped: weight 0 before the first node, 1 after the last), hi = lo = 0 on
+    /// an axis of one. Evenly spaced axes guess the cell from the step and correct the guess
+    /// against the nodes, so both ways find the same cell and the same weight (the same bits).
+    #[inline(always)]
+    fn bracket(&self, q: f64) -> (usize, usize, f64) {
         let a = &self.nodes;
         let n = a.len();
-        if n == 1 || q <= a[0] {
-            return ((0, 0), 0.0);
+        if n == 1 {
+            return (0, 0, 0.0);
+        }
+        if q <= a[0] {
+            return (0, 1, 0.0);
         }
         if q >= a[n - 1] {
-            return ((n - 1, n - 1), 0.0);
+            return (n - 2, n - 1, 1.0);
         }
         // The cell (lo, lo + 1) with a[lo] ≤ q < a[lo + 1], lo in 0..n − 1.
         let lo = if self.inv_step > 0.0 {
+            // The guess is off by at most one cell (rounding near a node; the spacing is even
+            // to 1e-9 of itself), which the loops put right.
             let mut i = (((q - a[0]) * self.inv_step) as usize).min(n - 2);
             while i > 0 && a[i] > q {
                 i -= 1;
@@ -261,7 +270,7 @@ impl Axis {
         } else {
             a.partition_point(|&x| x <= q) - 1
         };
-        ((lo, lo + 1), (q - a[lo]) / (a[lo + 1] - a[lo]))
+        (lo, lo + 1, (q - a[lo]) / (a[lo + 1] - a[lo]))
     }
 }
 
@@ -396,18 +405,27 @@ impl GridField {
         // top level sits 0.5–1 m down); the deepest point must be covered.
         let deep = [region.depth[1], region.depth[1]];
         covers(file, "depth", &raw.depth, deep, " m")?;
-        let strides = [
-            dims[1] * dims[2] * dims[3] * 3,
-            dims[2] * dims[3] * 3,
-            dims[3] * 3,
-            3,
-        ];
+        // Stored time-innermost, (depth, north, east, time, component): the two records and the
+        // two east nodes a point needs lie in 48 contiguous bytes, so a sample reads four short
+        // runs of memory instead of eight scattered over two time slices.
+        let [nt, nz, nn, ne] = dims;
+        let mut values = Vec::new();
+        values.try_reserve_exact(n).map_err(|_| {
+            ScenarioError::Memory(format!("{}: {n} velocity values", file.display()))
+        })?;
+        values.resize(n, 0.0f32);
+        for (i, node) in raw.velocity.chunks_exact(3).enumerate() {
+            let (a, rest) = (i / (nz * nn * ne), i % (nz * nn * ne));
+            let dst = (rest * nt + a) * 3;
+            values[dst..dst + 3].copy_from_slice(node);
+        }
+        let strides = [3, nn * ne * nt * 3, ne * nt * 3, nt * 3];
         Ok(Self {
             time: Axis::new(raw.time),
             depth: Axis::new(raw.depth),
             north: Axis::new(raw.north),
             east: Axis::new(raw.east),
-            values: raw.velocity,
+            values,
             strides,
             file: file.to_path_buf(),
             sha256: raw.sha256,
@@ -434,36 +452,61 @@ impl GridField {
         self.values.is_empty()
     }
 
+    /// The values of the 16 nodes around (`p`, `t`) — corner k = ((time · 2 + depth) · 2 +
+    /// north) · 2 + east, each (north, east, down) — and the weights of the second node along
+    /// time, depth, north and east; clamped to the grid's edges. Stored time-innermost, the
+    /// two records of a node are one run of six values: eight runs in all.
+    #[inline(always)]
+    pub fn gather(&self, p: [f64; 3], t: f64) -> ([[f64; 3]; 16], [f64; 4]) {
+        let (t0, t1, wt) = self.time.bracket(t);
+        let (z0, z1, wz) = self.depth.bracket(p[2]);
+        let (x0, x1, wx) = self.north.bracket(p[0]);
+        let (y0, y1, wy) = self.east.bracket(p[1]);
+        let s = self.strides;
+        let mut out = [[0.0; 3]; 16];
+        let dt = (t1 - t0) * s[0];
+        for (zb, z) in [z0, z1].into_iter().enumerate() {
+            for (xb, x) in [x0, x1].into_iter().enumerate() {
+                for (yb, y) in [y0, y1].into_iter().enumerate() {
+                    let base = z * s[1] + x * s[2] + y * s[3] + t0 * s[0];
+                    let k = (zb << 2) | (xb << 1) | yb;
+                    let first = &self.values[base..base + 3];
+                    let second = &self.values[base + dt..base + dt + 3];
+                    for c in 0..3 {
+                        out[k][c] = f64::from(first[c]);
+                        out[k + 8][c] = f64::from(second[c]);
+                    }
+                }
+            }
+        }
+        (out, [wt, wz, wx, wy])
+    }
+
     /// Velocity (north, east, down) at `p` (x north, y east, z down, m) and time `t` (s):
     /// linear in each axis between the nodes around the point, the edge values beyond the
     /// grid (constant extrapolation).
-    #[inline]
+    #[inline(always)]
     pub fn sample(&self, p: [f64; 3], t: f64) -> [f64; 3] {
-        let (it, wt) = self.time.bracket(t);
-        let (iz, wz) = self.depth.bracket(p[2]);
-        let (ix, wx) = self.north.bracket(p[0]);
-        let (iy, wy) = self.east.bracket(p[1]);
-        let s = self.strides;
-        let v = &self.values;
-        // The three components of a node sit side by side: each row reads two nodes (six
-        // values) and blends them along east; the rows then blend along north, depth, time.
-        let row = |a: usize, b: usize, x: usize| -> [f64; 3] {
-            let i0 = a * s[0] + b * s[1] + x * s[2] + iy.0 * s[3];
-            let i1 = a * s[0] + b * s[1] + x * s[2] + iy.1 * s[3];
-            std::array::from_fn(|c| lerp(f64::from(v[i0 + c]), f64::from(v[i1 + c]), wy))
-        };
-        let mix = |p: [f64; 3], q: [f64; 3], w: f64| -> [f64; 3] {
-            std::array::from_fn(|c| lerp(p[c], q[c], w))
-        };
-        let plane = |a: usize, b: usize| mix(row(a, b, ix.0), row(a, b, ix.1), wx);
-        let cube = |a: usize| mix(plane(a, iz.0), plane(a, iz.1), wz);
-        mix(cube(it.0), cube(it.1), wt)
+        let (vals, w) = self.gather(p, t);
+        blend(&vals, w)
     }
 }
 
-#[inline]
-fn lerp(a: f64, b: f64, w: f64) -> f64 {
-    a + (b - a) * w
+/// The interpolation between the 16 corners' values ([`GridField::gather`]'s order) with the
+/// weights (time, depth, north, east): along east first, then north, depth, time. Generic, so
+/// the lane kernel runs the very same operations on N lanes (the same bits as one point).
+#[inline(always)]
+pub fn blend<T>(v: &[[T; 3]; 16], w: [T; 4]) -> [T; 3]
+where
+    T: Copy + std::ops::Add<Output = T> + std::ops::Sub<Output = T> + std::ops::Mul<Output = T>,
+{
+    let lerp = |a: T, b: T, w: T| a + (b - a) * w;
+    let mix =
+        |p: [T; 3], q: [T; 3], w: T| -> [T; 3] { std::array::from_fn(|c| lerp(p[c], q[c], w)) };
+    let row = |k: usize| mix(v[k], v[k + 1], w[3]);
+    let plane = |k: usize| mix(row(k), row(k + 2), w[2]);
+    let cube = |k: usize| mix(plane(k), plane(k + 4), w[1]);
+    mix(cube(0), cube(8), w[0])
 }
 
 /// The fields of a gridded flow, one per file of the split flown.
@@ -476,10 +519,17 @@ pub struct GridFields {
 
 impl GridFields {
     /// Velocity for window `w` = (time offset s, north offset m, east offset m, field index).
-    #[inline]
+    #[inline(always)]
     pub fn velocity(&self, p: [f64; 3], t: f64, w: &[f64; 4]) -> [f64; 3] {
+        let (f, q, t) = self.locate(p, t, w);
+        f.sample(q, t)
+    }
+
+    /// The field, the position and the time in it that window `w` maps (`p`, `t`) to.
+    #[inline(always)]
+    pub fn locate(&self, p: [f64; 3], t: f64, w: &[f64; 4]) -> (&GridField, [f64; 3], f64) {
         let i = (w[3] as usize).min(self.fields.len() - 1);
-        self.fields[i].sample([p[0] + w[1], p[1] + w[2], p[2]], t + w[0])
+        (&self.fields[i], [p[0] + w[1], p[1] + w[2], p[2]], t + w[0])
     }
 }
 

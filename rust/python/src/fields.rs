@@ -78,7 +78,10 @@ impl FieldReader for PyReader {
                     depth,
                     north,
                     east,
-                    velocity: v.as_array().iter().copied().collect(),
+                    velocity: match v.as_slice() {
+                        Ok(s) => s.to_vec(),
+                        Err(_) => v.as_array().iter().copied().collect(),
+                    },
                     sha256: out.get_item("sha256")?.extract()?,
                     description: out.get_item("description")?.extract()?,
                 })

@@ -75,17 +75,25 @@ pub fn velocity<const N: usize>(
             v
         }
         Field::GaussMarkov { .. } => [gm[0], gm[1], gm[2]],
-        // A gather per lane: the scalar sampler, so every path gives the same bits.
+        // Each lane finds its 16 nodes and gathers their values; the blend then runs on the
+        // lanes together — `grid::blend`, the scalar sampler's own operations (the same bits).
         Field::Gridded(g) => {
-            let mut v = [L::ZERO; 3];
+            let mut vals = [[L::ZERO; 3]; 16];
+            let mut weights = [L::ZERO; 4];
             for i in 0..N {
                 let w = [gm[0].0[i], gm[1].0[i], gm[2].0[i], gm[3].0[i]];
-                let s = g.velocity([p[0].0[i], p[1].0[i], p[2].0[i]], c.t.0[i], &w);
-                for k in 0..3 {
-                    v[k].0[i] = s[k];
+                let (f, q, t) = g.locate([p[0].0[i], p[1].0[i], p[2].0[i]], c.t.0[i], &w);
+                let (node, wt) = f.gather(q, t);
+                for k in 0..16 {
+                    for j in 0..3 {
+                        vals[k][j].0[i] = node[k][j];
+                    }
+                }
+                for j in 0..4 {
+                    weights[j].0[i] = wt[j];
                 }
             }
-            v
+            crate::grid::blend(&vals, weights)
         }
         Field::Jet(j) => {
             let (mut x, mut y) = (p[0], p[1]);
