@@ -509,6 +509,59 @@ where
     mix(cube(0), cube(8), w[0])
 }
 
+/// A lane's last cell: the values of its 16 nodes and the cell's bounds along each axis, so
+/// the next sample in the same cell (the next RK stage, the next physics step) reads no node.
+/// Bounds are NaN along an axis where the last sample was clamped (never reused); an axis of
+/// one node takes any point. A cache only saves work: a sample from it has the same bits.
+#[derive(Debug, Clone)]
+pub struct CellCache {
+    field: usize,
+    bounds: [[f64; 2]; 4],
+    single: [bool; 4],
+    /// The cell's node values, [`GridField::gather`]'s order.
+    pub vals: [[f64; 3]; 16],
+}
+
+impl Default for CellCache {
+    fn default() -> Self {
+        Self {
+            field: usize::MAX,
+            bounds: [[f64::NAN; 2]; 4],
+            single: [false; 4],
+            vals: [[0.0; 3]; 16],
+        }
+    }
+}
+
+impl CellCache {
+    /// The weights of (time, depth, north, east) when the point lies in the cached cell.
+    #[inline(always)]
+    fn weights(&self, field: usize, q: [f64; 4]) -> Option<[f64; 4]> {
+        if field != self.field {
+            return None;
+        }
+        let mut w = [0.0; 4];
+        for a in 0..4 {
+            if self.single[a] {
+                continue;
+            }
+            let [lo, hi] = self.bounds[a];
+            // Axis::bracket's interior case, the same formula (NaN bounds never match).
+            if !(lo <= q[a] && q[a] < hi) {
+                return None;
+            }
+            w[a] = (q[a] - lo) / (hi - lo);
+        }
+        Some(w)
+    }
+}
+
+impl GridField {
+    fn axes(&self) -> [&Axis; 4] {
+        [&self.time, &self.depth, &self.north, &self.east]
+    }
+}
+
 /// The fields of a gridded flow, one per file of the split flown.
 #[derive(Debug, Clone)]
 pub struct GridFields {
@@ -523,6 +576,39 @@ impl GridFields {
     pub fn velocity(&self, p: [f64; 3], t: f64, w: &[f64; 4]) -> [f64; 3] {
         let (f, q, t) = self.locate(p, t, w);
         f.sample(q, t)
+    }
+
+    /// The weights of (`p`, `t`) under window `w`, the node values left in `cache.vals`: from
+    /// the cache when the point is still in its cell, else gathered (and cached).
+    #[inline(always)]
+    pub fn gather_cached(
+        &self,
+        cache: &mut CellCache,
+        p: [f64; 3],
+        t: f64,
+        w: &[f64; 4],
+    ) -> [f64; 4] {
+        let i = (w[3] as usize).min(self.fields.len() - 1);
+        let (f, q, t) = self.locate(p, t, w);
+        let at = [t, q[2], q[0], q[1]];
+        if let Some(weights) = cache.weights(i, at) {
+            return weights;
+        }
+        let (vals, weights) = f.gather(q, t);
+        cache.vals = vals;
+        cache.field = i;
+        for (a, axis) in f.axes().into_iter().enumerate() {
+            let n = axis.nodes.len();
+            cache.single[a] = n == 1;
+            let (lo, hi, _) = axis.bracket(at[a]);
+            let interior = n > 1 && at[a] >= axis.nodes[0] && at[a] < axis.nodes[n - 1];
+            cache.bounds[a] = if interior {
+                [axis.nodes[lo], axis.nodes[hi]]
+            } else {
+                [f64::NAN; 2]
+            };
+        }
+        weights
     }
 
     /// The field, the position and the time in it that window `w` maps (`p`, `t`) to.

@@ -49,6 +49,8 @@ struct Group<const N: usize> {
     tau: [L<N>; 6],
     cmd: [L<N>; 6],
     scale: L<N>,
+    /// Each lane's last cell of a gridded flow (empty for the other flows).
+    cells: Vec<crate::grid::CellCache>,
 }
 
 /// Actuator output per lane: the applied wrench and the new thrust state.
@@ -133,7 +135,7 @@ fn rk4<const N: usize>(
     sc: &Scenario,
     p: &LaneVehicle<N>,
     terms: &Terms,
-    g: &Group<N>,
+    g: &mut Group<N>,
     tau: &[L<N>; 6],
     t: L<N>,
     dt: f64,
@@ -166,7 +168,7 @@ fn rk4<const N: usize>(
         let here = pos(&eta_k);
         let vc = match previous {
             Some((p2, v2)) if k == 2 && super::flow::same_cells(flow, &p2, &here) => v2,
-            _ => velocity(flow, here, &clocks[clock_of[k]], gm, g.scale),
+            _ => velocity(flow, here, &clocks[clock_of[k]], gm, g.scale, &mut g.cells),
         };
         previous = Some((here, vc));
         let (e, n, s) = derivative(p, terms, &eta_k, &nu_k, tau, vc, dist[clock_of[k]]);
@@ -260,6 +262,11 @@ pub fn physics<const N: usize>(
             tau: std::array::from_fn(|k| field(&|s| s.tau[k])),
             cmd,
             scale: L(scale),
+            cells: if sc.flow.grid().is_some() {
+                vec![crate::grid::CellCache::default(); N]
+            } else {
+                Vec::new()
+            },
         });
     }
     let mut alive: Vec<bool> = vec![true; envs.len()];

@@ -59,6 +59,7 @@ pub fn velocity<const N: usize>(
     c: &LaneClock<N>,
     gm: &[L<N>; 4],
     scale: L<N>,
+    cells: &mut [crate::grid::CellCache],
 ) -> [L<N>; 3] {
     let base: [L<N>; 3] = match &flow.field {
         Field::None => return [L::ZERO; 3],
@@ -82,8 +83,9 @@ pub fn velocity<const N: usize>(
             let mut weights = [L::ZERO; 4];
             for i in 0..N {
                 let w = [gm[0].0[i], gm[1].0[i], gm[2].0[i], gm[3].0[i]];
-                let (f, q, t) = g.locate([p[0].0[i], p[1].0[i], p[2].0[i]], c.t.0[i], &w);
-                let (node, wt) = f.gather(q, t);
+                let q = [p[0].0[i], p[1].0[i], p[2].0[i]];
+                let wt = g.gather_cached(&mut cells[i], q, c.t.0[i], &w);
+                let node = &cells[i].vals;
                 for k in 0..16 {
                     for j in 0..3 {
                         vals[k][j].0[i] = node[k][j];
