@@ -191,7 +191,7 @@ def run_formation(
     water = World.from_toml(condition_text(scenario, "water"), 1)
     water.reset(seed=seed)
     smc = recordings[("adaptive_smc", "water")]
-    if cfg.get("flow", {}).get("kind") == "gridded":
+    if tomllib.loads(water.scenario_toml).get("flow", {}).get("kind") == "gridded":
         figures.flow_2d(water, out / "flow_2d.png", title="Gridded current (one depth per third)")
         figures.flow_field(water, out / "flow_field.png")
     else:

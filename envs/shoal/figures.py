@@ -96,7 +96,7 @@ def flow_field(
             ax = axes[i, j]
             speed = np.hypot(u, v)
             im = ax.pcolormesh(gy, gx, speed, shading="auto", cmap="viridis", vmin=0, vmax=vmax)
-            ax.quiver(gy, gx, v, u, color="white", scale=max(vmax, 1e-6) * 25, width=0.004)
+            ax.quiver(gy, gx, v, u, color="white", scale=max(vmax, 1e-6) * 14, width=0.004)
             ax.set_title(
                 f"t = {t:.0f} s, depth {z:.1f} m\nmax {speed.max():.2f} m/s, "
                 f"|w| ≤ {np.abs(w).max() * 1000:.1f} mm/s",
