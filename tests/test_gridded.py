@@ -419,3 +419,24 @@ def test_the_gymnasium_and_pettingzoo_envs_fly_a_gridded_scenario() -> None:
     env = gym.make("shoal/Formation-v1", scenario="gridded")
     check_env(env.unwrapped)
     parallel_api_test(shoal.formation_v1.parallel_env(scenario="gridded"), num_cycles=20)
+
+
+def test_ctrl_c_while_a_field_is_read_reaches_the_caller(tmp_path) -> None:
+    """A KeyboardInterrupt (or SystemExit, MemoryError) in the reader is raised as it is, not
+    turned into a ScenarioError; the next world reads normally."""
+    write_field(tmp_path / "f.nc", time=TIME, depth=DEPTH, north=NORTH, east=EAST, velocity=field())
+    path = scenario(tmp_path, 'path = "f.nc"\n')
+
+    def interrupted(request):
+        raise KeyboardInterrupt
+
+    shoal._core._register_field_reader(interrupted, str(shoal.currents.data_dir()))
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            shoal.World(path, 1)
+    finally:
+        shoal._core._register_field_reader(
+            shoal.currents.read_field, str(shoal.currents.data_dir())
+        )
+    # Read cut down to the workspace and the episode, one node beyond each side.
+    assert shoal.World(path, 1).flow_fields[0]["shape"] == [9, 6, 9, 7]

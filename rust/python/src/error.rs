@@ -25,7 +25,21 @@ create_exception!(
     "An internal error (a bug in Shoal): the call failed without harming the process."
 );
 
+thread_local! {
+    /// A Python exception that must reach the caller as it is (Ctrl-C, `SystemExit`,
+    /// `MemoryError` in a field reader), raised instead of the core error it ended in.
+    static PENDING: std::cell::RefCell<Option<PyErr>> = const { std::cell::RefCell::new(None) };
+}
+
+/// Keep `err` to be raised by the next [`scenario_err`] on this thread.
+pub(crate) fn stash(err: PyErr) {
+    PENDING.with(|p| *p.borrow_mut() = Some(err));
+}
+
 pub fn scenario_err(e: &CoreScenarioError) -> PyErr {
+    if let Some(err) = PENDING.with(|p| p.borrow_mut().take()) {
+        return err;
+    }
     match e {
         CoreScenarioError::Memory(_) => PyMemoryError::new_err(e.to_string()),
         _ => ScenarioError::new_err(e.to_string()),

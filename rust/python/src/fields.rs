@@ -50,6 +50,16 @@ impl FieldReader for PyReader {
                     // corrupt file, an I/O error) is named here.
                     let is_ours = e.is_instance_of::<crate::error::ScenarioError>(py);
                     let msg = e.value(py).to_string();
+                    let passes = !e.is_instance_of::<pyo3::exceptions::PyException>(py)
+                        || e.is_instance_of::<pyo3::exceptions::PyMemoryError>(py);
+                    if passes {
+                        // Ctrl-C, SystemExit, MemoryError: the caller gets them as they are.
+                        crate::error::stash(e);
+                        return Err(CoreScenarioError::Memory(format!(
+                            "{}: reading was interrupted",
+                            r.file.display()
+                        )));
+                    }
                     if is_ours {
                         return Err(CoreScenarioError::invalid("flow.files", msg));
                     }
