@@ -249,7 +249,9 @@ impl Axis {
         if n == 1 {
             return (0, 0, 0.0);
         }
-        if q <= a[0] {
+        // A NaN (a diverged vehicle, which the step flags) takes the edge's value: never an
+        // out-of-range search.
+        if q.is_nan() || q <= a[0] {
             return (0, 1, 0.0);
         }
         if q >= a[n - 1] {
@@ -878,6 +880,23 @@ mod tests {
             f.sample([50.0, 2.5, 4.0], 1.0),
             f.sample([11.0, 2.5, 4.0], 1.0)
         );
+    }
+
+    #[test]
+    fn a_non_finite_point_gets_finite_edge_values_on_even_and_uneven_axes() {
+        let raw = linear(
+            &[0.0, 2.0, 5.0],
+            &[0.0, 1.0, 7.0],
+            &[-1.0, 4.0, 11.0],
+            &[0.0, 10.0],
+        );
+        let f = GridField::new(Path::new("x.nc"), raw, &region()).unwrap();
+        for (p, t) in [
+            ([f64::NAN, 2.0, 3.0], 1.0),
+            ([1.0, 2.0, f64::NAN], f64::NAN),
+        ] {
+            assert!(f.sample(p, t).iter().all(|v| v.is_finite()));
+        }
     }
 
     #[test]
