@@ -460,10 +460,25 @@ impl GridField {
     /// two records of a node are one run of six values: eight runs in all.
     #[inline(always)]
     pub fn gather(&self, p: [f64; 3], t: f64) -> ([[f64; 3]; 16], [f64; 4]) {
-        let (t0, t1, wt) = self.time.bracket(t);
-        let (z0, z1, wz) = self.depth.bracket(p[2]);
-        let (x0, x1, wx) = self.north.bracket(p[0]);
-        let (y0, y1, wy) = self.east.bracket(p[1]);
+        let cell = self.cell([t, p[2], p[0], p[1]]);
+        (self.nodes_of(&cell), cell.map(|(_, _, w)| w))
+    }
+
+    fn axes(&self) -> [&Axis; 4] {
+        [&self.time, &self.depth, &self.north, &self.east]
+    }
+
+    /// The bracket (lo, hi, weight) of a point (time, depth, north, east) along each axis.
+    #[inline(always)]
+    fn cell(&self, at: [f64; 4]) -> [(usize, usize, f64); 4] {
+        let axes = self.axes();
+        std::array::from_fn(|a| axes[a].bracket(at[a]))
+    }
+
+    /// The 16 node values of a cell, [`GridField::gather`]'s order.
+    #[inline(always)]
+    fn nodes_of(&self, cell: &[(usize, usize, f64); 4]) -> [[f64; 3]; 16] {
+        let [(t0, t1, _), (z0, z1, _), (x0, x1, _), (y0, y1, _)] = *cell;
         let s = self.strides;
         let mut out = [[0.0; 3]; 16];
         let dt = (t1 - t0) * s[0];
@@ -481,7 +496,7 @@ impl GridField {
                 }
             }
         }
-        (out, [wt, wz, wx, wy])
+        out
     }
 
     /// Velocity (north, east, down) at `p` (x north, y east, z down, m) and time `t` (s):
@@ -558,12 +573,6 @@ impl CellCache {
     }
 }
 
-impl GridField {
-    fn axes(&self) -> [&Axis; 4] {
-        [&self.time, &self.depth, &self.north, &self.east]
-    }
-}
-
 /// The fields of a gridded flow, one per file of the split flown.
 #[derive(Debug, Clone)]
 pub struct GridFields {
@@ -596,13 +605,13 @@ impl GridFields {
         if let Some(weights) = cache.weights(i, at) {
             return weights;
         }
-        let (vals, weights) = f.gather(q, t);
-        cache.vals = vals;
+        let cell = f.cell(at);
+        cache.vals = f.nodes_of(&cell);
         cache.field = i;
         for (a, axis) in f.axes().into_iter().enumerate() {
             let n = axis.nodes.len();
             cache.single[a] = n == 1;
-            let (lo, hi, _) = axis.bracket(at[a]);
+            let (lo, hi, _) = cell[a];
             let interior = n > 1 && at[a] >= axis.nodes[0] && at[a] < axis.nodes[n - 1];
             cache.bounds[a] = if interior {
                 [axis.nodes[lo], axis.nodes[hi]]
@@ -610,7 +619,7 @@ impl GridFields {
                 [f64::NAN; 2]
             };
         }
-        weights
+        cell.map(|(_, _, w)| w)
     }
 
     /// The field, the position and the time in it that window `w` maps (`p`, `t`) to.
@@ -858,15 +867,20 @@ mod tests {
         }
     }
 
-    #[test]
-    fn linear_fields_interpolate_exactly_and_clamp_outside() {
+    /// A small linear field on uneven axes (east has two nodes).
+    fn small() -> GridField {
         let raw = linear(
             &[0.0, 2.0, 5.0],
             &[0.0, 1.0, 7.0],
             &[-1.0, 4.0, 11.0],
             &[0.0, 10.0],
         );
-        let f = GridField::new(Path::new("x.nc"), raw, &region()).unwrap();
+        GridField::new(Path::new("x.nc"), raw, &region()).unwrap()
+    }
+
+    #[test]
+    fn linear_fields_interpolate_exactly_and_clamp_outside() {
+        let f = small();
         let v = f.sample([3.0, 2.5, 4.0], 1.5);
         let want = 0.01 * 1.5 + 0.02 * 4.0 - 0.003 * 3.0 + 0.004 * 2.5;
         assert!((v[0] - want).abs() < 1e-6, "{v:?}");
@@ -884,13 +898,7 @@ mod tests {
 
     #[test]
     fn a_non_finite_point_gets_finite_edge_values_on_even_and_uneven_axes() {
-        let raw = linear(
-            &[0.0, 2.0, 5.0],
-            &[0.0, 1.0, 7.0],
-            &[-1.0, 4.0, 11.0],
-            &[0.0, 10.0],
-        );
-        let f = GridField::new(Path::new("x.nc"), raw, &region()).unwrap();
+        let f = small();
         for (p, t) in [
             ([f64::NAN, 2.0, 3.0], 1.0),
             ([1.0, 2.0, f64::NAN], f64::NAN),
