@@ -82,6 +82,39 @@ def test_references_control_info_and_metrics() -> None:
         w.metrics(2)
 
 
+def _sigma_sign_flips(toml: str, seed: int = 0) -> tuple[np.ndarray, dict]:
+    """Per follower and axis, the fraction of control steps after the paper's 11 s at which σ
+    changes sign, and the left follower's metrics."""
+    w = shoal.World.from_toml(toml)
+    w.reset(seed=seed)
+    zero = np.zeros((1, 3, w.action_dim))
+    sigma = []
+    for _ in range(round(w.duration / w.control_dt)):
+        w.step(zero)
+        sigma.append(w.control_info()["sigma"][0, 1:, :3].copy())
+    s = np.array(sigma)[round(11.0 / w.control_dt) :]
+    flips = (np.sign(s[1:]) != np.sign(s[:-1])) & (s[1:] != 0)
+    return flips.mean(axis=0), w.metrics()["followers"]["follower_0"]
+
+
+def test_the_adaptive_smc_does_not_chatter_in_the_paper_scenario() -> None:
+    # The implicit discretisation (docs/control.md): σ keeps its sign over runs of steps, the
+    # command is smooth, and the left follower still meets Table 2's max after convergence.
+    # The explicit (forward-Euler) reading of the same law, the control case, flips σ in
+    # about half the steps.
+    paper = shoal.World("paper").scenario_toml
+    flips, m = _sigma_sign_flips(paper)
+    assert flips.max() < 0.10, flips
+    table2_max = {"x": 0.05, "y": 0.08, "z": 0.06}
+    for axis, bound in zip("xyz", m["position_max"], strict=True):
+        assert bound < table2_max[axis], (axis, m["position_max"])
+    assert 'discretization = "implicit"' in paper
+    explicit = paper.replace('discretization = "implicit"', 'discretization = "explicit"')
+    flips_explicit, m_explicit = _sigma_sign_flips(explicit)
+    assert flips_explicit.max() > 0.3, flips_explicit
+    assert m["chattering_index"] < 0.25 * m_explicit["chattering_index"]
+
+
 def test_formation_score_is_exp_of_the_squared_slot_distance() -> None:
     # Hand check from the recorded series: mean over samples of exp(−(e/ℓ)²), ℓ = 1 m. The
     # followers start ~2 m off their slots, so e sweeps the whole range of the score.

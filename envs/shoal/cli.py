@@ -198,10 +198,16 @@ def run_formation(
         figures.flow_2d(water, out / "flow_2d.png")
     figures.flow_3d(water, out / "flow_3d.png")
     figures.formation_3d(water, smc, out / "formation_3d.png")
-    figures.control_inputs(smc, out / "control_inputs.png")
+    settings = tomllib.loads(water.scenario_toml)
+    figures.control_inputs(
+        smc, out / "control_inputs.png", limit=float(np.max(water.action_limit[:3]))
+    )
     figures.phase_portraits(smc, out / "phase_portraits.png")
     figures.tracking_errors(
-        smc, recordings[("traditional_smc", "water")], out / "tracking_errors.png"
+        smc,
+        recordings[("traditional_smc", "water")],
+        out / "tracking_errors.png",
+        after=float(settings["metrics"]["convergence_time"]),
     )
     figures.mpc_comparison(
         smc, recordings[("adaptive_smc_mpc", "water")], out / "mpc_vs_smc.png", water.actuation_mode

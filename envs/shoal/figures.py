@@ -8,6 +8,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from matplotlib.ticker import MaxNLocator
 import numpy as np
 from numpy.typing import NDArray
 
@@ -48,13 +49,14 @@ def flow_2d(
         vmax = max(vmax, float(speed.max()))
         fields.append((u.reshape(gx.shape), v.reshape(gx.shape), speed))
     for ax, z, (u, v, speed) in zip(axes, depths, fields, strict=True):
-        im = ax.pcolormesh(gy, gx, speed, shading="auto", cmap="viridis", vmin=0, vmax=vmax)
-        # Plot with east (y) to the right and north (x) up, arrows as (east, north).
-        ax.quiver(gy, gx, v, u, color="white", scale=max(vmax, 1e-6) * 25, width=0.003)
+        # The paper's Fig. 4 layout: x to the right, y up, so the jet (eq. 8 runs along x) lies
+        # east–west on the page as the paper describes it (docs/model.md: axes).
+        im = ax.pcolormesh(gx, gy, speed, shading="auto", cmap="viridis", vmin=0, vmax=vmax)
+        ax.quiver(gx, gy, u, v, color="white", scale=max(vmax, 1e-6) * 25, width=0.003)
         ax.set_title(f"depth {z:.1f} m (max {speed.max():.2f} m/s)")
-        ax.set_xlabel("y east (m)")
+        ax.set_xlabel("x (m)")
         ax.set_aspect("equal")
-    axes[0].set_ylabel("x north (m)")
+    axes[0].set_ylabel("y (m)")
     fig.colorbar(im, ax=axes, label="current speed (m/s)", shrink=0.85)
     fig.suptitle(f"{title} at t = {t:.0f} s (paper Fig. 4a)")
     fig.savefig(path, dpi=110)
@@ -199,15 +201,23 @@ def formation_3d(world: World, rec: Recording, path: Path, every: float = 15.0) 
     return path
 
 
-def control_inputs(rec: Recording, path: Path) -> Path:
-    """Paper Fig. 8–10: u1 (super-twisting) and u2 (adaptive) per axis, left follower."""
+def control_inputs(rec: Recording, path: Path, limit: float | None = None) -> Path:
+    """Paper Fig. 8–10: u1 (super-twisting) and u2 (adaptive) per axis, left follower.
+
+    ``limit`` (N, e.g. the thrust cap) bounds the y axes: a start-up transient beyond what the
+    actuators can give is clipped at the frame instead of flattening the rest."""
     fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
     t = rec.time[1:]
     for i, ax in enumerate(axes):
-        ax.plot(t, rec.u1[1:, LEFT, i], label="u1 = −λ|σ|^ρ sign σ", linewidth=0.9)
-        ax.plot(t, rec.u2[1:, LEFT, i], label="u2 = f̃ − Kσ", linewidth=0.9)
+        u1, u2 = rec.u1[1:, LEFT, i], rec.u2[1:, LEFT, i]
+        ax.plot(t, u1, label="u1 = −λ|σ|^ρ sign σ", linewidth=0.9)
+        ax.plot(t, u2, label="u2 = f̃ − Kσ", linewidth=0.9)
         ax.set_ylabel(f"{AXIS_NAMES[i]} (N)")
         ax.grid(alpha=0.3)
+        if limit is not None:
+            peak = float(max(np.abs(u1).max(), np.abs(u2).max(), 1e-3))
+            top = min(limit, 1.1 * peak)
+            ax.set_ylim(-top, top)
     axes[0].legend(loc="upper right")
     axes[-1].set_xlabel("time (s)")
     fig.suptitle("Controller inputs of the left follower, x / y / z (paper Fig. 8–10)")
@@ -228,6 +238,10 @@ def phase_portraits(rec: Recording, path: Path) -> Path:
         ax.set_xlabel(f"e_{AXIS_NAMES[i]} (m)")
         ax.set_ylabel(f"ė_{AXIS_NAMES[i]} (m/s)")
         ax.grid(alpha=0.3)
+        # Few ticks, with a shared power of ten: millimetre errors keep readable labels.
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_locator(MaxNLocator(5))
+        ax.ticklabel_format(style="sci", scilimits=(-2, 2), useMathText=True)
     axes[0].legend()
     fig.suptitle("Phase trajectories of the left follower (paper Fig. 11)")
     fig.tight_layout()
@@ -236,23 +250,36 @@ def phase_portraits(rec: Recording, path: Path) -> Path:
     return path
 
 
-def tracking_errors(proposed: Recording, traditional: Recording, path: Path) -> Path:
-    """Paper Fig. 12: position and velocity errors, adaptive vs traditional SMC, left follower."""
+def tracking_errors(
+    proposed: Recording, traditional: Recording, path: Path, after: float = 11.0
+) -> Path:
+    """Paper Fig. 12: position and velocity errors, adaptive vs traditional SMC, left follower,
+    over the window after convergence (t ≥ ``after``, the paper's 11 s), where the comparison
+    is made; the start-up, metres where the window holds centimetres, is left out of the axes
+    (the full run is in phase_portraits.png)."""
     fig, axes = plt.subplots(3, 2, figsize=(12, 8), sharex=True)
+    peaks = np.zeros((3, 2))
     for rec, label in ((traditional, "traditional SMC"), (proposed, "adaptive super-twisting SMC")):
         e, de = rec.position_error[:, LEFT], rec.velocity_error[:, LEFT]
+        window = rec.time >= after
         for i in range(3):
-            axes[i, 0].plot(rec.time, e[:, i], label=label, linewidth=0.9)
-            axes[i, 1].plot(rec.time, de[:, i], label=label, linewidth=0.9)
+            for j, series in enumerate((e[:, i], de[:, i])):
+                axes[i, j].plot(rec.time[window], series[window], label=label, linewidth=0.9)
+                peaks[i, j] = max(peaks[i, j], float(np.abs(series[window]).max(initial=0.0)))
     for i in range(3):
         axes[i, 0].set_ylabel(f"e_{AXIS_NAMES[i]} (m)")
         axes[i, 1].set_ylabel(f"ė_{AXIS_NAMES[i]} (m/s)")
         for j in range(2):
             axes[i, j].grid(alpha=0.3)
+            top = 1.1 * max(peaks[i, j], 1e-4)
+            axes[i, j].set_ylim(-top, top)
     axes[0, 0].legend()
     axes[-1, 0].set_xlabel("time (s)")
     axes[-1, 1].set_xlabel("time (s)")
-    fig.suptitle("Tracking errors of the left follower: proposed vs traditional (paper Fig. 12)")
+    fig.suptitle(
+        f"Tracking errors of the left follower after convergence (t ≥ {after:g} s): "
+        "proposed vs traditional (paper Fig. 12)"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -29,6 +29,27 @@ pub struct SmcGains {
     pub f_max: [f64; 6],
     /// Anti-windup bound of ∫ε.
     pub integral_limit: [f64; 6],
+    /// How the law is discretised at the control step: `"implicit"` (the default: the sign and
+    /// power terms are evaluated at the σ the step will reach, docs/control.md) or
+    /// `"explicit"` (evaluated at the sampled σ, the textbook forward-Euler reading, which
+    /// chatters at control_dt = 0.1 s).
+    pub discretization: Discretization,
+    /// The implicit law's assumed response of σ to the command, as a multiple of the nominal
+    /// model's (≥ 1): sized for the plant being up to this much more responsive than the
+    /// nominal model and for the thrusters' lag, so a step never overshoots σ = 0.
+    pub response_margin: f64,
+    /// Boundary layer of the implicit law's super-twisting integral (σ units): inside
+    /// |σ⁺| < this, sign σ⁺ becomes σ⁺ / layer; 0 = the pure set-valued sign.
+    pub sign_layer: f64,
+}
+
+/// The discretisation of the adaptive super-twisting law.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Discretization {
+    #[default]
+    Implicit,
+    Explicit,
 }
 
 impl Default for SmcGains {
@@ -43,6 +64,9 @@ impl Default for SmcGains {
             gamma: [50.0, 50.0, 50.0, 0.5, 10.0, 20.0],
             f_max: [60.0, 60.0, 60.0, 2.0, 10.0, 10.0],
             integral_limit: [1.0, 1.0, 1.0, 0.2, 0.2, 0.2],
+            discretization: Discretization::Implicit,
+            response_margin: 1.5,
+            sign_layer: 0.01,
         }
     }
 }
@@ -254,6 +278,13 @@ impl ControllerConfig {
         }
         check_arr("smc.sigma0", &[s.sigma0], false)?;
         check_arr("smc.w", &[s.w], true)?;
+        check_arr("smc.sign_layer", &[s.sign_layer], true)?;
+        if !(s.response_margin.is_finite() && (1.0..=10.0).contains(&s.response_margin)) {
+            return Err(ScenarioError::invalid(
+                "controller.smc.response_margin",
+                format!("must lie in [1, 10], got {}", s.response_margin),
+            ));
+        }
         check_arr("traditional.surface", &self.traditional.surface, false)?;
         check_arr("traditional.switching", &self.traditional.switching, true)?;
         check_arr("pid.kp", &self.pid.kp, true)?;
