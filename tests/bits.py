@@ -114,9 +114,16 @@ def external_world(name: str) -> str:
         d.add(world.step(a * 0.3))
         if i == 60:
             d.add(world.reset_envs([1], seeds=[11]))
-    d.add(world.control_info())
+    info = world.control_info()
+    # The controllers' outputs; the belief keys (navigation, acoustic link) are digested by
+    # the scenarios that have them (test_ocean.py checks their bits directly).
+    d.add({k: info[k] for k in CONTROL_INFO_KEYS})
     d.add(world.__reduce__()[1][1])
     return d.hexdigest()
+
+
+#: control_info()'s keys of the analytic controllers' outputs.
+CONTROL_INFO_KEYS = ("sigma", "u1", "u2", "command", "mpc_solved", "mpc_micros")
 
 
 def gym_env(env_id: str) -> str:

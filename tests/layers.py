@@ -49,7 +49,7 @@ FLOORS: dict[str, dict[str, int]] = {
         "error": 1, "rng": 1, "kinematics": 1, "limits": 1, "state": 1,
         # 2 models
         "vehicle": 2, "actuation": 2, "grid": 2, "flow": 2, "disturbance": 2, "path": 2,
-        "formation": 2, "sensors": 2, "metrics": 2,
+        "formation": 2, "sensors": 2, "acoustic": 2, "navigation": 2, "metrics": 2,
         # 3 controllers (the submodules may import control and each other, without a cycle)
         "control": 3, "control::*": 3,
         # 4 the scenario, 5 per-env mutable state

@@ -196,8 +196,9 @@ class FormationTask:
         metrics = cfg.get("metrics", {})
         self.score_length = float(metrics.get("score_length", 1.0))
         self.collision_distance = float(metrics.get("collision_distance", 1.0))
-        self.obs_dim = OBS_DIM_WITHOUT_ACTION + self.action_dim
-        self.obs_low, self.obs_high = observation_bounds(self.action_dim)
+        extras = self.world.observation_extras  # the acoustic packet's age, when heard
+        self.obs_dim = OBS_DIM_WITHOUT_ACTION + self.action_dim + extras
+        self.obs_low, self.obs_high = observation_bounds(self.action_dim, extras)
         w = self.weights
         self._task_config: dict[str, Any] = {
             "residual_scale": self.residual_scale if action_mode == "residual" else None,

@@ -42,6 +42,21 @@ pub struct EnvState {
     /// The leader's broadcasts, oldest first, as long as the communication delay (one entry
     /// without a delay): what the followers' slots are built from with `anchor = "leader_state"`.
     pub leader_log: VecDeque<Broadcast>,
+    /// Each follower's acoustic link to the leader (with `anchor = "acoustic"`; else empty).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub acoustic: Vec<crate::acoustic::AcousticLink>,
+    /// Each vehicle's navigation filter (with `[navigation]`; else empty).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub nav: Vec<crate::navigation::NavState>,
+    /// The physics step at which the navigation and the acoustic link last advanced (a second
+    /// observation at the same time, after `set_vehicle_state`, does not advance them again).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sensed_step: Option<u64>,
+    /// Each vehicle's true reference (its slot on the leader as it really is), when it differs
+    /// from `refs`, what the vehicle believes (an anchor on the leader's state): the metrics,
+    /// rewards and `references()` use it. Empty when the two agree (`anchor = "leader_path"`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub true_refs: Vec<Reference>,
     /// The flow's state: the Gauss–Markov current (inertial, m/s), or a gridded field's
     /// window ([`crate::flow::FlowState`]).
     #[serde(with = "crate::flow::flow_state_serde")]
@@ -92,6 +107,15 @@ pub struct EnvState {
 }
 
 impl EnvState {
+    /// Each vehicle's true reference (see `true_refs`).
+    pub fn true_references(&self) -> &[Reference] {
+        if self.true_refs.is_empty() {
+            &self.refs
+        } else {
+            &self.true_refs
+        }
+    }
+
     /// Advance the Gauss–Markov current by one physics step (from the plant stream).
     pub(crate) fn advance_current(&mut self, flow: &crate::flow::Flow, dt: f64) {
         flow.gm_advance(&mut self.gm, dt, &mut self.rng);

@@ -92,6 +92,9 @@ pub enum Anchor {
     #[default]
     LeaderPath,
     LeaderState,
+    /// The leader's navigation state as each follower last heard it over the `[acoustic]`
+    /// link, dead-reckoned to now.
+    Acoustic,
 }
 
 fn default_spacing() -> f64 {
@@ -113,7 +116,7 @@ impl FormationConfig {
             self.comm_velocity_noise,
             10.0,
         )?;
-        if self.anchor == Anchor::LeaderPath
+        if self.anchor != Anchor::LeaderState
             && (self.comm_delay > 0.0
                 || self.comm_position_noise > 0.0
                 || self.comm_velocity_noise > 0.0)
@@ -121,7 +124,8 @@ impl FormationConfig {
             return Err(ScenarioError::invalid(
                 "formation.comm_delay",
                 "communication delay and noise apply to anchor = \"leader_state\" only \
-                 (the leader's desired path is known to every follower)",
+                 (the leader's desired path is known to every follower; the acoustic \
+                 link has its own [acoustic] section)",
             ));
         }
         let s = self.spacing;

@@ -8,7 +8,8 @@
 //! 2. models: [`vehicle`] (Fossen 6-DOF), [`actuation`] (eq. 24 thrusters, wrench, torpedo),
 //!    [`grid`] (gridded fields read from files, checked and interpolated) under [`flow`] (the
 //!    meandering jet, layers, raster, uniform, Gauss–Markov, gridded), [`disturbance`],
-//!    [`path`], [`formation`], [`sensors`], [`metrics`];
+//!    [`path`], [`formation`], [`sensors`], [`acoustic`] (the leader heard over an acoustic
+//!    link), [`navigation`] (DVL dead reckoning and USBL fixes fused), [`metrics`];
 //! 3. controllers: [`control`] (the trait and its inputs and outputs; gains as data in
 //!    `control::gains`; guidance and allocation maths in `control::guidance`; SMC, MPC, PID);
 //! 4. [`scenario`]: the compiled scenario, constant during an episode (the "model");
@@ -22,6 +23,7 @@
 //!
 //! The model is written out in `docs/model.md`, the controllers in `docs/control.md`.
 
+pub mod acoustic;
 pub mod actuation;
 pub mod control;
 pub mod data;
@@ -34,6 +36,7 @@ pub mod kernel;
 pub mod kinematics;
 pub mod limits;
 pub mod metrics;
+pub mod navigation;
 pub mod path;
 pub mod rng;
 pub mod scenario;

@@ -389,6 +389,12 @@ pub struct ScenarioConfig {
     /// Per-episode randomisation, drawn from each env's seeded stream at reset.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub randomize: Option<RandomizeConfig>,
+    /// The leader heard over an acoustic link (with `formation.anchor = "acoustic"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub acoustic: Option<crate::acoustic::AcousticConfig>,
+    /// Underwater navigation: DVL dead reckoning fused with USBL fixes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub navigation: Option<crate::navigation::NavigationConfig>,
 }
 
 /// The `[randomize]` section: what changes from episode to episode (drawn at reset from the
@@ -719,6 +725,38 @@ impl Scenario {
         }
         if let Some(s) = &config.sensors {
             s.validate()?;
+            if config.navigation.is_some() && (s.position_noise > 0.0 || s.velocity_noise > 0.0) {
+                return Err(ScenarioError::invalid(
+                    "sensors.position_noise",
+                    "with [navigation] the position and velocity come from the navigation \
+                     filter: give their noise there (dvl_noise, fix_noise), not in [sensors]",
+                ));
+            }
+        }
+        if let Some(n) = &config.navigation {
+            n.validate()?;
+        }
+        let acoustic_anchor = config
+            .formation
+            .as_ref()
+            .is_some_and(|f| f.anchor == crate::formation::Anchor::Acoustic);
+        match (&config.acoustic, acoustic_anchor) {
+            (Some(a), true) => a.validate(config.time.control_dt)?,
+            (Some(_), false) => {
+                return Err(ScenarioError::invalid(
+                    "acoustic",
+                    "the acoustic link carries the leader to the followers: it needs a \
+                     [formation] with anchor = \"acoustic\"",
+                ));
+            }
+            (None, true) => {
+                return Err(ScenarioError::invalid(
+                    "formation.anchor",
+                    "anchor = \"acoustic\" needs an [acoustic] section (its period, delays \
+                     and loss)",
+                ));
+            }
+            (None, false) => {}
         }
         let path = config.path.as_ref().map(LeaderPath::new).transpose()?;
         if let Some(p) = &path {

@@ -471,8 +471,11 @@ fn mpc_with_the_flow_forecast_beats_the_smc_through_an_abrupt_current_change() {
             smc_peak >= 1.5 * mpc_peak,
             "seed {seed}: peak {smc_peak} vs {mpc_peak}"
         );
+        // The implicit SMC no longer chatters (docs/control.md), so the MPC's smoothness is
+        // no longer a 1.5× margin on every seed (1.97 ± 0.39× over 20 seeds in
+        // benchmarks/results/control.json); it is never rougher.
         assert!(
-            smc_chat >= 1.5 * mpc_chat,
+            smc_chat >= mpc_chat,
             "seed {seed}: chattering {smc_chat} vs {mpc_chat}"
         );
         // The forecast is what anticipates the change: without flow knowledge the MPC's peak

@@ -74,7 +74,7 @@ fn outputs_have_the_documented_shapes_bounds_and_reward() {
         out.reward.iter().all(|&r| r == 0.0),
         "a reset has no reward"
     );
-    let (lo, hi) = observation_bounds(a);
+    let (lo, hi) = observation_bounds(a, 0);
     assert_eq!(lo.len(), dim);
     // Zero actions: the previous action block reads zero, everything lies in its bounds.
     let out = s.task_step(&vec![0.0; 2 * 2 * a]).unwrap();

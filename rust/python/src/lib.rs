@@ -88,16 +88,24 @@ type Bounds<'py> = (
     Bound<'py, numpy::PyArray1<f32>>,
 );
 
-/// The observation space's lower and upper bounds (float32) for `action_dim` actions.
+/// The observation space's lower and upper bounds (float32) for `action_dim` actions and
+/// `extras` values after the base block (`World.observation_extras`: the acoustic packet's
+/// age).
 #[pyfunction]
-fn observation_bounds(py: Python<'_>, action_dim: usize) -> PyResult<Bounds<'_>> {
+#[pyo3(signature = (action_dim, extras = 0))]
+fn observation_bounds(py: Python<'_>, action_dim: usize, extras: usize) -> PyResult<Bounds<'_>> {
     use numpy::IntoPyArray;
     if !(1..=6).contains(&action_dim) {
         return Err(pyo3::exceptions::PyValueError::new_err(format!(
             "action_dim must be within [1, 6], got {action_dim}"
         )));
     }
-    let (lo, hi) = shoal_core::task::observation_bounds(action_dim);
+    if extras > 1 {
+        return Err(pyo3::exceptions::PyValueError::new_err(format!(
+            "extras must be 0 or 1 (the packet age), got {extras}"
+        )));
+    }
+    let (lo, hi) = shoal_core::task::observation_bounds(action_dim, extras);
     Ok((lo.into_pyarray(py), hi.into_pyarray(py)))
 }
 

@@ -34,6 +34,14 @@ pub(crate) struct World {
     pub(crate) poisoned: AtomicBool,
 }
 
+/// Follower `i`'s acoustic link (vehicle index; none for the leader).
+fn acoustic_link(
+    en: &shoal_core::data::EnvState,
+    i: usize,
+) -> Option<&shoal_core::acoustic::AcousticLink> {
+    i.checked_sub(1).and_then(|f| en.acoustic.get(f))
+}
+
 /// Run `f` on the session's world (see `with_session`).
 fn with_world<R>(
     world: &World,
@@ -201,7 +209,9 @@ impl World {
     }
 
     /// Each vehicle's reference now: "eta", "eta_dot", "eta_ddot" (num_envs, num_vehicles, 6),
-    /// in inertial generalised coordinates [x y z φ θ ψ]; for followers, their slots.
+    /// in inertial generalised coordinates [x y z φ θ ψ]; for followers, their slots as they
+    /// truly are (on the leader's true state when the formation is anchored on it; what a
+    /// follower believes is in `control_info()["believed_slot"]`).
     fn references<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         with_world(self, false, |w| {
             let (e, n) = (w.num_envs(), w.num_vehicles());
@@ -209,7 +219,7 @@ impl World {
             let take = |f: &dyn Fn(&shoal_core::control::Reference) -> [f64; 6]| {
                 let v: Vec<f64> = envs
                     .iter()
-                    .flat_map(|en| en.refs.iter().flat_map(f))
+                    .flat_map(|en| en.true_references().iter().flat_map(f))
                     .collect();
                 Array3::from_shape_vec((e, n, 6), v).expect("shape matches")
             };
@@ -221,9 +231,24 @@ impl World {
         })
     }
 
+    /// Observation values a learned follower gets after the base block and its previous
+    /// action: 1 (the age of the last acoustic packet, s) with `[acoustic]`, else 0.
+    #[getter]
+    fn observation_extras(&self) -> PyResult<usize> {
+        with_world(self, false, |w| {
+            Ok(shoal_core::task::observation::observation_extras(w))
+        })
+    }
+
     /// What the analytic controllers did at the last step: "sigma", "u1", "u2"
     /// (num_envs, num_vehicles, 6) per DOF, "command" (…, action_dim), "mpc_solved" and
-    /// "mpc_micros" (num_envs, num_vehicles). Zeros for external vehicles.
+    /// "mpc_micros" (num_envs, num_vehicles). Zeros for external vehicles. And what each
+    /// vehicle believes now: "believed_position" (num_envs, num_vehicles, 3), its navigation
+    /// solution; "believed_slot" (…, 3), its reference as it knows it; "navigation_sigma"
+    /// (…, 3), the navigation filter's position standard deviations (zeros without
+    /// `[navigation]`); "packet_age" (num_envs, num_vehicles), seconds since the leader sent
+    /// what a follower last heard (0 for the leader and without `[acoustic]`);
+    /// "packets_sent" and "packets_received" (num_envs, num_vehicles) int64.
     fn control_info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         with_world(self, false, |w| {
             let (e, n, a) = (w.num_envs(), w.num_vehicles(), w.action_dim());
@@ -260,6 +285,69 @@ impl World {
                     .expect("shape")
                     .into_pyarray(py),
             )?;
+            let per_vehicle3 = |f: &dyn Fn(&shoal_core::data::EnvState, usize) -> [f64; 3]| {
+                let v: Vec<f64> = envs
+                    .iter()
+                    .flat_map(|en| (0..n).flat_map(move |i| f(en, i)))
+                    .collect();
+                Array3::from_shape_vec((e, n, 3), v).expect("shape matches")
+            };
+            d.set_item(
+                "believed_position",
+                per_vehicle3(&|en, i| {
+                    let m = &en.measured[i].eta;
+                    [m[0], m[1], m[2]]
+                })
+                .into_pyarray(py),
+            )?;
+            d.set_item(
+                "believed_slot",
+                per_vehicle3(&|en, i| {
+                    let r = &en.refs[i].eta;
+                    [r[0], r[1], r[2]]
+                })
+                .into_pyarray(py),
+            )?;
+            d.set_item(
+                "navigation_sigma",
+                per_vehicle3(&|en, i| {
+                    en.nav
+                        .get(i)
+                        .map_or([0.0; 3], shoal_core::navigation::NavState::position_sigma)
+                })
+                .into_pyarray(py),
+            )?;
+            let t = w.scenario().physics_dt();
+            let age: Vec<f64> = envs
+                .iter()
+                .flat_map(|en| {
+                    (0..n).map(move |i| {
+                        acoustic_link(en, i).map_or(0.0, |l| l.age(en.step as f64 * t))
+                    })
+                })
+                .collect();
+            let counts = |sent: bool| {
+                let v: Vec<i64> = envs
+                    .iter()
+                    .flat_map(|en| {
+                        (0..n).map(move |i| {
+                            acoustic_link(en, i).map_or(0, |l| {
+                                i64::try_from(if sent { l.sent } else { l.received })
+                                    .unwrap_or(i64::MAX)
+                            })
+                        })
+                    })
+                    .collect();
+                numpy::ndarray::Array2::from_shape_vec((e, n), v).expect("shape")
+            };
+            d.set_item(
+                "packet_age",
+                numpy::ndarray::Array2::from_shape_vec((e, n), age)
+                    .expect("shape")
+                    .into_pyarray(py),
+            )?;
+            d.set_item("packets_sent", counts(true).into_pyarray(py))?;
+            d.set_item("packets_received", counts(false).into_pyarray(py))?;
             Ok(d)
         })
     }

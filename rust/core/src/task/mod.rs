@@ -306,8 +306,9 @@ impl TaskState {
     /// Observations, with the previous action, the leader delay and the noise.
     fn observations(&mut self, world: &World, obs: &[f64]) -> Vec<f32> {
         let (e, a, l) = (world.num_envs(), world.action_dim(), self.learned_len());
-        let dim = OBS_BASE + a;
-        let (lo, hi) = observation_bounds(a);
+        let extras = observation::observation_extras(world);
+        let dim = OBS_BASE + a + extras;
+        let (lo, hi) = observation_bounds(a, extras);
         let mut out = vec![0.0f32; obs.len()];
         for env in 0..e {
             for li in 0..l {

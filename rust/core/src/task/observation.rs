@@ -16,9 +16,19 @@ pub const LEADER_VELOCITY: usize = 18;
 /// Where the previous action starts in the observation (`action_dim` values from here).
 pub const PREVIOUS_ACTION: usize = 21;
 
-/// The bounds of the observation vector (docs/envs.md), lower and upper.
-pub fn observation_bounds(action_dim: usize) -> (Vec<f32>, Vec<f32>) {
-    let mut hi = Vec::with_capacity(OBS_BASE + action_dim);
+/// Observation values after the base block that a scenario adds: the age of the last
+/// acoustic packet (s) with `[acoustic]`.
+pub fn observation_extras(world: &World) -> usize {
+    usize::from(world.scenario().config.acoustic.is_some())
+}
+
+/// The longest packet age the observation reports (s); older is clipped to it.
+pub const MAX_PACKET_AGE: f32 = 600.0;
+
+/// The bounds of the observation vector (docs/envs.md), lower and upper, with `extras`
+/// values after the base block ([`observation_extras`]).
+pub fn observation_bounds(action_dim: usize, extras: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut hi = Vec::with_capacity(OBS_BASE + action_dim + extras);
     hi.extend([100.0f32; 6]);
     hi.extend([1.0f32; 6]);
     hi.extend([10.0f32; 6]);
@@ -28,6 +38,10 @@ pub fn observation_bounds(action_dim: usize) -> (Vec<f32>, Vec<f32>) {
     let mut lo: Vec<f32> = hi.iter().map(|x| -x).collect();
     let n = lo.len();
     lo[n - 3] = 0.0;
+    for _ in 0..extras {
+        hi.push(MAX_PACKET_AGE);
+        lo.push(0.0);
+    }
     (lo, hi)
 }
 
@@ -54,8 +68,10 @@ pub fn learner_outputs(
 ) -> LearnerOutputs {
     let n = world.num_vehicles();
     let na = world.action_dim();
-    let dim = OBS_BASE + na;
+    let extras = observation_extras(world);
+    let dim = OBS_BASE + na + extras;
     let num_envs = world.num_envs();
+    let t_now = |env: &crate::data::EnvState| env.step as f64 * world.scenario().physics_dt();
     let workspace = &world.scenario().config.workspace;
     let (lo, hi) = (workspace.min, workspace.max);
     let mut obs = vec![0.0; num_envs * learned.len() * dim];
@@ -87,8 +103,9 @@ pub fn learner_outputs(
         for (li, &v) in learned.iter().enumerate() {
             let r = &env.refs[v];
             let truth = &vs[v];
+            let true_slot = &env.true_references()[v];
             dist[e * learned.len() + li] = (0..3)
-                .map(|k| (truth.eta[k] - r.eta[k]).powi(2))
+                .map(|k| (truth.eta[k] - true_slot.eta[k]).powi(2))
                 .sum::<f64>()
                 .sqrt();
             let me = &ms[v];
@@ -139,6 +156,13 @@ pub fn learner_outputs(
             o[tail] = if best.0.is_finite() { best.0 } else { 0.0 };
             o[tail + 1] = bearing.sin();
             o[tail + 2] = bearing.cos();
+            if extras > 0 {
+                // The age of what this follower last heard from the leader.
+                o[tail + 3] = v
+                    .checked_sub(1)
+                    .and_then(|f| env.acoustic.get(f))
+                    .map_or(0.0, |l| l.age(t_now(env)));
+            }
         }
     }
     LearnerOutputs {

@@ -257,7 +257,33 @@ impl World {
                 }
             })
             .collect();
+        let nav = match &sc.config.navigation {
+            Some(c) => self.vehicles[e * n..(e + 1) * n]
+                .iter()
+                .map(|v| c.start([v.eta[0], v.eta[1], v.eta[2]], &mut sensor_rng))
+                .collect(),
+            None => Vec::new(),
+        };
+        let acoustic = if sc.config.acoustic.is_some() {
+            // The followers start knowing the leader's planned start (the mission plan).
+            let leader = &self.vehicles[e * n];
+            let (velocity, yaw_rate) = phases::inertial_rates(leader);
+            let start = crate::formation::Broadcast {
+                time: 0.0,
+                position: [leader.eta[0], leader.eta[1], leader.eta[2]],
+                velocity,
+                yaw: leader.eta[5],
+                yaw_rate,
+            };
+            vec![crate::acoustic::AcousticLink::new(start); n - 1]
+        } else {
+            Vec::new()
+        };
         let mut env = EnvState {
+            acoustic,
+            nav,
+            sensed_step: None,
+            true_refs: Vec::new(),
             forecast_error,
             seed,
             step: 0,

@@ -134,11 +134,20 @@ pub(crate) fn inertial_rates(v: &VehicleState) -> ([f64; 3], f64) {
 /// (or holds its start pose), followers their slots on the formation's anchor (or hold their
 /// start poses): the leader's desired path, or its oldest broadcast in the log dead-reckoned to
 /// now.
+/// Where each follower's slot is anchored: on the leader's desired path, on one broadcast
+/// (dead-reckoned to now) for every follower, or on each follower's own.
+#[derive(Clone, Copy)]
+enum AnchorSource<'a> {
+    Path,
+    One(&'a Broadcast),
+    PerFollower(&'a [crate::acoustic::AcousticLink]),
+}
+
 fn references(
     sc: &Scenario,
     t: f64,
     shift: [f64; 2],
-    leader: Option<&Broadcast>,
+    source: AnchorSource<'_>,
     out: &mut [Reference],
 ) {
     let start = |v: usize| {
@@ -177,26 +186,21 @@ fn references(
         }
         return;
     }
-    let anchor = sc
-        .config
-        .formation
-        .as_ref()
-        .map(|f| f.anchor)
-        .unwrap_or_default();
-    let (lp, vl, psi, yaw_rate) = match anchor {
-        Anchor::LeaderPath => {
-            let r = &out[0];
-            (
-                [r.eta[0], r.eta[1], r.eta[2]],
-                [r.eta_dot[0], r.eta_dot[1], r.eta_dot[2]],
-                r.eta[5],
-                r.eta_dot[5],
-            )
-        }
-        Anchor::LeaderState => leader.expect("sensed before references").at(t),
-    };
+    let r0 = &out[0];
+    let on_path = (
+        [r0.eta[0], r0.eta[1], r0.eta[2]],
+        [r0.eta_dot[0], r0.eta_dot[1], r0.eta_dot[2]],
+        r0.eta[5],
+        r0.eta_dot[5],
+    );
     for (f, offset) in sc.offsets.iter().enumerate() {
-        let (p, v, a) = slot(offset, lp, vl, leader_acc, psi, yaw_rate);
+        let ((lp, vl, psi, yaw_rate), acc) = match source {
+            AnchorSource::Path => (on_path, leader_acc),
+            AnchorSource::One(b) => (b.at(t), leader_acc),
+            // A follower that only hears the leader knows no acceleration of it.
+            AnchorSource::PerFollower(links) => (links[f].heard.at(t), [0.0; 3]),
+        };
+        let (p, v, a) = slot(offset, lp, vl, acc, psi, yaw_rate);
         let mut r = Reference::default();
         r.eta[..3].copy_from_slice(&p);
         r.eta_dot[..3].copy_from_slice(&v);
@@ -281,12 +285,94 @@ pub(crate) fn expert_command(sc: &Scenario, env: &EnvState, v: usize) -> [f64; 6
         .command
 }
 
+/// The navigation filters' step (`[navigation]`): each vehicle's DVL reading, the prediction
+/// over the control step (not at reset), a USBL fix on fix steps; the estimate becomes the
+/// measured position and velocity. `advance` is false for a second look at the same time.
+fn navigate(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState], advance: bool) {
+    let Some(nav) = &sc.config.navigation else {
+        return;
+    };
+    let dt = sc.control_dt();
+    let control_step = (env.step as f64 * sc.physics_dt() / dt).round() as u64;
+    let fix_steps = nav.fix_steps(dt);
+    for (v, truth) in vehicles.iter().enumerate() {
+        let state = &mut env.nav[v];
+        if advance {
+            let dvl = nav.dvl(
+                state,
+                [truth.nu[0], truth.nu[1], truth.nu[2]],
+                &mut env.sensor_rng,
+            );
+            state.dvl = dvl;
+            if env.step > 0 {
+                let m = &env.measured[v];
+                let rot = Attitude::new(m.eta[3], m.eta[4], m.eta[5]).rotation();
+                nav.predict(state, dvl, &rot, dt);
+                if fix_steps > 0 && control_step % fix_steps == 0 {
+                    nav.fix(
+                        state,
+                        [truth.eta[0], truth.eta[1], truth.eta[2]],
+                        &mut env.sensor_rng,
+                    );
+                }
+            }
+        }
+        let m = &mut env.measured[v];
+        m.eta[..3].copy_from_slice(&state.estimate[..3]);
+        for k in 0..3 {
+            m.nu[k] = state.dvl[k] - state.estimate[3 + k];
+        }
+    }
+}
+
+/// The acoustic link's step: a broadcast of the leader's navigation state on broadcast steps
+/// (the loss drawn per follower at the true range), then each follower's deliveries.
+fn listen(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState], t: f64, advance: bool) {
+    let Some(a) = &sc.config.acoustic else {
+        return;
+    };
+    if !advance {
+        return;
+    }
+    let dt = sc.control_dt();
+    let control_step = (t / dt).round() as u64;
+    if control_step % a.period_steps(dt) == 0 {
+        let leader = &env.measured[0];
+        let (velocity, yaw_rate) = inertial_rates(leader);
+        let packet = Broadcast {
+            time: t,
+            position: [leader.eta[0], leader.eta[1], leader.eta[2]],
+            velocity,
+            yaw: leader.eta[5],
+            yaw_rate,
+        };
+        let l = &vehicles[0].eta;
+        let ranges: Vec<f64> = vehicles[1..]
+            .iter()
+            .map(|v| {
+                ((v.eta[0] - l[0]).powi(2) + (v.eta[1] - l[1]).powi(2) + (v.eta[2] - l[2]).powi(2))
+                    .sqrt()
+            })
+            .collect();
+        a.broadcast(packet, &ranges, &mut env.sensor_rng, &mut env.acoustic);
+    }
+    for link in &mut env.acoustic {
+        link.deliver(t);
+    }
+}
+
 /// What the vehicles measure now, and the leader's broadcast as the followers receive it.
 fn sense(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState], t: f64) {
     match &sc.config.sensors {
         Some(s) => s.measure(vehicles, &mut env.sensor_rng, &mut env.measured),
         None => env.measured.copy_from_slice(vehicles),
     }
+    let advance = env.sensed_step != Some(env.step);
+    if sc.config.navigation.is_some() || sc.config.acoustic.is_some() {
+        env.sensed_step = Some(env.step);
+    }
+    navigate(sc, env, vehicles, advance);
+    listen(sc, env, vehicles, t, advance);
     let Some(f) = sc
         .config
         .formation
@@ -330,7 +416,7 @@ pub(crate) fn observe(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleStat
         let mut samples = Vec::with_capacity(sc.offsets.len());
         for f in 0..sc.offsets.len() {
             let v = &vehicles[f + 1];
-            let r = &env.refs[f + 1];
+            let r = &env.true_references()[f + 1];
             let (vel, _) = inertial_rates(v);
             samples.push(Sample {
                 position_error: [
@@ -364,19 +450,49 @@ pub(crate) fn observe_state(
     t: f64,
 ) -> bool {
     sense(sc, env, vehicles, t);
+    let anchor = sc
+        .config
+        .formation
+        .as_ref()
+        .map(|f| f.anchor)
+        .unwrap_or_default();
     let mut refs = std::mem::take(&mut env.refs);
-    references(
-        sc,
-        t,
-        env.episode.path_shift,
-        env.leader_log.front(),
-        &mut refs,
-    );
+    let source = match anchor {
+        Anchor::LeaderPath => AnchorSource::Path,
+        Anchor::LeaderState => {
+            AnchorSource::One(env.leader_log.front().expect("sensed before references"))
+        }
+        Anchor::Acoustic => AnchorSource::PerFollower(&env.acoustic),
+    };
+    references(sc, t, env.episode.path_shift, source, &mut refs);
     env.refs = refs;
+    if anchor != Anchor::LeaderPath {
+        // The slots on the leader as it really is now: what the metrics and rewards measure.
+        let leader = &vehicles[0];
+        let (velocity, yaw_rate) = inertial_rates(leader);
+        let now = Broadcast {
+            time: t,
+            position: [leader.eta[0], leader.eta[1], leader.eta[2]],
+            velocity,
+            yaw: leader.eta[5],
+            yaw_rate,
+        };
+        let mut truth = std::mem::take(&mut env.true_refs);
+        truth.resize(env.refs.len(), Reference::default());
+        references(
+            sc,
+            t,
+            env.episode.path_shift,
+            AnchorSource::One(&now),
+            &mut truth,
+        );
+        env.true_refs = truth;
+    }
     observe_expert(sc, env);
     let finite = env
         .refs
         .iter()
+        .chain(&env.true_refs)
         .flat_map(|r| r.eta.iter().chain(&r.eta_dot).chain(&r.eta_ddot))
         .chain(&env.expert)
         .chain(env.measured.iter().flat_map(|m| m.eta.iter().chain(&m.nu)))

@@ -77,6 +77,20 @@ pub(super) fn validate(snap: &SavedWorld, sc: &Scenario) -> Result<(), ScenarioE
             ("previous", env.previous.len(), n * na),
             ("forecast_error", env.forecast_error.len(), n),
             (
+                "acoustic",
+                env.acoustic.len(),
+                if sc.config.acoustic.is_some() {
+                    n - 1
+                } else {
+                    0
+                },
+            ),
+            (
+                "nav",
+                env.nav.len(),
+                if sc.config.navigation.is_some() { n } else { 0 },
+            ),
+            (
                 "metrics.followers",
                 env.metrics.followers.len(),
                 sc.offsets.len(),
@@ -89,6 +103,22 @@ pub(super) fn validate(snap: &SavedWorld, sc: &Scenario) -> Result<(), ScenarioE
                     format!("has {got} entries, the scenario needs {want}"),
                 );
             }
+        }
+        if !(env.true_refs.is_empty() || env.true_refs.len() == n) {
+            return bad(
+                f("true_refs"),
+                format!("has {} entries, needs 0 or {n}", env.true_refs.len()),
+            );
+        }
+        if env
+            .acoustic
+            .iter()
+            .any(|l| l.received > l.sent || l.in_flight.len() > limits::MAX_DELAY_STEPS)
+        {
+            return bad(
+                f("acoustic"),
+                "holds more packets received than sent, or too many in flight".into(),
+            );
         }
         if let Some((true, delay)) = anchored {
             let most = (delay / sc.control_dt()).round() as usize + 1;
@@ -134,6 +164,29 @@ pub(super) fn validate(snap: &SavedWorld, sc: &Scenario) -> Result<(), ScenarioE
                     .flat_map(|r| r.eta.iter().chain(&r.eta_dot).chain(&r.eta_ddot)),
             )
             .chain(env.forecast_error.iter().flatten())
+            .chain(
+                env.true_refs
+                    .iter()
+                    .flat_map(|r| r.eta.iter().chain(&r.eta_dot).chain(&r.eta_ddot)),
+            )
+            .chain(env.nav.iter().flat_map(|s| {
+                s.estimate
+                    .iter()
+                    .chain(s.covariance.iter().flatten())
+                    .chain(&s.bias)
+                    .chain(&s.dvl)
+            }))
+            .chain(env.acoustic.iter().flat_map(|l| {
+                std::iter::once(&l.heard)
+                    .chain(l.in_flight.iter().map(|(_, p)| p))
+                    .flat_map(|p| {
+                        std::iter::once(&p.time)
+                            .chain(&p.position)
+                            .chain(&p.velocity)
+                            .chain([&p.yaw, &p.yaw_rate])
+                    })
+                    .chain(l.in_flight.iter().map(|(a, _)| a))
+            }))
             .chain(env.episode.path_shift.iter())
             .chain(std::iter::once(&env.episode.flow_scale));
         for x in numbers {

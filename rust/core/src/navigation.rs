@@ -1,0 +1,293 @@
+//! Underwater navigation (`[navigation]`, docs/control.md "Navigation"): each vehicle dead
+//! reckons with its DVL (body velocity over ground, white noise plus a constant bias drawn per
+//! episode) rotated by its attitude, and corrects with USBL position fixes (noise growing with
+//! the slant range to the transceiver) every `fix_period`. A Kalman filter on the state
+//! [position (inertial, 3), DVL bias (body, 3)] fuses them. What the controllers, the policies
+//! and the expert see is the filter's estimate; the metrics use the truth.
+
+use nalgebra::{Matrix3, Matrix6, SMatrix, Vector3, Vector6};
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+
+use crate::error::ScenarioError;
+use crate::rng::normal3;
+
+/// The `[navigation]` section.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NavigationConfig {
+    /// DVL velocity noise (m/s, per body axis, standard deviation of each control step's
+    /// sample).
+    #[serde(default = "default_dvl_noise")]
+    pub dvl_noise: f64,
+    /// DVL bias (m/s, per body axis, standard deviation): drawn per vehicle at reset and
+    /// constant over the episode: the dead reckoning's drift.
+    #[serde(default = "default_dvl_bias")]
+    pub dvl_bias: f64,
+    /// Seconds between USBL fixes (rounded to whole control steps); 0 = none (dead reckoning
+    /// only).
+    #[serde(default = "default_fix_period")]
+    pub fix_period: f64,
+    /// USBL position noise (m, per axis, standard deviation) at zero range …
+    #[serde(default = "default_fix_noise")]
+    pub fix_noise: f64,
+    /// … plus this fraction of the slant range to the transceiver.
+    #[serde(default = "default_fix_range_noise")]
+    pub fix_range_noise: f64,
+    /// The USBL transceiver's position (m; a ship or a buoy at the surface).
+    #[serde(default)]
+    pub transceiver: [f64; 3],
+    /// Standard deviation (m, per axis) of the initial position estimate's error.
+    #[serde(default = "default_initial_error")]
+    pub initial_error: f64,
+}
+
+fn default_dvl_noise() -> f64 {
+    0.01
+}
+fn default_dvl_bias() -> f64 {
+    0.005
+}
+fn default_fix_period() -> f64 {
+    2.0
+}
+fn default_fix_noise() -> f64 {
+    0.1
+}
+fn default_fix_range_noise() -> f64 {
+    0.005
+}
+fn default_initial_error() -> f64 {
+    0.1
+}
+
+impl Default for NavigationConfig {
+    fn default() -> Self {
+        Self {
+            dvl_noise: default_dvl_noise(),
+            dvl_bias: default_dvl_bias(),
+            fix_period: default_fix_period(),
+            fix_noise: default_fix_noise(),
+            fix_range_noise: default_fix_range_noise(),
+            transceiver: [0.0; 3],
+            initial_error: default_initial_error(),
+        }
+    }
+}
+
+/// Process noise of the bias state per second (m/s)²/s: a small random walk so the filter keeps
+/// learning the bias instead of freezing its estimate.
+const BIAS_WALK: f64 = 1e-8;
+
+impl NavigationConfig {
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        use crate::limits::check_std;
+        check_std("navigation.dvl_noise", self.dvl_noise, 10.0)?;
+        check_std("navigation.dvl_bias", self.dvl_bias, 10.0)?;
+        check_std("navigation.fix_noise", self.fix_noise, 1000.0)?;
+        check_std("navigation.fix_range_noise", self.fix_range_noise, 1.0)?;
+        check_std("navigation.initial_error", self.initial_error, 100.0)?;
+        if !(self.fix_period.is_finite() && (0.0..=3600.0).contains(&self.fix_period)) {
+            return Err(ScenarioError::invalid(
+                "navigation.fix_period",
+                format!("must be finite and in [0, 3600] s, got {}", self.fix_period),
+            ));
+        }
+        if self.transceiver.iter().any(|x| !x.is_finite()) {
+            return Err(ScenarioError::invalid(
+                "navigation.transceiver",
+                format!("must be finite, got {:?}", self.transceiver),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Control steps between fixes (0 = no fixes).
+    pub fn fix_steps(&self, control_dt: f64) -> u64 {
+        if self.fix_period == 0.0 {
+            0
+        } else {
+            ((self.fix_period / control_dt).round() as u64).max(1)
+        }
+    }
+
+    /// The USBL fix's standard deviation (m) at `position`.
+    pub fn fix_sigma(&self, position: [f64; 3]) -> f64 {
+        let r = (0..3)
+            .map(|k| (position[k] - self.transceiver[k]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        self.fix_noise + self.fix_range_noise * r
+    }
+
+    /// A vehicle's navigation at reset: its DVL bias and its initial estimate (two normal
+    /// triples from `rng`: bias, then the initial error).
+    pub fn start(&self, truth: [f64; 3], rng: &mut Pcg64) -> NavState {
+        let nb = normal3(rng);
+        let ne = normal3(rng);
+        let mut p = Matrix6::zeros();
+        for k in 0..3 {
+            p[(k, k)] = self.initial_error.powi(2).max(1e-12);
+            p[(k + 3, k + 3)] = self.dvl_bias.powi(2).max(1e-12);
+        }
+        NavState {
+            estimate: [
+                truth[0] + self.initial_error * ne[0],
+                truth[1] + self.initial_error * ne[1],
+                truth[2] + self.initial_error * ne[2],
+                0.0,
+                0.0,
+                0.0,
+            ],
+            covariance: matrix_to_rows(&p),
+            bias: [
+                self.dvl_bias * nb[0],
+                self.dvl_bias * nb[1],
+                self.dvl_bias * nb[2],
+            ],
+            dvl: [0.0; 3],
+            fixes: 0,
+        }
+    }
+
+    /// The DVL's reading of the true body velocity `v` (one normal triple from `rng`).
+    pub fn dvl(&self, state: &NavState, v: [f64; 3], rng: &mut Pcg64) -> [f64; 3] {
+        let n = normal3(rng);
+        [
+            v[0] + state.bias[0] + self.dvl_noise * n[0],
+            v[1] + state.bias[1] + self.dvl_noise * n[1],
+            v[2] + state.bias[2] + self.dvl_noise * n[2],
+        ]
+    }
+
+    /// The filter's prediction over `dt` with the DVL reading `dvl` and the body-to-inertial
+    /// rotation `rot` (from the measured attitude): p ← p + dt R (dvl − b̂), b̂ ← b̂.
+    pub fn predict(&self, state: &mut NavState, dvl: [f64; 3], rot: &Matrix3<f64>, dt: f64) {
+        let x = &mut state.estimate;
+        let v = rot * Vector3::new(dvl[0] - x[3], dvl[1] - x[4], dvl[2] - x[5]);
+        x[0] += dt * v.x;
+        x[1] += dt * v.y;
+        x[2] += dt * v.z;
+        let mut f = Matrix6::identity();
+        for i in 0..3 {
+            for j in 0..3 {
+                f[(i, j + 3)] = -dt * rot[(i, j)];
+            }
+        }
+        let mut q = Matrix6::zeros();
+        let qp = (dt * self.dvl_noise).powi(2);
+        for k in 0..3 {
+            q[(k, k)] = qp;
+            q[(k + 3, k + 3)] = BIAS_WALK * dt;
+        }
+        let p = rows_to_matrix(&state.covariance);
+        let p = f * p * f.transpose() + q;
+        state.covariance = matrix_to_rows(&(0.5 * (p + p.transpose())));
+    }
+
+    /// A USBL fix at the true position `truth` (one normal triple from `rng`), fused by the
+    /// Kalman update with H = [I 0], R = σ² I.
+    pub fn fix(&self, state: &mut NavState, truth: [f64; 3], rng: &mut Pcg64) {
+        let n = normal3(rng);
+        let sigma = self.fix_sigma(truth);
+        let z = Vector3::new(
+            truth[0] + sigma * n[0],
+            truth[1] + sigma * n[1],
+            truth[2] + sigma * n[2],
+        );
+        let p = rows_to_matrix(&state.covariance);
+        let mut h = SMatrix::<f64, 3, 6>::zeros();
+        for k in 0..3 {
+            h[(k, k)] = 1.0;
+        }
+        let s = h * p * h.transpose() + Matrix3::identity() * sigma.powi(2).max(1e-12);
+        let Some(s_inv) = s.try_inverse() else {
+            return;
+        };
+        let k = p * h.transpose() * s_inv;
+        let x = Vector6::from_row_slice(&state.estimate);
+        let innovation = z - Vector3::new(x[0], x[1], x[2]);
+        let x = x + k * innovation;
+        // Joseph form: stays symmetric positive semi-definite.
+        let ikh = Matrix6::identity() - k * h;
+        let r = Matrix3::identity() * sigma.powi(2);
+        let p = ikh * p * ikh.transpose() + k * r * k.transpose();
+        state.estimate.copy_from_slice(x.as_slice());
+        state.covariance = matrix_to_rows(&(0.5 * (p + p.transpose())));
+        state.fixes += 1;
+    }
+}
+
+/// One vehicle's navigation filter and its DVL's bias.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct NavState {
+    /// [x y z] inertial position estimate (m) and [b_u b_v b_w] DVL bias estimate (m/s).
+    pub estimate: [f64; 6],
+    /// The filter's covariance, by rows.
+    pub covariance: [[f64; 6]; 6],
+    /// The DVL's true bias this episode (m/s, body axes).
+    pub bias: [f64; 3],
+    /// The DVL's latest reading (m/s, body axes).
+    pub dvl: [f64; 3],
+    /// USBL fixes fused so far.
+    pub fixes: u64,
+}
+
+impl NavState {
+    /// The filter's position standard deviations (m).
+    pub fn position_sigma(&self) -> [f64; 3] {
+        [
+            self.covariance[0][0].max(0.0).sqrt(),
+            self.covariance[1][1].max(0.0).sqrt(),
+            self.covariance[2][2].max(0.0).sqrt(),
+        ]
+    }
+}
+
+fn matrix_to_rows(m: &Matrix6<f64>) -> [[f64; 6]; 6] {
+    let mut out = [[0.0; 6]; 6];
+    for (i, row) in out.iter_mut().enumerate() {
+        for (j, x) in row.iter_mut().enumerate() {
+            *x = m[(i, j)];
+        }
+    }
+    out
+}
+
+fn rows_to_matrix(rows: &[[f64; 6]; 6]) -> Matrix6<f64> {
+    Matrix6::from_fn(|i, j| rows[i][j])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dead_reckoning_drifts_by_the_bias_and_a_fix_pulls_it_back() {
+        let c = NavigationConfig {
+            dvl_bias: 0.02,
+            initial_error: 0.0,
+            ..NavigationConfig::default()
+        };
+        let mut rng = crate::rng::stream(3, crate::rng::Purpose::Sensors);
+        let mut s = c.start([0.0; 3], &mut rng);
+        s.bias = [0.02, 0.0, 0.0];
+        let rot = Matrix3::identity();
+        // 100 s at 1 m/s north: the estimate runs 2 m ahead.
+        let mut truth = [0.0; 3];
+        for _ in 0..1000 {
+            truth[0] += 0.1;
+            let dvl = c.dvl(&s, [1.0, 0.0, 0.0], &mut rng);
+            c.predict(&mut s, dvl, &rot, 0.1);
+        }
+        // White DVL noise adds 0.01 · 0.1 · √1000 ≈ 0.03 m.
+        assert!((s.estimate[0] - truth[0] - 2.0).abs() < 0.2);
+        // The filter knows its drift: σ ≈ 100 s × 0.02 m/s.
+        let before = s.position_sigma()[0];
+        assert!(before > 1.5 && before < 2.5, "{before}");
+        c.fix(&mut s, truth, &mut rng);
+        assert!((s.estimate[0] - truth[0]).abs() < 0.5);
+        assert!(s.position_sigma()[0] < before);
+        assert_eq!(s.fixes, 1);
+    }
+}

@@ -1,0 +1,239 @@
+"""The ocean tier's parts as a user meets them: the leader heard over an acoustic link
+(`[acoustic]`, `formation.anchor = "acoustic"`), underwater navigation (`[navigation]`), the
+harder sea, the real LAUV's propeller and fins, and the `ocean` preset that combines them."""
+
+from __future__ import annotations
+
+import pickle
+import tomllib
+
+import gymnasium as gym
+from gymnasium.utils.env_checker import check_env
+import numpy as np
+import pytest
+import shoal
+
+ACOUSTIC = """
+base = "paper"
+[formation]
+shape = "triangle"
+spacing = 4.0
+anchor = "acoustic"
+[acoustic]
+period = {period}
+processing_delay = {processing}
+loss = {loss}
+max_range = {max_range}
+"""
+
+NAVIGATION = """
+base = "paper"
+[navigation]
+dvl_noise = 0.01
+dvl_bias = {bias}
+fix_period = {fix_period}
+fix_noise = 0.1
+fix_range_noise = 0.005
+transceiver = [40.0, 40.0, 0.0]
+initial_error = 0.1
+"""
+
+
+def _acoustic(period=1.0, processing=0.2, loss=0.05, max_range=500.0) -> str:
+    return ACOUSTIC.format(period=period, processing=processing, loss=loss, max_range=max_range)
+
+
+def _run(world: shoal.World, steps: int, record=None) -> list:
+    zero = np.zeros((world.num_envs, world.num_vehicles, world.action_dim))
+    out = []
+    for _ in range(steps):
+        state = world.step(zero)
+        if record is not None:
+            out.append(record(world, state))
+    return out
+
+
+def test_packets_are_lost_as_configured() -> None:
+    # 64 envs × 2 followers × 61 broadcasts at ~5.7 m: the loss is 0.3 + 0.7 (r / 400)² ≈ 0.30.
+    w = shoal.World.from_toml(_acoustic(period=0.5, loss=0.3, max_range=400.0), 64)
+    w.reset(seed=11)
+    _run(w, 300)
+    info = w.control_info()
+    sent = info["packets_sent"][:, 1:].sum()
+    received = info["packets_received"][:, 1:].sum()
+    assert info["packets_sent"][:, 0].sum() == 0  # the leader hears no one
+    assert sent == 64 * 2 * 61  # at t = 0, 0.5, …, 30 s
+    r = np.linalg.norm(w.state()["position"][:, 1:] - w.state()["position"][:, :1], axis=-1)
+    p_loss = 0.3 + 0.7 * (r.mean() / 400.0) ** 2
+    # Binomial: within 4 standard deviations (in flight at the end: at most one per link).
+    expected = sent * (1 - p_loss)
+    sd = np.sqrt(sent * p_loss * (1 - p_loss))
+    assert abs(received - expected) < 4 * sd + 128, (received, expected, sd)
+
+
+def test_beyond_the_range_nothing_arrives_and_the_followers_dead_reckon() -> None:
+    w = shoal.World.from_toml(_acoustic(max_range=3.0), 2)
+    w.reset(seed=0)
+    ages = _run(w, 100, lambda w, s: w.control_info()["packet_age"][:, 1:].copy())
+    info = w.control_info()
+    assert info["packets_received"].sum() == 0
+    # The age is the time since the start (the mission plan is the last thing known).
+    np.testing.assert_allclose(np.array(ages)[-1], 10.0, atol=1e-9)
+
+
+def test_packets_arrive_after_travel_time_and_processing() -> None:
+    # No loss: every second a packet, arriving 0.3 s + range / 1500 m/s later, so at the control
+    # step 0.4 s after it was sent; the age cycles through 0.4 … 1.3 s.
+    w = shoal.World.from_toml(_acoustic(period=1.0, processing=0.3, loss=0.0), 1)
+    w.reset(seed=2)
+    ages = np.array(_run(w, 200, lambda w, s: w.control_info()["packet_age"][0, 1:].copy()))
+    late = ages[20:]
+    assert late.min() == pytest.approx(0.4, abs=1e-9)
+    assert late.max() == pytest.approx(1.3, abs=1e-9)
+    info = w.control_info()
+    # All arrived but the last one, sent at 20 s and still in flight.
+    assert np.all(info["packets_received"][0, 1:] == info["packets_sent"][0, 1:] - 1)
+
+
+def test_the_packet_age_is_observed_and_the_metrics_use_the_truth(tmp_path) -> None:
+    (tmp_path / "acoustic.toml").write_text(_acoustic())
+    env = gym.make("shoal/Formation-v1", scenario=str(tmp_path / "acoustic.toml"))
+    obs, _ = env.reset(seed=4)
+    base = env.unwrapped
+    world = base.task.world
+    assert world.observation_extras == 1
+    assert env.observation_space.shape == (shoal._core.OBS_BASE + world.action_dim + 1,)
+    for _ in range(25):
+        obs, _, _, _, info = env.step(env.action_space.sample() * 0)
+    age = world.control_info()["packet_age"][0, 1]
+    assert obs[-1] == pytest.approx(age, abs=1e-6)
+    # The reward's slot distance is to the true slot (references()), not the believed one.
+    refs = world.references()["eta"][0, 1, :3]
+    believed = world.control_info()["believed_slot"][0, 1]
+    truth = world.state()["position"][0, 1]
+    assert info["slot_distance"] == pytest.approx(np.linalg.norm(truth - refs), rel=1e-6)
+    assert np.linalg.norm(refs - believed) > 1e-6
+    check_env(env.unwrapped, skip_render_check=True)
+
+
+def _navigation(bias=0.005, fix_period=2.0) -> str:
+    return NAVIGATION.format(bias=bias, fix_period=fix_period)
+
+
+def _nav_errors(toml: str, n: int = 8, steps: int = 600) -> tuple[np.ndarray, np.ndarray]:
+    w = shoal.World.from_toml(toml, n)
+    w.reset(seed=21)
+
+    def rec(w, s):
+        info = w.control_info()
+        return info["believed_position"] - s["position"], info["navigation_sigma"]
+
+    out = _run(w, steps, rec)
+    return np.array([e for e, _ in out]), np.array([s for _, s in out])
+
+
+def test_dead_reckoning_drifts_and_the_fixes_bound_it() -> None:
+    drift, _ = _nav_errors(_navigation(bias=0.02, fix_period=0.0))
+    fixed, sigma = _nav_errors(_navigation(bias=0.02, fix_period=2.0))
+    d_drift = np.linalg.norm(drift, axis=-1)
+    d_fixed = np.linalg.norm(fixed, axis=-1)
+    # Without fixes the error grows with time (a 0.02 m/s bias: ~1 m a minute).
+    assert d_drift[-50:].mean() > 4 * d_drift[50:100].mean()
+    assert d_drift[-1].mean() > 0.5
+    # With fixes it stays bounded: the last minute no worse than the second.
+    assert d_fixed[-100:].mean() < 1.5 * d_fixed[100:200].mean()
+    assert d_fixed[-100:].mean() < 0.3
+    # The filter's own bound holds: each axis within 3 σ at ≥ 97 % of the samples.
+    inside = np.abs(fixed[50:]) <= 3 * sigma[50:]
+    assert inside.mean() > 0.97, inside.mean()
+
+
+def test_the_controllers_fly_the_estimate() -> None:
+    # Navigation changes what the SMC sees, so the trajectory; the metrics are the truth's.
+    w_nav = shoal.World.from_toml(_navigation(), 1)
+    w = shoal.World("paper", 1)
+    for x in (w_nav, w):
+        x.reset(seed=3)
+    a = _run(w_nav, 200, lambda w, s: s["position"].copy())
+    b = _run(w, 200, lambda w, s: s["position"].copy())
+    assert np.abs(np.array(a) - np.array(b)).max() > 1e-3
+    m = w_nav.metrics(0)["followers"]["follower_0"]
+    assert np.all(np.isfinite(m["position_rmse"]))
+
+
+OCEAN_PARTS = _acoustic().replace('base = "paper"\n', "") + _navigation().replace(
+    'base = "paper"\n', ""
+)
+COMBINED = 'base = "paper"\n' + OCEAN_PARTS
+
+
+def _bits(n: int, threads: int, env: int = 3) -> np.ndarray:
+    w = shoal.World.from_toml(COMBINED, n, threads=threads)
+    w.reset(seed=[100 + e for e in range(n)])
+    rows = _run(
+        w,
+        60,
+        lambda w, s: np.concatenate(
+            [
+                s["position"][env].ravel(),
+                w.control_info()["believed_position"][env].ravel(),
+                w.control_info()["packet_age"][env].ravel(),
+            ]
+        ),
+    )
+    return np.array(rows)
+
+
+def test_the_link_and_the_navigation_are_the_same_bits_for_any_batch_and_threads() -> None:
+    want = _bits(4, 1)
+    for n, threads in ((8, 2), (13, 2), (4, 2)):
+        np.testing.assert_array_equal(_bits(n, threads), want, err_msg=f"{n} envs {threads}")
+
+
+def test_a_pickled_world_continues_the_link_and_the_filter_exactly() -> None:
+    w = shoal.World.from_toml(COMBINED, 2)
+    w.reset(seed=8)
+    _run(w, 37)
+    copy = pickle.loads(pickle.dumps(w))
+
+    def rec(w, s):
+        return np.concatenate(
+            [s["position"].ravel(), w.control_info()["believed_position"].ravel()]
+        )
+
+    np.testing.assert_array_equal(np.array(_run(copy, 40, rec)), np.array(_run(w, 40, rec)))
+
+
+@pytest.mark.parametrize(
+    ("toml", "match"),
+    [
+        (_acoustic(period=0.0), r"acoustic\.period"),
+        (_acoustic(loss=1.5), r"acoustic\.loss"),
+        (_acoustic(max_range=-1.0), r"acoustic\.max_range"),
+        (_acoustic(processing=-0.1), r"acoustic\.processing_delay"),
+        (_acoustic() + "sound_speed = 0.0\n", r"acoustic\.sound_speed"),
+        (_acoustic() + "position_noise = -1.0\n", r"acoustic\.position_noise"),
+        (_acoustic() + "latency = 1.0\n", r"an unknown field, expected one of `period`"),
+        (_acoustic().replace('anchor = "acoustic"', 'anchor = "leader_path"'), r"acoustic"),
+        ('base = "paper"\n[formation]\nanchor = "acoustic"\n', r"needs an \[acoustic\]"),
+        (_navigation(bias=-1.0), r"navigation\.dvl_bias"),
+        (_navigation(fix_period=-2.0), r"navigation\.fix_period"),
+        (_navigation().replace("dvl_noise = 0.01", "dvl_noise = nan"), r"navigation\.dvl_noise"),
+        (_navigation() + "usbl = 1\n", r"an unknown field, expected one of `dvl_noise`"),
+        (
+            _navigation() + "[sensors]\nposition_noise = 0.1\n",
+            r"sensors\.position_noise.*navigation",
+        ),
+    ],
+)
+def test_bad_ocean_keys_are_named(toml: str, match: str) -> None:
+    with pytest.raises(shoal.ScenarioError, match=match):
+        shoal.World.from_toml(toml)
+
+
+def test_an_acoustic_scenario_round_trips_through_its_toml() -> None:
+    w = shoal.World.from_toml(COMBINED)
+    cfg = tomllib.loads(w.scenario_toml)
+    assert cfg["acoustic"]["period"] == 1.0 and cfg["navigation"]["fix_period"] == 2.0
+    again = shoal.World.from_toml(w.scenario_toml)
+    assert again.scenario_toml == w.scenario_toml
