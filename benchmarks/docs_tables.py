@@ -194,9 +194,10 @@ def control_table(r: Results) -> str:
         [f"robustness to ±30 % model error ({n} seeds)",
          f"max \\|e\\| after 11 s ≤ {metres(robust['mean'])} ± {metres(robust['ci95'])} m"],
         ["stretch: the torpedo (`paper_torpedo`) converges to ≤ 0.25 m after convergence",
-         (f"{metres(torpedo)} m" if torpedo <= 0.25 else f"**not met**: {sig(torpedo, 2)} m (the "
-          "1 m raster steps of a 0.5 m/s current and the ±20 N disturbance are what a vehicle "
-          "without sway authority cannot follow)")],
+         (f"{metres(torpedo)} m" if torpedo <= 0.25 else f"**not met**: {sig(torpedo, 2)} m (not the 1 m "
+          "raster: seed 0 misses by as much with `raster_cell = 0`; the current alone, 0.62 m, "
+          "and the ±20 N disturbance alone, 0.42 m, are more than a vehicle without sway "
+          "authority answers; the real LAUV is the ocean tier's, docs/ocean.md)")],
     ]  # fmt: skip
     intro = (
         f"Measured with `python benchmarks/bench_control.py` ({n} seeds; "
@@ -604,6 +605,62 @@ def gridded_table(r: Results) -> str:
     return "\n\n".join([intro, table(header, rows), closed, speed])
 
 
+# ---------------------------------------------------------------- ocean.json
+
+
+def ocean_table(r: Results) -> str:
+    """The ocean preset's table: every analytic controller, the adaptive SMC with exact
+    information, the ablations, the targets, the σ sign flips in `paper`, the speed ratio."""
+    o = r["ocean"]
+    seeds = o["seeds"]
+    header = ["run", "every seed converges", "max slot distance after 30 s: mean / p95 / worst "
+              "(m)", "steady-state slot distance (m)", "chattering (N/s)", "propulsive energy (J)",
+              "packets received"]  # fmt: skip
+
+    def row(name: str, x: dict[str, Any]) -> list[str]:
+        return [
+            name,
+            "yes" if x["all_converged"] else "no",
+            f"{metres(x['max_after_mean'])} / {metres(x['max_after_p95'])} / "
+            f"{metres(x['max_after_worst'])} (seed {x['worst_seed']})",
+            metres(x["steady_rms_mean"]),
+            f"{x['chattering_mean']:.0f}",
+            f"{x['energy_j_mean']:.0f}",
+            f"{100 * x['packets_received_fraction']:.0f} %" if x["packets_received_fraction"] else "—",
+        ]
+
+    rows = [row(k, v) for k, v in o["table"].items()]
+    for name, variant in o["ablations"].items():
+        rows.append(row(f"adaptive_smc, {name}", variant["adaptive_smc"]))
+    met = o["met"]
+    t = o["targets"]
+    sp = o["speed"]
+    flips = o["sign_flips_paper"]
+    smc = o["table"]["adaptive_smc"]
+
+    def verdict(ok: bool) -> str:
+        return "met" if ok else "**not met**"
+
+    lines = [
+        f"{len(seeds)} seeds ({seeds[0]}–{seeds[-1]}), each seed's worst follower, distances to "
+        "the true slots (`python benchmarks/bench_ocean.py`, `benchmarks/results/ocean.json` "
+        "and `ocean.png`; `shoal run ocean` prints the first five rows):",
+        table(header, rows),
+        "Targets (the adaptive SMC): every seed converges — "
+        f"{verdict(met['all_converged'])}; p95 of the max slot distance after 30 s ≤ "
+        f"{t['max_after_p95']:g} m — {verdict(met['max_after_p95'])} "
+        f"({metres(smc['max_after_p95'])}); mean steady-state slot distance ≤ "
+        f"{t['steady_rms_mean']:g} m — {verdict(met['steady_rms_mean'])} "
+        f"({metres(smc['steady_rms_mean'])}); `ocean` steps at ≥ {t['speed_ratio']:g}× `paper`'s "
+        f"env-steps/s (vector env, {sp['num_envs']} envs) — {verdict(met['speed_ratio'])} "
+        f"({ratio(sp['ratio_ocean_over_paper'])}: {rate(sp['best']['ocean'])} vs "
+        f"{rate(sp['best']['paper'])}); in `paper` σ flips sign in < {100 * t['flips']:g} % of "
+        f"the control steps after 11 s — {verdict(met['flips'])} (at most "
+        f"{100 * flips['max']:.1f} %, seeds 0–4).",
+    ]
+    return "\n\n".join(lines)
+
+
 RENDERERS: dict[str, Callable[..., str]] = {
     "control-table": control_table,
     "still-water": still_water,
@@ -613,6 +670,7 @@ RENDERERS: dict[str, Callable[..., str]] = {
     "lb-value": lb_value,
     "lb-score-range": lb_score_range,
     "ppo-runs": ppo_runs,
+    "ocean-table": ocean_table,
     "ray-table": ray_table,
     "ray-prose": ray_prose,
     "ray-route-ratio": ray_route_ratio,

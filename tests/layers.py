@@ -77,7 +77,7 @@ FLOORS: dict[str, dict[str, int]] = {
         # 2 the batched task over the core's World
         "formation": 2,
         # 3 what draws or records a task
-        "render": 3, "episode": 3, "figures": 3, "viewer": 3,
+        "render": 3, "episode": 3, "figures": 3, "viewer": 3, "ocean": 3,
         # 4 the environments
         "gym_env": 4, "formation_v1": 4, "sb3": 4,
         # 5 the package (registers the envs by entry-point strings), 6 the CLI

@@ -8,10 +8,10 @@ import pickle
 import tomllib
 
 import gymnasium as gym
-from gymnasium.utils.env_checker import check_env
 import numpy as np
 import pytest
 import shoal
+from gymnasium.utils.env_checker import check_env
 
 ACOUSTIC = """
 base = "paper"
@@ -36,6 +36,24 @@ fix_noise = 0.1
 fix_range_noise = 0.005
 transceiver = [40.0, 40.0, 0.0]
 initial_error = 0.1
+"""
+
+
+FINLESS_LEADER = """
+[[vehicles]]
+name = "leader"
+position = [40.0, 20.0, 4.0]
+[vehicles.params]
+length = 1.0
+diameter = 0.2
+mass = 20.0
+weight = 196.0
+buoyancy = 196.0
+center_of_gravity = [0.0, 0.0, 0.01]
+inertia = [0.1, 2.0, 2.0]
+added_mass = [1.0, 16.0, 16.0, 0.01, 1.0, 1.0]
+linear_damping = [2.0, 20.0, 20.0, 0.3, 9.0, 9.0]
+quadratic_damping = [2.0, 80.0, 80.0, 0.0, 9.0, 9.0]
 """
 
 
@@ -237,3 +255,76 @@ def test_an_acoustic_scenario_round_trips_through_its_toml() -> None:
     assert cfg["acoustic"]["period"] == 1.0 and cfg["navigation"]["fix_period"] == 2.0
     again = shoal.World.from_toml(w.scenario_toml)
     assert again.scenario_toml == w.scenario_toml
+
+
+def test_the_ocean_preset_is_a_gymnasium_and_a_pettingzoo_env() -> None:
+    from pettingzoo.test import parallel_api_test
+    from shoal import formation_v1
+
+    env = gym.make("shoal/FormationOcean-v1")
+    assert env.spec is not None and env.spec.max_episode_steps == 1800
+    assert env.action_space.shape == (5,)  # the propeller's thrust and four fin deflections
+    assert env.observation_space.shape == (shoal._core.OBS_BASE + 5 + 1,)
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+    parallel_api_test(formation_v1.parallel_env(scenario="ocean", max_cycles=40), num_cycles=40)
+
+
+def test_the_ocean_starts_are_off_their_slots_as_configured() -> None:
+    w = shoal.World("ocean", 32)
+    state = w.reset(seed=list(range(32)))
+    slots = tomllib.loads(w.scenario_toml)["vehicles"]
+    start = np.array([v["position"] for v in slots])
+    d = np.linalg.norm(state["position"][:, 1:] - start[1:], axis=-1)
+    assert d.min() >= 1.0 - 1e-9 and d.max() <= 2.0 + 1e-9
+    heading = state["attitude"][:, 1:, 2]
+    assert np.abs(heading).max() <= np.radians(30) + 1e-9
+    assert np.abs(heading).max() > np.radians(25)  # 64 draws reach near the bound
+    np.testing.assert_array_equal(state["attitude"][:, 0, 2], 0.0)  # the leader on its path
+
+
+def test_the_fins_are_rate_limited_and_bounded_in_the_plant() -> None:
+    w = shoal.World("ocean", 1, controllers="external")
+    w.reset(seed=0)
+    cmd = np.zeros((1, 3, 5))
+    cmd[..., 0] = 10.0
+    cmd[..., 1:] = [1.0, -1.0, 0.2, 0.0]  # beyond the limit, the other way, inside, zero
+    limit = w.action_limit
+    np.testing.assert_allclose(limit, [20.0, 0.4363, 0.4363, 0.4363, 0.4363])
+    fins = []
+    for _ in range(10):
+        s = w.step(cmd)
+        fins.append(s["fins"][0, 1].copy())
+    fins = np.array(fins)
+    # Per control step (10 physics steps of 0.01 s) at most 1.5 rad/s × 0.1 s.
+    steps = np.abs(np.diff(np.vstack([np.zeros(4), fins]), axis=0))
+    assert steps.max() <= 0.15 + 1e-12
+    assert fins[-1, 0] == pytest.approx(0.4363, abs=1e-3)  # the servo lag: not quite there
+    assert fins[-1, 1] == pytest.approx(-0.4363, abs=1e-3)
+    assert np.abs(fins).max() <= 0.4363
+    assert 0.19 < fins[-1, 2] <= 0.2 and fins[-1, 3] == 0.0
+
+
+@pytest.mark.parametrize(
+    ("extra", "match"),
+    [
+        ('[actuation]\nmode = "propeller_fins"\nmax_thrust = -1.0\n', r"actuation\.max_thrust"),
+        ('[actuation]\nmode = "propeller_fins"\nmax_deflection = 3.0\n', r"max_deflection"),
+        ('[actuation]\nmode = "propeller_fins"\nfin_rate = 0.0\n', r"actuation\.fin_rate"),
+        ('[actuation]\nmode = "propeller_fins"\n', r"vehicles\[0\].*4 tail fins"),
+        ("[randomize]\nstart_distance = [2.0, 1.0]\n", r"randomize\.start_distance"),
+        ("[randomize]\nstart_heading = 4.0\n", r"randomize\.start_heading"),
+        ("[randomize.parameter_error]\nmass = 0.95\n", r"randomize\.parameter_error\.mass"),
+        (
+            "[randomize.parameter_error]\ninertia = 0.1\n",
+            r"an unknown field, expected one of `mass`",
+        ),
+    ],
+)
+def test_bad_ocean_tier_keys_are_named(extra: str, match: str) -> None:
+    # The paper's lauv_paper hulls have four fins; a finless vehicle is refused for the fins.
+    toml = 'base = "paper"\n' + extra
+    if "tail fins" in match:
+        toml = 'base = "paper"\n' + FINLESS_LEADER + extra
+    with pytest.raises(shoal.ScenarioError, match=match):
+        shoal.World.from_toml(toml)

@@ -83,6 +83,7 @@ _GYM_VARIANTS: dict[str, dict[str, str]] = {
     "shoal/FormationWrench-v1": {"scenario": "paper_wrench"},
     "shoal/FormationTorpedo-v1": {"scenario": "paper_torpedo"},
     "shoal/FormationCurrentStep-v1": {"scenario": "current_step"},
+    "shoal/FormationOcean-v1": {"scenario": "ocean"},
 }
 
 

@@ -24,7 +24,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-from shoal import ScenarioError, World, __version__, figures
+from shoal import ScenarioError, World, __version__, figures, ocean
 from shoal.episode import Recording, record
 from shoal.formation import scenario_base
 from shoal.stats import summary as stat_summary
@@ -46,7 +46,7 @@ AXES = ("x", "y", "z")
 def open_loop_command(world: World) -> np.ndarray:
     """The constant command that gives TRIM_SURGE_FORCE of surge force, per vehicle."""
     cmd = np.zeros((world.num_envs, world.num_vehicles, world.action_dim))
-    if world.actuation_mode == "wrench":
+    if world.actuation_mode in ("wrench", "propeller_fins"):
         cmd[..., 0] = TRIM_SURGE_FORCE
     else:
         act = tomllib.loads(world.scenario_toml)["actuation"]
@@ -224,6 +224,57 @@ def _pm(s: dict[str, float], digits: int = 3) -> str:
     return f"{s['mean']:.{digits}f} ± {s['ci95']:.{digits}f}"
 
 
+#: The controllers of the ocean tier's table (each flies every follower).
+OCEAN_RUNS = ("adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid")
+OCEAN_SCHEMA = "shoal.ocean/1"
+
+
+def is_ocean(cfg: dict[str, Any]) -> bool:
+    """A scenario of the ocean tier: an acoustic link, navigation or the propeller and fins."""
+    mode = cfg.get("actuation", {}).get("mode")
+    return "acoustic" in cfg or "navigation" in cfg or mode == "propeller_fins"
+
+
+def run_ocean(
+    scenario: str, out: Path, seed: int, steps: int | None, num_seeds: int = 20
+) -> dict[str, Any]:
+    """The ocean tier's table (shoal.ocean): every run over the seeds, and the adaptive SMC
+    with exact information; seed 0's formation figure."""
+    seeds = list(range(seed, seed + num_seeds))
+    probe = World(scenario, 1)
+    t0 = time.perf_counter()
+    rows = ocean.ocean_table(probe.scenario_toml, list(OCEAN_RUNS), seeds, steps)
+    result: dict[str, Any] = {
+        "schema": OCEAN_SCHEMA,
+        "shoal_version": __version__,
+        "scenario": scenario,
+        "seeds": seeds,
+        "steady_from_s": ocean.STEADY_FROM,
+        "rows": rows,
+        "wall_time_s": time.perf_counter() - t0,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(result, indent=2) + "\n")
+    world = World(scenario, 1)
+    world.reset(seed=seed)
+    n = round(world.duration / world.control_dt) if steps is None else steps
+    rec = record(world, n, desc="adaptive_smc (ocean)")
+    figures.formation_3d(world, rec, out / "formation_3d.png")
+    figures.tracking_errors(rec, rec, out / "tracking_errors.png", after=ocean.STEADY_FROM)
+    return result
+
+
+def print_ocean(result: dict[str, Any], out: Path) -> None:
+    seeds = result["seeds"]
+    print(
+        f"scenario {result['scenario']!r}, {len(seeds)} seeds {seeds[0]}–{seeds[-1]}: the max "
+        f"and the RMS (steady) slot distance (m) after {result['steady_from_s']:g} s, each "
+        "seed's worst follower, to the true slots"
+    )
+    print(ocean.format_table(result["rows"]))
+    print(f"\nwrote {out / 'results.json'} and figures in {out}/")
+
+
 def print_formation(result: dict[str, Any], out: Path) -> None:
     n = len(result["seeds"])
     mode = result["actuation"] + (f", {result['allocation']}" if result.get("allocation") else "")
@@ -395,8 +446,12 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     try:
         probe = World(args.scenario, 1)
-        has_formation = "formation" in tomllib.loads(probe.scenario_toml)
-        if has_formation:
+        cfg = tomllib.loads(probe.scenario_toml)
+        has_formation = "formation" in cfg
+        if has_formation and is_ocean(cfg):
+            result = run_ocean(args.scenario, args.out, args.seed, args.steps, args.seeds)
+            print_ocean(result, args.out)
+        elif has_formation:
             result = run_formation(
                 args.scenario, args.out, args.seed, args.steps, args.seeds, rerun=args.rerun
             )

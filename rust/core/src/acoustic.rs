@@ -169,6 +169,9 @@ impl AcousticConfig {
 pub struct AcousticLink {
     /// The newest packet received (by the leader's time stamp).
     pub heard: Broadcast,
+    /// The one received before it (its course change gives the turn rate).
+    #[serde(default)]
+    pub prior: Broadcast,
     /// Packets on their way: (arrival time, packet), in the order sent.
     pub in_flight: Vec<(f64, Broadcast)>,
     /// Packets the leader sent towards this follower, and those that arrived.
@@ -195,12 +198,48 @@ impl AcousticLink {
                 let (_, p) = self.in_flight.remove(k);
                 self.received += 1;
                 if p.time >= self.heard.time {
+                    self.prior = self.heard;
                     self.heard = p;
                 }
             } else {
                 k += 1;
             }
         }
+    }
+
+    /// The leader as the follower reckons it at time `t`: the newest packet moved on at its
+    /// velocity, the formation frame turned to the leader's course over ground (the direction
+    /// of its velocity: its heading wanders with the crab angle and its fins' corrections) at
+    /// the course rate of the last two packets (at most 0.5 rad/s). Returns (position,
+    /// velocity, course, course rate).
+    pub fn reckon(&self, t: f64) -> ([f64; 3], [f64; 3], f64, f64) {
+        let b = &self.heard;
+        let course = |p: &Broadcast| {
+            if p.velocity[0].hypot(p.velocity[1]) > 0.1 {
+                p.velocity[1].atan2(p.velocity[0])
+            } else {
+                p.yaw
+            }
+        };
+        let span = b.time - self.prior.time;
+        let rate = if span > 1e-9 {
+            (crate::kinematics::wrap_angle(course(b) - course(&self.prior)) / span).clamp(-0.5, 0.5)
+        } else {
+            0.0
+        };
+        let age = t - b.time;
+        let (s, c) = (rate * age).sin_cos();
+        let v = [
+            c * b.velocity[0] - s * b.velocity[1],
+            s * b.velocity[0] + c * b.velocity[1],
+            b.velocity[2],
+        ];
+        let p = [
+            b.position[0] + 0.5 * (b.velocity[0] + v[0]) * age,
+            b.position[1] + 0.5 * (b.velocity[1] + v[1]) * age,
+            b.position[2] + b.velocity[2] * age,
+        ];
+        (p, v, course(b) + rate * age, rate)
     }
 
     /// The age (s) at time `t` of what the follower knows of the leader.

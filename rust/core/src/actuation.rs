@@ -1,4 +1,5 @@
-//! Actuation (paper eq. 23–24): the equivalent three-thruster model or a bounded wrench.
+//! Actuation (paper eq. 23–24): the equivalent three-thruster model, a bounded wrench, or the
+//! real LAUV's one propeller and four tail fins.
 
 use serde::{Deserialize, Serialize};
 
@@ -50,6 +51,80 @@ pub enum Allocation {
     Guidance,
 }
 
+fn d_prop_max() -> f64 {
+    20.0
+}
+fn d_prop_reverse() -> f64 {
+    10.0
+}
+fn d_prop_tau() -> f64 {
+    0.05
+}
+fn d_fin_max() -> f64 {
+    0.4363
+}
+fn d_fin_rate() -> f64 {
+    1.5
+}
+fn d_fin_tau() -> f64 {
+    0.1
+}
+
+/// The real LAUV's actuation: one propeller on the body x axis and the hull's four tail fins
+/// (the vehicle's `[[fins]]`), deflected. Numbers and sources in docs/model.md.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PropellerFinsConfig {
+    /// Forward thrust limit (N).
+    #[serde(default = "d_prop_max")]
+    pub max_thrust: f64,
+    /// Astern thrust limit (N, ≥ 0): thrust ∈ [−max_reverse, max_thrust].
+    #[serde(default = "d_prop_reverse")]
+    pub max_reverse: f64,
+    /// First-order time constant of the thrust (s); 0 for none.
+    #[serde(default = "d_prop_tau")]
+    pub time_constant: f64,
+    /// Fin deflection limit (rad, ±).
+    #[serde(default = "d_fin_max")]
+    pub max_deflection: f64,
+    /// Fin deflection rate limit (rad/s).
+    #[serde(default = "d_fin_rate")]
+    pub fin_rate: f64,
+    /// First-order time constant of each fin's servo (s), under the rate limit; 0 for none.
+    #[serde(default = "d_fin_tau")]
+    pub fin_time_constant: f64,
+}
+
+impl Default for PropellerFinsConfig {
+    fn default() -> Self {
+        Self {
+            max_thrust: d_prop_max(),
+            max_reverse: d_prop_reverse(),
+            time_constant: d_prop_tau(),
+            max_deflection: d_fin_max(),
+            fin_rate: d_fin_rate(),
+            fin_time_constant: d_fin_tau(),
+        }
+    }
+}
+
+/// Fins the propeller-and-fins actuator deflects (each vehicle needs exactly these).
+pub const FINS: usize = 4;
+
+/// One physics step of the fins' servos: each deflection moves towards its clipped command
+/// with the first-order factor, at most `rate · dt`.
+#[inline]
+pub fn fin_step(delta: f64, command: f64, max: f64, rate: f64, tau: f64, dt: f64) -> f64 {
+    let target = command.clamp(-max, max);
+    let gain = if tau > 0.0 {
+        1.0 - (-dt / tau).exp()
+    } else {
+        1.0
+    };
+    let step = rate * dt;
+    (delta + ((target - delta) * gain).clamp(-step, step)).clamp(-max, max)
+}
+
 /// The `[actuation]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "mode", rename_all = "snake_case", deny_unknown_fields)]
@@ -61,6 +136,8 @@ pub enum ActuationConfig {
     },
     /// Three thruster forces through B_t.
     Thrusters(ThrusterConfig),
+    /// One propeller and four tail fins: the command is [thrust (N), δ1 … δ4 (rad)].
+    PropellerFins(PropellerFinsConfig),
 }
 
 impl Default for ActuationConfig {
@@ -94,6 +171,14 @@ pub enum Actuator {
         max: f64,
         tau: f64,
         allocation: Allocation,
+    },
+    PropellerFins {
+        max_thrust: f64,
+        max_reverse: f64,
+        tau: f64,
+        max_deflection: f64,
+        fin_rate: f64,
+        fin_tau: f64,
     },
 }
 
@@ -190,6 +275,31 @@ impl Actuator {
                     allocation: t.allocation,
                 })
             }
+            ActuationConfig::PropellerFins(p) => {
+                for (name, v, lo, hi) in [
+                    ("max_thrust", p.max_thrust, 1e-3, 1e4),
+                    ("max_reverse", p.max_reverse, 0.0, 1e4),
+                    ("time_constant", p.time_constant, 0.0, 10.0),
+                    ("max_deflection", p.max_deflection, 1e-3, 1.0),
+                    ("fin_rate", p.fin_rate, 1e-3, 100.0),
+                    ("fin_time_constant", p.fin_time_constant, 0.0, 10.0),
+                ] {
+                    if !(v.is_finite() && v >= lo && v <= hi) {
+                        return Err(ScenarioError::invalid(
+                            format!("actuation.{name}"),
+                            format!("must lie in [{lo}, {hi}], got {v}"),
+                        ));
+                    }
+                }
+                Ok(Self::PropellerFins {
+                    max_thrust: p.max_thrust,
+                    max_reverse: p.max_reverse,
+                    tau: p.time_constant,
+                    max_deflection: p.max_deflection,
+                    fin_rate: p.fin_rate,
+                    fin_tau: p.fin_time_constant,
+                })
+            }
         }
     }
 
@@ -198,6 +308,29 @@ impl Actuator {
         match self {
             Self::Wrench { .. } => 6,
             Self::Thrusters { .. } => 3,
+            Self::PropellerFins { .. } => 1 + FINS,
+        }
+    }
+
+    /// Whether the actuator deflects the vehicles' fins (their lift is then computed with the
+    /// deflection in the plant).
+    pub fn has_fins(&self) -> bool {
+        matches!(self, Self::PropellerFins { .. })
+    }
+
+    /// One physics step of the fins (propeller-and-fins only; otherwise nothing).
+    #[inline]
+    pub fn move_fins(&self, command: &[f64], fins: &mut [f64; FINS], dt: f64) {
+        if let Self::PropellerFins {
+            max_deflection,
+            fin_rate,
+            fin_tau,
+            ..
+        } = self
+        {
+            for (k, d) in fins.iter_mut().enumerate() {
+                *d = fin_step(*d, command[1 + k], *max_deflection, *fin_rate, *fin_tau, dt);
+            }
         }
     }
 
@@ -227,13 +360,27 @@ impl Actuator {
                 }
                 self.thrust_to_wrench(&average)
             }
+            Self::PropellerFins {
+                max_thrust,
+                max_reverse,
+                tau,
+                ..
+            } => {
+                let (decay, mean) = lag_factors(*tau, dt);
+                let u = command[0].clamp(-max_reverse, *max_thrust);
+                let average = u + (state[0] - u) * mean;
+                state[0] = u + (state[0] - u) * decay;
+                [average, 0.0, 0.0, 0.0, 0.0, 0.0]
+            }
         }
     }
 
-    /// The wrench B_t f for thrusts f (thruster mode); zeros in wrench mode.
+    /// The wrench B_t f for thrusts f (thruster mode); the propeller's thrust f₀ along x;
+    /// zeros in wrench mode.
     pub fn thrust_to_wrench(&self, f: &[f64; 3]) -> [f64; 6] {
         match self {
             Self::Wrench { .. } => [0.0; 6],
+            Self::PropellerFins { .. } => [f[0], 0.0, 0.0, 0.0, 0.0, 0.0],
             Self::Thrusters { b, .. } => {
                 let mut w = [0.0; 6];
                 for (wi, row) in w.iter_mut().zip(b) {
@@ -249,6 +396,15 @@ impl Actuator {
         match self {
             Self::Wrench { limit } => limit.to_vec(),
             Self::Thrusters { max, .. } => vec![*max; 3],
+            Self::PropellerFins {
+                max_thrust,
+                max_deflection,
+                ..
+            } => {
+                let mut b = vec![*max_deflection; 1 + FINS];
+                b[0] = *max_thrust;
+                b
+            }
         }
     }
 }
@@ -256,6 +412,94 @@ impl Actuator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fins_move_within_their_limit_and_rate() {
+        let (max, rate, dt) = (0.4363, 1.5, 0.01);
+        // No servo lag: the deflection ramps at the rate limit and stops at the limit.
+        let mut d = 0.0;
+        for k in 1..=20 {
+            d = fin_step(d, 1.0, max, rate, 0.0, dt);
+            assert!(
+                (d - (f64::from(k) * rate * dt).min(max)).abs() < 1e-12,
+                "{k}: {d}"
+            );
+        }
+        for _ in 0..100 {
+            d = fin_step(d, 5.0, max, rate, 0.0, dt);
+        }
+        assert_eq!(d, max);
+        // With a lag, a small step is first order: 1 − e^{−dt/τ} of the way per step.
+        let small = fin_step(0.0, 0.001, max, rate, 0.1, dt);
+        assert!((small - 0.001 * (1.0 - (-0.1f64).exp())).abs() < 1e-15);
+        // The propeller: thrust clipped to [−max_reverse, max_thrust] and lagged.
+        let a = Actuator::new(&ActuationConfig::PropellerFins(PropellerFinsConfig {
+            time_constant: 0.0,
+            ..PropellerFinsConfig::default()
+        }))
+        .unwrap();
+        let mut state = [0.0; 3];
+        assert_eq!(
+            a.apply(&[100.0, 0.0, 0.0, 0.0, 0.0], &mut state, dt)[0],
+            20.0
+        );
+        assert_eq!(
+            a.apply(&[-100.0, 0.0, 0.0, 0.0, 0.0], &mut state, dt)[0],
+            -10.0
+        );
+        assert_eq!(a.action_dim(), 5);
+        assert_eq!(a.bounds(), vec![20.0, max, max, max, max]);
+        let mut fins = [0.0; 4];
+        a.move_fins(&[0.0, 1.0, -1.0, 0.1, 0.0], &mut fins, dt);
+        assert!(fins[0] > 0.0 && fins[1] < 0.0 && fins[2] > 0.0 && fins[3] == 0.0);
+        assert!(fins.iter().all(|f| f.abs() <= rate * dt + 1e-15));
+    }
+
+    #[test]
+    fn propeller_and_fin_limits_are_checked() {
+        for (field, cfg) in [
+            (
+                "max_thrust",
+                PropellerFinsConfig {
+                    max_thrust: 0.0,
+                    ..Default::default()
+                },
+            ),
+            (
+                "max_reverse",
+                PropellerFinsConfig {
+                    max_reverse: -1.0,
+                    ..Default::default()
+                },
+            ),
+            (
+                "max_deflection",
+                PropellerFinsConfig {
+                    max_deflection: 2.0,
+                    ..Default::default()
+                },
+            ),
+            (
+                "fin_rate",
+                PropellerFinsConfig {
+                    fin_rate: f64::NAN,
+                    ..Default::default()
+                },
+            ),
+            (
+                "fin_time_constant",
+                PropellerFinsConfig {
+                    fin_time_constant: -0.1,
+                    ..Default::default()
+                },
+            ),
+        ] {
+            let err = Actuator::new(&ActuationConfig::PropellerFins(cfg))
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains(&format!("actuation.{field}")), "{err}");
+        }
+    }
 
     fn paper() -> ThrusterConfig {
         ThrusterConfig {

@@ -24,6 +24,34 @@ pub(crate) fn nominal_models(sc: &Scenario, error: f64) -> Vec<VehicleModel> {
         .collect()
 }
 
+/// Nominal models of a scenario's vehicles with per-vehicle errors in [mass, added mass,
+/// damping, buoyancy] (`[randomize] parameter_error`).
+pub(crate) fn nominal_models_per_parameter(
+    sc: &Scenario,
+    errors: &[[f64; 4]],
+) -> Vec<VehicleModel> {
+    sc.models
+        .iter()
+        .zip(errors)
+        .map(|(m, e)| {
+            VehicleModel::new(
+                crate::control::gains::nominal_params_per_parameter(&m.params, *e),
+                "nominal",
+            )
+            .expect("valid")
+        })
+        .collect()
+}
+
+/// The nominal models an episode's randomisation asks for (`None`: the scenario's own).
+pub(crate) fn episode_nominal(sc: &Scenario, episode: &Episode) -> Option<Vec<VehicleModel>> {
+    if episode.parameter_errors.is_empty() {
+        episode.model_error.map(|err| nominal_models(sc, err))
+    } else {
+        Some(nominal_models_per_parameter(sc, &episode.parameter_errors))
+    }
+}
+
 /// Per-env bookkeeping: clock, RNG stream, flow and disturbance state.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EnvState {

@@ -29,6 +29,7 @@ pub const SCENARIO_PRESETS: &[(&str, &str)] = &[
         "paper_torpedo",
         include_str!("../../../scenarios/paper_torpedo.toml"),
     ),
+    ("ocean", include_str!("../../../scenarios/ocean.toml")),
     (
         "still_water",
         include_str!("../../../scenarios/still_water.toml"),
@@ -418,6 +419,36 @@ pub struct RandomizeConfig {
     /// start position.
     #[serde(default)]
     pub path_shift: f64,
+    /// Per vehicle and episode, separate uniform ± errors of the controllers' nominal mass,
+    /// added mass, damping and buoyancy (replaces `controller.model_error`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub parameter_error: Option<ParameterError>,
+    /// Each follower starts this far (m, uniform in [lo, hi]) from its start position, in a
+    /// random direction (azimuth anywhere, elevation within ±30°).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_distance: Option<[f64; 2]>,
+    /// Each follower's start heading is off by up to this (rad, uniform ±).
+    #[serde(default, skip_serializing_if = "is_zero_f64")]
+    pub start_heading: f64,
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn is_zero_f64(x: &f64) -> bool {
+    *x == 0.0
+}
+
+/// `[randomize.parameter_error]`: the bound of each relative error (uniform ±).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct ParameterError {
+    #[serde(default)]
+    pub mass: f64,
+    #[serde(default)]
+    pub added_mass: f64,
+    #[serde(default)]
+    pub damping: f64,
+    #[serde(default)]
+    pub buoyancy: f64,
 }
 
 impl RandomizeConfig {
@@ -442,6 +473,37 @@ impl RandomizeConfig {
                     format!("must be [lo, hi] within (−0.9, 0.9), got [{lo}, {hi}]"),
                 ));
             }
+        }
+        if let Some(p) = &self.parameter_error {
+            for (name, v) in [
+                ("mass", p.mass),
+                ("added_mass", p.added_mass),
+                ("damping", p.damping),
+                ("buoyancy", p.buoyancy),
+            ] {
+                if !(v.is_finite() && (0.0..0.9).contains(&v)) {
+                    return Err(ScenarioError::invalid(
+                        format!("randomize.parameter_error.{name}"),
+                        format!("must lie in [0, 0.9), got {v}"),
+                    ));
+                }
+            }
+        }
+        if let Some([lo, hi]) = self.start_distance {
+            if !(lo.is_finite() && hi.is_finite() && lo >= 0.0 && hi >= lo && hi <= 1000.0) {
+                return Err(ScenarioError::invalid(
+                    "randomize.start_distance",
+                    format!("must be [lo, hi] m with 0 ≤ lo ≤ hi ≤ 1000, got [{lo}, {hi}]"),
+                ));
+            }
+        }
+        if !(self.start_heading.is_finite()
+            && (0.0..=std::f64::consts::PI).contains(&self.start_heading))
+        {
+            return Err(ScenarioError::invalid(
+                "randomize.start_heading",
+                format!("must lie in [0, π] rad, got {}", self.start_heading),
+            ));
         }
         for (name, v) in [
             ("start_offset", self.start_offset),
@@ -715,6 +777,23 @@ impl Scenario {
         };
         let flow = Flow::with_fields(&config.flow, lo, hi, fields)?;
         let actuator = Actuator::new(&config.actuation)?;
+        if actuator.has_fins() {
+            if let Some((i, m)) = models
+                .iter()
+                .enumerate()
+                .find(|(_, m)| m.params.fins.len() != crate::actuation::FINS)
+            {
+                return Err(ScenarioError::invalid(
+                    format!("vehicles[{i}]"),
+                    format!(
+                        "actuation mode \"propeller_fins\" deflects {} tail fins; this vehicle \
+                         has {} ([[fins]])",
+                        crate::actuation::FINS,
+                        m.params.fins.len()
+                    ),
+                ));
+            }
+        }
         if let Some(d) = &config.disturbance {
             d.validate()?;
         }

@@ -14,6 +14,14 @@ pub struct VehicleState {
     pub thrust: [f64; 3],
     /// Control wrench applied during the last physics step (after saturation / thrusters).
     pub tau: [f64; 6],
+    /// Deflection of each tail fin (rad), propeller-and-fins mode.
+    #[serde(default, skip_serializing_if = "all_zero")]
+    pub fins: [f64; 4],
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn all_zero(x: &[f64; 4]) -> bool {
+    x.iter().all(|v| *v == 0.0)
 }
 
 /// Health of an env. Anything but `Running` freezes the env until it is reset.
@@ -32,12 +40,16 @@ pub enum Status {
 }
 
 /// The randomised parameters of one episode.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Episode {
     pub flow_scale: f64,
     pub path_shift: [f64; 2],
     /// The controllers' model error, when randomised.
     pub model_error: Option<f64>,
+    /// Per vehicle, the controllers' relative errors in [mass, added mass, damping, buoyancy]
+    /// (`[randomize] parameter_error`; empty without it).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub parameter_errors: Vec<[f64; 4]>,
 }
 
 impl Default for Episode {
@@ -46,6 +58,7 @@ impl Default for Episode {
             flow_scale: 1.0,
             path_shift: [0.0; 2],
             model_error: None,
+            parameter_errors: Vec::new(),
         }
     }
 }

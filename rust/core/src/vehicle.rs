@@ -574,7 +574,23 @@ impl VehicleModel {
         att: &Attitude,
         submerged: f64,
     ) -> [f64; 6] {
-        let rhs = self.rhs(nu, nu_c1, tau, att, submerged);
+        self.acceleration_with_fins(nu, nu_c1, tau, att, submerged, None)
+    }
+
+    /// [`VehicleModel::acceleration`] with the fins deflected by `fins` (rad, in the order of
+    /// the vehicle's `[[fins]]`; `None`: undeflected). A deflection δ adds δ·u_a to the fin's
+    /// angle of attack: its lift is c |u_a| (δ u_a − w_n) along its normal.
+    #[inline]
+    pub fn acceleration_with_fins(
+        &self,
+        nu: &[f64; 6],
+        nu_c1: &[f64; 3],
+        tau: &[f64; 6],
+        att: &Attitude,
+        submerged: f64,
+        fins: Option<&[f64; 4]>,
+    ) -> [f64; 6] {
+        let rhs = self.rhs(nu, nu_c1, tau, att, submerged, fins);
         let mut out = [0.0; 6];
         for (o, row) in out.iter_mut().zip(&self.fast.m_inv) {
             *o = row[0] * rhs[0]
@@ -590,12 +606,13 @@ impl VehicleModel {
     /// The bias forces ĥ(ν, η) = C_RB(ν)ν + C_A(ν)ν + D(ν)ν + g(η) in still water, so that
     /// M ν̇ + ĥ = τ (inverse dynamics for controllers).
     pub fn bias(&self, nu: &[f64; 6], att: &Attitude) -> [f64; 6] {
-        self.rhs(nu, &[0.0; 3], &[0.0; 6], att, 1.0).map(|x| -x)
+        self.rhs(nu, &[0.0; 3], &[0.0; 6], att, 1.0, None)
+            .map(|x| -x)
     }
 
     /// [`VehicleModel::bias`] in a current: `nu_c1` is the water velocity in body axes.
     pub fn bias_in_current(&self, nu: &[f64; 6], nu_c1: &[f64; 3], att: &Attitude) -> [f64; 6] {
-        self.rhs(nu, nu_c1, &[0.0; 6], att, 1.0).map(|x| -x)
+        self.rhs(nu, nu_c1, &[0.0; 6], att, 1.0, None).map(|x| -x)
     }
 
     /// Right-hand side τ + M_A ν̇_c − C_RB ν − C_A ν_r − D ν_r − g. Written out in scalars:
@@ -608,6 +625,7 @@ impl VehicleModel {
         tau: &[f64; 6],
         att: &Attitude,
         submerged: f64,
+        deflection: Option<&[f64; 4]>,
     ) -> [f64; 6] {
         let f = &self.fast;
         let m = self.mass;
@@ -685,10 +703,13 @@ impl VehicleModel {
             }
         }
         // Fin lift, as a resistance: damp += −F (force and moment r × F).
-        for fin in &f.fins {
+        for (j, fin) in f.fins.iter().enumerate() {
             let vf = cross(w, fin.position);
             let vf = [vr[0] + vf[0], vr[1] + vf[1], vr[2] + vf[2]];
-            let wn = vf[0] * fin.normal[0] + vf[1] * fin.normal[1] + vf[2] * fin.normal[2];
+            let mut wn = vf[0] * fin.normal[0] + vf[1] * fin.normal[1] + vf[2] * fin.normal[2];
+            if let Some(d) = deflection {
+                wn -= d.get(j).copied().unwrap_or(0.0) * vf[0];
+            }
             let mag = fin.lift_constant * vf[0].abs() * wn;
             let force = [
                 mag * fin.normal[0],
@@ -726,6 +747,51 @@ mod tests {
 
     fn lauv() -> VehicleModel {
         VehicleModel::new(vehicle_preset("lauv").unwrap(), "lauv").unwrap()
+    }
+
+    #[test]
+    fn a_deflected_fin_lifts_as_the_thin_wing_formula_says() {
+        // Straight and level at u = 1.3 m/s through still water: the only change a deflection
+        // δ of fin j makes is its lift c u² δ along its normal, at its position (the
+        // independent formula: ½ ρ S C_Lα u² δ, c = ½ ρ S C_Lα = 9.8688 for the LAUV's fins).
+        let m = lauv();
+        let att = Attitude::new(0.0, 0.0, 0.0);
+        let nu = [1.3, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let rest = m.acceleration_with_fins(&nu, &[0.0; 3], &[0.0; 6], &att, 1.0, None);
+        for j in 0..4 {
+            let mut d = [0.0; 4];
+            d[j] = 0.2;
+            let moved = m.acceleration_with_fins(&nu, &[0.0; 3], &[0.0; 6], &att, 1.0, Some(&d));
+            // M (ν̇_δ − ν̇_0) is the fin's wrench.
+            let dv = Vector6::from_fn(|i, _| moved[i] - rest[i]);
+            let wrench = m.m_total * dv;
+            let fin = &m.params.fins[j];
+            let n = Vector3::from(fin.normal).normalize();
+            let f = 9.8688 * 1.3 * 1.3 * 0.2 * n;
+            let r = Vector3::from(fin.position);
+            let mo = r.cross(&f);
+            for k in 0..3 {
+                assert!(
+                    (wrench[k] - f[k]).abs() < 1e-9,
+                    "fin {j} force {k}: {wrench}"
+                );
+                assert!(
+                    (wrench[k + 3] - mo[k]).abs() < 1e-9,
+                    "fin {j} moment {k}: {wrench}"
+                );
+            }
+        }
+        // In a current, the lift follows the water-relative speed: 1.3 m/s through water moving
+        // with the vehicle at 0.5 m/s is 0.8 m/s.
+        let mut d = [0.0; 4];
+        d[0] = 0.2;
+        let nu_c = [0.5, 0.0, 0.0];
+        let a = m.acceleration_with_fins(&nu, &nu_c, &[0.0; 6], &att, 1.0, Some(&d));
+        let b = m.acceleration_with_fins(&nu, &nu_c, &[0.0; 6], &att, 1.0, None);
+        let wrench = m.m_total * Vector6::from_fn(|i, _| a[i] - b[i]);
+        let n = Vector3::from(m.params.fins[0].normal).normalize();
+        let f = 9.8688 * 0.8 * 0.8 * 0.2 * n;
+        assert!((wrench[1] - f[1]).abs() < 1e-9 && (wrench[2] - f[2]).abs() < 1e-9);
     }
 
     #[test]

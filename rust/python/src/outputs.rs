@@ -23,6 +23,9 @@ pub(crate) fn observation<'py>(py: Python<'py>, w: &CoreWorld) -> PyResult<Bound
     d.set_item("body_velocity", take(6, &|v| &v.nu).into_pyarray(py))?;
     d.set_item("thrust", take(3, &|v| &v.thrust).into_pyarray(py))?;
     d.set_item("applied_wrench", take(6, &|v| &v.tau).into_pyarray(py))?;
+    if w.scenario().actuator.has_fins() {
+        d.set_item("fins", take(4, &|v| &v.fins).into_pyarray(py))?;
+    }
     let time: Array1<f64> = (0..e).map(|i| w.time(i)).collect();
     d.set_item("time", time.into_pyarray(py))?;
     let status: Array1<u8> = w.envs().iter().map(|s| s.status as u8).collect();

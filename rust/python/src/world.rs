@@ -882,5 +882,6 @@ fn actuation_mode(w: &CoreWorld) -> &'static str {
     match w.scenario().actuator {
         shoal_core::actuation::Actuator::Wrench { .. } => "wrench",
         shoal_core::actuation::Actuator::Thrusters { .. } => "thrusters",
+        shoal_core::actuation::Actuator::PropellerFins { .. } => "propeller_fins",
     }
 }

@@ -192,6 +192,23 @@ pub struct GuidanceConfig {
     pub pitch_rate_gain: f64,
     /// Limit of the heave velocity the pitch loop may ask for (m/s).
     pub max_heave: f64,
+    /// Limit of the crab angle the propeller-and-fins guidance compensates (rad).
+    #[serde(skip_serializing_if = "is_default_max_crab")]
+    pub max_crab: f64,
+    /// Time constant of its low-pass filter (s).
+    #[serde(skip_serializing_if = "is_default_crab_time")]
+    pub crab_time_constant: f64,
+}
+
+// The propeller-and-fins keys are written out only when set (the other modes' files stay as
+// they were).
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn is_default_max_crab(x: &f64) -> bool {
+    *x == GuidanceConfig::default().max_crab
+}
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn is_default_crab_time(x: &f64) -> bool {
+    *x == GuidanceConfig::default().crab_time_constant
 }
 
 impl Default for GuidanceConfig {
@@ -206,6 +223,8 @@ impl Default for GuidanceConfig {
             pitch_gain: 6.0,
             pitch_rate_gain: 6.0,
             max_heave: 0.3,
+            max_crab: 0.6,
+            crab_time_constant: 10.0,
         }
     }
 }
@@ -347,4 +366,31 @@ impl ControllerConfig {
         p.buoyancy = p.weight;
         p
     }
+}
+
+/// The nominal model with separate relative errors `e` = [mass (and inertia), added mass,
+/// damping, buoyancy]: masses and inertias × (1 + e₀) (the weight with them), added mass
+/// × (1 + e₁), every damping coefficient × (1 + e₂), buoyancy × (1 + e₃).
+pub fn nominal_params_per_parameter(plant: &VehicleParams, e: [f64; 4]) -> VehicleParams {
+    let mut p = plant.clone();
+    let (m, a, d, b) = (1.0 + e[0], 1.0 + e[1], 1.0 + e[2], 1.0 + e[3]);
+    p.mass *= m;
+    p.weight *= m;
+    p.inertia = p.inertia.map(|x| x * m);
+    p.inertia_products = p.inertia_products.map(|x| x * m);
+    p.added_mass = p.added_mass.map(|x| x * a);
+    p.linear_damping = p.linear_damping.map(|x| x * d);
+    p.quadratic_damping = p.quadratic_damping.map(|x| x * d);
+    let c = &mut p.linear_damping_couplings;
+    c.y_r *= d;
+    c.z_q *= d;
+    c.m_w *= d;
+    c.n_v *= d;
+    let q = &mut p.quadratic_damping_couplings;
+    q.y_rr *= d;
+    q.z_qq *= d;
+    q.m_ww *= d;
+    q.n_vv *= d;
+    p.buoyancy *= b;
+    p
 }

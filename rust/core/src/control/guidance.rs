@@ -9,15 +9,9 @@ use crate::vehicle::VehicleModel;
 use super::gains::GuidanceConfig;
 use super::{ControlInput, ControllerState};
 
-/// Wrap an angle to (−π, π].
+/// Wrap an angle to (−π, π] ([`crate::kinematics::wrap_angle`]).
 pub fn wrap(a: f64) -> f64 {
-    let mut x = a % std::f64::consts::TAU;
-    if x > std::f64::consts::PI {
-        x -= std::f64::consts::TAU;
-    } else if x <= -std::f64::consts::PI {
-        x += std::f64::consts::TAU;
-    }
-    x
+    crate::kinematics::wrap_angle(a)
 }
 
 /// The quantities every law is built from, in the coordinates the actuation mode controls.
@@ -66,7 +60,7 @@ pub fn is_guided(a: &Actuator) -> bool {
         Actuator::Thrusters {
             allocation: Allocation::Guidance,
             ..
-        }
+        } | Actuator::PropellerFins { .. }
     )
 }
 
@@ -142,7 +136,9 @@ pub fn surface(
         accel_bias: [0.0; 6],
         ddot_d: r.eta_ddot,
     };
-    if is_guided(input.actuator) {
+    if input.actuator.has_fins() {
+        finned_guidance(input, guidance, state, &mut s, pdot, thdot);
+    } else if is_guided(input.actuator) {
         // Guidance: velocity command toward the moving reference.
         let g = guidance;
         let mut vc = [0.0; 2];
@@ -291,6 +287,188 @@ pub fn surface(
     s
 }
 
+/// The guidance of the real LAUV (propeller and fins; docs/control.md): a velocity command
+/// towards the moving slot gives the course over ground χ_d and the speed; the heading is the
+/// course less the crab angle the DVL measures (the current's drift compensated); the depth
+/// error gives a pitch. The slots: surge speed (0), pitch (4), heading (5).
+fn finned_guidance(
+    input: &ControlInput<'_>,
+    g: &GuidanceConfig,
+    state: &mut ControllerState,
+    s: &mut Surface,
+    pdot: [f64; 3],
+    thdot: [f64; 3],
+) {
+    let (eta, nu, r) = (input.eta, input.nu, input.reference);
+    let mut vc = [0.0; 2];
+    for i in 0..2 {
+        vc[i] = r.eta_dot[i] + g.gain * (r.eta[i] - eta[i]);
+    }
+    let sp = vc[0].hypot(vc[1]);
+    if sp > g.max_speed {
+        vc = [vc[0] * g.max_speed / sp, vc[1] * g.max_speed / sp];
+    }
+    let speed = vc[0].hypot(vc[1]);
+    let (course, course_rate) = if speed > 0.05 {
+        let (ax, ay) = (r.eta_ddot[0], r.eta_ddot[1]);
+        (
+            vc[1].atan2(vc[0]),
+            (vc[0] * ay - vc[1] * ax) / (speed * speed),
+        )
+    } else {
+        (r.eta[5], r.eta_dot[5])
+    };
+    // Crab angle: the direction of the velocity over ground in the body's horizontal plane,
+    // low-passed (a turn's own sideslip would otherwise feed back into the heading).
+    let ground = nu[0].hypot(nu[1]);
+    let measured = if ground > 0.2 {
+        nu[1].atan2(nu[0]).clamp(-g.max_crab, g.max_crab)
+    } else {
+        0.0
+    };
+    let alpha = (input.dt / g.crab_time_constant.max(input.dt)).min(1.0);
+    state.crab += alpha * (measured - state.crab);
+    let crab = state.crab;
+    let heading = wrap(course - crab);
+    let e_heading = wrap(eta[5] - heading);
+    // A torpedo steers only while it moves: off course it slows to half the speed, never less.
+    let u_d = speed * crab.cos() * e_heading.cos().max(0.5);
+    let u_d_dot = if speed > 0.05 {
+        (vc[0] * r.eta_ddot[0] + vc[1] * r.eta_ddot[1]) / speed
+    } else {
+        0.0
+    };
+    // Depth through pitch: feed-forward of the slot's depth rate, PID on the depth error.
+    let u_ref = nu[0].abs().max(0.3);
+    let theta_ff = (-r.eta_dot[2] / u_ref).clamp(-0.5, 0.5).asin();
+    let z_e = eta[2] - r.eta[2];
+    let z_e_dot = pdot[2] - r.eta_dot[2];
+    let lim = g.max_pitch / g.depth_integral_gain.max(1e-12);
+    state.depth_integral = (state.depth_integral + z_e * input.dt).clamp(-lim, lim);
+    let theta_d = (theta_ff
+        + g.depth_gain * z_e
+        + g.depth_rate_gain * z_e_dot
+        + g.depth_integral_gain * state.depth_integral)
+        .clamp(-g.max_pitch, g.max_pitch);
+    s.eps = [
+        nu[0] - u_d,
+        0.0,
+        0.0,
+        0.0,
+        wrap(eta[4] - theta_d),
+        e_heading,
+    ];
+    s.eps_dot = [0.0, 0.0, 0.0, 0.0, thdot[1], thdot[2] - course_rate];
+    s.ddot_d = [u_d_dot, 0.0, 0.0, 0.0, 0.0, 0.0];
+    s.active = [true, false, false, false, true, true];
+    for i in 0..6 {
+        s.to_body[i][i] = 1.0;
+        s.from_body[i][i] = 1.0;
+        s.accel_map[i][i] = 1.0;
+    }
+}
+
+/// The fins' moment per radian of deflection of each fin at relative axial speed `u`:
+/// c u|u| (r × n) for the vehicle's four fins (its `[[fins]]`, in order).
+pub fn fin_moments(model: &VehicleModel, u: f64) -> [[f64; 3]; 4] {
+    let q = u * u.abs();
+    let mut out = [[0.0; 3]; 4];
+    for (o, fin) in out.iter_mut().zip(&model.params.fins) {
+        let len = fin
+            .normal
+            .iter()
+            .map(|x| x * x)
+            .sum::<f64>()
+            .sqrt()
+            .max(1e-12);
+        let n = fin.normal.map(|x| x / len);
+        let p = fin.position;
+        let c = fin.lift_constant * q;
+        *o = [
+            c * (p[1] * n[2] - p[2] * n[1]),
+            c * (p[2] * n[0] - p[0] * n[2]),
+            c * (p[0] * n[1] - p[1] * n[0]),
+        ];
+    }
+    out
+}
+
+/// The propeller-and-fins command for a desired body wrench: the propeller gives X; the four
+/// deflections are the least-norm solution of [K M N] = Σ δ_j m_j with K = 0 (no roll), at the
+/// measured surge speed (at least 0.3 m/s), scaled together into the deflection limit.
+pub fn allocate_fins(
+    actuator: &Actuator,
+    model: &VehicleModel,
+    u: f64,
+    tau: &[f64; 6],
+) -> [f64; 6] {
+    let Actuator::PropellerFins {
+        max_thrust,
+        max_reverse,
+        max_deflection,
+        ..
+    } = actuator
+    else {
+        return allocate(actuator, tau);
+    };
+    let mut out = [0.0; 6];
+    out[0] = tau[0].clamp(-max_reverse, *max_thrust);
+    let m = fin_moments(model, u.max(0.3));
+    // A Aᵀ y = b, δ = Aᵀ y (A: 3 × 4, columns m_j).
+    let mut aat = nalgebra::Matrix3::zeros();
+    for col in &m {
+        for i in 0..3 {
+            for j in 0..3 {
+                aat[(i, j)] += col[i] * col[j];
+            }
+        }
+    }
+    let b = nalgebra::Vector3::new(0.0, tau[4], tau[5]);
+    let Some(inv) = aat.try_inverse() else {
+        return out;
+    };
+    let y = inv * b;
+    let mut delta = [0.0; 4];
+    for (d, col) in delta.iter_mut().zip(&m) {
+        *d = col[0] * y[0] + col[1] * y[1] + col[2] * y[2];
+    }
+    let peak = delta.iter().fold(0.0f64, |a, d| a.max(d.abs()));
+    let scale = if peak > *max_deflection {
+        max_deflection / peak
+    } else {
+        1.0
+    };
+    for k in 0..4 {
+        out[1 + k] = delta[k] * scale;
+    }
+    out
+}
+
+/// The command for a desired body wrench, for the actuator of `input` (fins need the vehicle's
+/// geometry and speed).
+pub fn allocate_input(input: &ControlInput<'_>, tau: &[f64; 6]) -> [f64; 6] {
+    if input.actuator.has_fins() {
+        allocate_fins(input.actuator, input.model, input.nu[0], tau)
+    } else {
+        allocate(input.actuator, tau)
+    }
+}
+
+/// The body wrench a command gives, for the actuator of `input` (for the MPC's prediction).
+pub fn command_wrench_input(input: &ControlInput<'_>, u: &[f64]) -> [f64; 6] {
+    if !input.actuator.has_fins() {
+        return command_wrench(input.actuator, u);
+    }
+    let m = fin_moments(input.model, input.nu[0].max(0.3));
+    let mut w = [u[0], 0.0, 0.0, 0.0, 0.0, 0.0];
+    for (j, col) in m.iter().enumerate() {
+        for k in 0..3 {
+            w[3 + k] += col[k] * u[1 + j];
+        }
+    }
+    w
+}
+
 impl Surface {
     /// The model-based equivalent control τ_eq = M̂ ν̇_r + ĥ(ν, η) (eq. 19) for desired slot
     /// accelerations `slot_acc`, with ĥ the nominal Coriolis, damping and restoring terms
@@ -368,6 +546,14 @@ pub fn allocate(actuator: &Actuator, tau: &[f64; 6]) -> [f64; 6] {
             out[1] = u2;
             out[2] = (tau[2] / b[2][2]).clamp(-max, *max);
         }
+        Actuator::PropellerFins {
+            max_thrust,
+            max_reverse,
+            ..
+        } => {
+            // The fins need the vehicle's geometry and speed: `allocate_fins`.
+            out[0] = tau[0].clamp(-max_reverse, *max_thrust);
+        }
     }
     out
 }
@@ -381,5 +567,7 @@ pub fn command_wrench(actuator: &Actuator, u: &[f64]) -> [f64; 6] {
             t
         }
         Actuator::Thrusters { .. } => actuator.thrust_to_wrench(&[u[0], u[1], u[2]]),
+        // The fins' part needs the vehicle's speed: `command_wrench_input`.
+        Actuator::PropellerFins { .. } => [u[0], 0.0, 0.0, 0.0, 0.0, 0.0],
     }
 }

@@ -123,6 +123,14 @@ pub struct ControllerState {
     /// ∫ depth error dt of the torpedo guidance's depth-through-pitch loop.
     #[serde(default)]
     pub depth_integral: f64,
+    /// The propeller-and-fins guidance's low-passed crab angle (rad).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub crab: f64,
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 /// What a controller did at one step, for figures and metrics.

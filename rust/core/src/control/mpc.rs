@@ -172,8 +172,7 @@ impl MpcShell {
         match state.mpc_last {
             Some((mut eta, mut nu)) if gain > 0.0 => {
                 let na = input.actuator.action_dim();
-                let mut tau =
-                    super::guidance::command_wrench(input.actuator, &input.previous[..na]);
+                let mut tau = super::guidance::command_wrench_input(input, &input.previous[..na]);
                 for k in 0..6 {
                     tau[k] += state.mpc_residual[k];
                 }
@@ -227,7 +226,7 @@ impl MpcShell {
             .collect();
         let lim = input.actuator.bounds();
         let u_smc = step.out.command;
-        let tau_bar = super::guidance::command_wrench(input.actuator, &u_smc[..na]);
+        let tau_bar = super::guidance::command_wrench_input(input, &u_smc[..na]);
         let water = self.water(input);
         let mut tau = tau_bar;
         for k in 0..6 {
@@ -254,7 +253,7 @@ impl MpcShell {
                     for c in 0..na {
                         let mut e = [0.0; 6];
                         e[c] = 1.0;
-                        let col = super::guidance::command_wrench(input.actuator, &e);
+                        let col = super::guidance::command_wrench_input(input, &e);
                         gb[r * na + c] = (0..6).map(|k| g[k] * col[k]).sum();
                     }
                     // The damping the slot's own rate feels: G D Gᵀ-like diagonal, with D the

@@ -1,7 +1,7 @@
 //! PID baseline: per DOF on the tracking error, restoring forces fed forward, no other model.
 
 use super::gains::{GuidanceConfig, PidGains};
-use super::guidance::{allocate, surface};
+use super::guidance::surface;
 use super::{ControlInput, ControlOutput, Controller, ControllerState};
 
 #[derive(Debug, Clone)]
@@ -38,7 +38,7 @@ impl Controller for Pid {
             tau[i] = restoring[i] + corr[i];
         }
         ControlOutput {
-            command: allocate(input.actuator, &tau),
+            command: super::guidance::allocate_input(input, &tau),
             sigma: s.eps,
             u2: f,
             ..ControlOutput::default()

@@ -2,7 +2,7 @@
 //! first-order SMC it is compared with (Fig. 12).
 
 use super::gains::{Discretization, GuidanceConfig, SmcGains, TraditionalGains};
-use super::guidance::{Surface, allocate, surface};
+use super::guidance::{Surface, surface};
 use super::{ControlInput, ControlOutput, Controller, ControllerState};
 
 /// u1 of eq. 12: −λ |σ|^ρ sign σ, with |σ| saturated at σ₀.
@@ -276,7 +276,7 @@ impl AdaptiveSmc {
         }
         SmcStep {
             out: ControlOutput {
-                command: allocate(input.actuator, &tau),
+                command: super::guidance::allocate_input(input, &tau),
                 sigma,
                 u1,
                 u2,
@@ -339,7 +339,7 @@ impl Controller for TraditionalSmc {
             tau[i] = tau_eq[i] + corr[i];
         }
         ControlOutput {
-            command: allocate(input.actuator, &tau),
+            command: super::guidance::allocate_input(input, &tau),
             sigma,
             u2,
             ..ControlOutput::default()

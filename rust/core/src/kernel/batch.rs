@@ -25,7 +25,8 @@ pub struct LaneModel<const N: usize> {
 
 impl<const N: usize> LaneModel<N> {
     pub fn new(sc: &Scenario) -> Self {
-        let terms = Terms::of(&sc.models, sc.config.workspace.free_surface);
+        let mut terms = Terms::of(&sc.models, sc.config.workspace.free_surface);
+        terms.fin_control = sc.actuator.has_fins();
         let v = sc.num_vehicles();
         let phases = (0..v)
             .map(|phase| {
@@ -47,6 +48,7 @@ struct Group<const N: usize> {
     nu: [L<N>; 6],
     thrust: [L<N>; 3],
     tau: [L<N>; 6],
+    fins: [L<N>; 4],
     cmd: [L<N>; 6],
     scale: L<N>,
     /// Each lane's last cell of a gridded flow (empty for the other flows).
@@ -82,6 +84,42 @@ fn actuate<const N: usize>(
                 tau[r] = avg[0] * b[r][0] + avg[1] * b[r][1] + avg[2] * b[r][2];
             }
             tau
+        }
+        Actuator::PropellerFins {
+            max_thrust,
+            max_reverse,
+            ..
+        } => {
+            let (decay, mean) = lag;
+            let u = cmd[0].clamp(L::splat(-max_reverse), L::splat(*max_thrust));
+            let avg = u + (thrust[0] - u) * mean;
+            thrust[0] = u + (thrust[0] - u) * decay;
+            let mut tau = [L::ZERO; 6];
+            tau[0] = avg;
+            tau
+        }
+    }
+}
+
+/// One physics step of every lane's fins (the scalar servo model lane by lane: the same bits
+/// as the reference physics).
+#[inline(always)]
+fn move_fins<const N: usize>(act: &Actuator, cmd: &[L<N>; 6], fins: &mut [L<N>; 4], dt: f64) {
+    if !act.has_fins() {
+        return;
+    }
+    for i in 0..N {
+        let mut f = [fins[0].0[i], fins[1].0[i], fins[2].0[i], fins[3].0[i]];
+        let c = [
+            cmd[0].0[i],
+            cmd[1].0[i],
+            cmd[2].0[i],
+            cmd[3].0[i],
+            cmd[4].0[i],
+        ];
+        act.move_fins(&c, &mut f, dt);
+        for k in 0..4 {
+            fins[k].0[i] = f[k];
         }
     }
 }
@@ -125,8 +163,8 @@ fn add<const N: usize>(x: &[L<N>; 6], d: &[L<N>; 6], s: f64) -> [L<N>; 6] {
     o
 }
 
-/// A group's state before a substep: pose, velocity, thrust, wrench.
-type Backup<const N: usize> = ([L<N>; 6], [L<N>; 6], [L<N>; 3], [L<N>; 6]);
+/// A group's state before a substep: pose, velocity, thrust, wrench, fin deflections.
+type Backup<const N: usize> = ([L<N>; 6], [L<N>; 6], [L<N>; 3], [L<N>; 6], [L<N>; 4]);
 
 /// One RK4 substep of a group: the new state and the lanes that failed.
 #[inline(always)]
@@ -171,7 +209,7 @@ fn rk4<const N: usize>(
             _ => velocity(flow, here, &clocks[clock_of[k]], gm, g.scale, &mut g.cells),
         };
         previous = Some((here, vc));
-        let (e, n, s) = derivative(p, terms, &eta_k, &nu_k, tau, vc, dist[clock_of[k]]);
+        let (e, n, s) = derivative(p, terms, &eta_k, &nu_k, tau, vc, dist[clock_of[k]], &g.fins);
         de[k] = e;
         dn[k] = n;
         singular = singular.or(s);
@@ -212,7 +250,9 @@ pub fn physics<const N: usize>(
     let na = sc.actuator.action_dim();
     let dt = sc.physics_dt();
     let lag = match &sc.actuator {
-        Actuator::Thrusters { tau, .. } => crate::actuation::lag_factors(*tau, dt),
+        Actuator::Thrusters { tau, .. } | Actuator::PropellerFins { tau, .. } => {
+            crate::actuation::lag_factors(*tau, dt)
+        }
         Actuator::Wrench { .. } => (0.0, 0.0),
     };
     // Lay out the running envs' vehicles, env-major, in groups of N.
@@ -260,6 +300,7 @@ pub fn physics<const N: usize>(
             nu: std::array::from_fn(|k| field(&|s| s.nu[k])),
             thrust: std::array::from_fn(|k| field(&|s| s.thrust[k])),
             tau: std::array::from_fn(|k| field(&|s| s.tau[k])),
+            fins: std::array::from_fn(|k| field(&|s| s.fins[k])),
             cmd,
             scale: L(scale),
             cells: if sc.flow.grid().is_some() {
@@ -305,8 +346,10 @@ pub fn physics<const N: usize>(
             let dist: [[L<N>; 3]; 3] = dist.map(|d| d.map(L));
             let mut thrust = g.thrust;
             let tau = actuate(&sc.actuator, lag, &g.cmd, &mut thrust);
+            let old_fins = g.fins;
+            move_fins(&sc.actuator, &g.cmd, &mut g.fins, dt);
             let (eta, nu, fail) = rk4(sc, p, &model.terms, g, &tau, L(t), dt, &gm, &dist);
-            backup.push((g.eta, g.nu, g.thrust, g.tau));
+            backup.push((g.eta, g.nu, g.thrust, g.tau, old_fins));
             g.eta = eta;
             g.nu = nu;
             g.thrust = thrust;
@@ -343,6 +386,9 @@ pub fn physics<const N: usize>(
                 for k in 0..3 {
                     g.thrust[k] = back.select(old.2[k], g.thrust[k]);
                 }
+                for k in 0..4 {
+                    g.fins[k] = back.select(old.4[k], g.fins[k]);
+                }
             }
         }
         for &e in &running {
@@ -376,6 +422,9 @@ pub fn physics<const N: usize>(
                 }
                 for k in 0..3 {
                     st.thrust[k] = g.thrust[k].0[i];
+                }
+                for k in 0..4 {
+                    st.fins[k] = g.fins[k].0[i];
                 }
             }
         }

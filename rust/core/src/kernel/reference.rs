@@ -27,9 +27,9 @@ pub fn reference_physics(sc: &Scenario, env: &mut EnvState, vehicles: &mut [Vehi
         ];
         env.scratch.copy_from_slice(vehicles);
         for (i, v) in env.scratch.iter_mut().enumerate() {
-            v.tau = sc
-                .actuator
-                .apply(&env.commands[i * na..(i + 1) * na], &mut v.thrust, dt);
+            let command = &env.commands[i * na..(i + 1) * na];
+            v.tau = sc.actuator.apply(command, &mut v.thrust, dt);
+            sc.actuator.move_fins(command, &mut v.fins, dt);
             let dist = sc.disturbance.as_ref().map(|d| {
                 let s = &env.disturbance[i * dist_len..(i + 1) * dist_len];
                 [d.force(s, t), d.force(s, t + 0.5 * dt), d.force(s, t + dt)]
@@ -70,6 +70,7 @@ pub fn derivative(
     vc: [f64; 3],
     dist: [f64; 3],
     free_surface: bool,
+    fins: Option<&[f64; 4]>,
 ) -> Result<Deriv, Status> {
     let att = Attitude::new(eta[3], eta[4], eta[5]);
     if att.is_singular() {
@@ -90,7 +91,7 @@ pub fn derivative(
     } else {
         1.0
     };
-    let nudot = model.acceleration(nu, &nu_c1, &tau_total, &att, submerged);
+    let nudot = model.acceleration_with_fins(nu, &nu_c1, &tau_total, &att, submerged, fins);
     let pdot = r * Vector3::new(nu[0], nu[1], nu[2]);
     let edot = att.euler_rates(&Vector3::new(nu[3], nu[4], nu[5]));
     Ok(([pdot.x, pdot.y, pdot.z, edot.x, edot.y, edot.z], nudot))
@@ -125,6 +126,7 @@ fn rk4(
     };
     let h = 0.5 * dt;
     let fs = sc.config.workspace.free_surface;
+    let fins = sc.actuator.has_fins().then_some(&v.fins);
     let (e1, n1) = derivative(
         model,
         &eta,
@@ -133,10 +135,11 @@ fn rk4(
         flow_at(pos(&eta), &clocks[0]),
         d[0],
         fs,
+        fins,
     )?;
     let eta2 = add(&eta, &e1, h);
     let vc2 = flow_at(pos(&eta2), &clocks[1]);
-    let (e2, n2) = derivative(model, &eta2, &add(&nu, &n1, h), &tau, vc2, d[1], fs)?;
+    let (e2, n2) = derivative(model, &eta2, &add(&nu, &n1, h), &tau, vc2, d[1], fs, fins)?;
     let eta3 = add(&eta, &e2, h);
     // Stages 2 and 3 share their time; in a rasterised field they usually share the cell too.
     let cell2 = flow.raster_cell(pos(&eta2));
@@ -145,10 +148,10 @@ fn rk4(
     } else {
         flow_at(pos(&eta3), &clocks[1])
     };
-    let (e3, n3) = derivative(model, &eta3, &add(&nu, &n2, h), &tau, vc3, d[1], fs)?;
+    let (e3, n3) = derivative(model, &eta3, &add(&nu, &n2, h), &tau, vc3, d[1], fs, fins)?;
     let eta4 = add(&eta, &e3, dt);
     let vc4 = flow_at(pos(&eta4), &clocks[2]);
-    let (e4, n4) = derivative(model, &eta4, &add(&nu, &n3, dt), &tau, vc4, d[2], fs)?;
+    let (e4, n4) = derivative(model, &eta4, &add(&nu, &n3, dt), &tau, vc4, d[2], fs, fins)?;
     let w = dt / 6.0;
     let mut new_eta = eta;
     let mut new_nu = nu;

@@ -21,6 +21,8 @@ pub struct Terms {
     /// Some vehicle drops the Munk terms.
     pub munk_off: bool,
     pub free_surface: bool,
+    /// The fins are deflected (propeller-and-fins actuation).
+    pub fin_control: bool,
     /// Non-zero pattern of M⁻¹ (row-major) and of the rigid-body inertia about the origin.
     pub m_inv_nz: [[bool; 6]; 6],
     pub inertia_nz: [[bool; 3]; 3],
@@ -36,6 +38,7 @@ impl Terms {
             quad_couplings: false,
             munk_off: false,
             free_surface,
+            fin_control: false,
             m_inv_nz: [[false; 6]; 6],
             inertia_nz: [[false; 3]; 3],
         };
@@ -256,6 +259,7 @@ pub fn derivative<const N: usize>(
     tau: &[L<N>; 6],
     vc: [L<N>; 3],
     dist: [L<N>; 3],
+    fins: &[L<N>; 4],
 ) -> ([L<N>; 6], [L<N>; 6], M<N>) {
     let att = LaneAttitude::new(eta[3], eta[4], eta[5]);
     let r = &att.r;
@@ -350,7 +354,10 @@ pub fn derivative<const N: usize>(
         let n = p.fin_normal[f];
         let vf = cross(w, pos);
         let vf = [vr[0] + vf[0], vr[1] + vf[1], vr[2] + vf[2]];
-        let wn = vf[0] * n[0] + vf[1] * n[1] + vf[2] * n[2];
+        let mut wn = vf[0] * n[0] + vf[1] * n[1] + vf[2] * n[2];
+        if terms.fin_control && f < fins.len() {
+            wn -= fins[f] * vf[0];
+        }
         let mag = p.fin_lift[f] * vf[0].abs() * wn;
         let force = [mag * n[0], mag * n[1], mag * n[2]];
         let moment = cross(pos, force);

@@ -14,7 +14,7 @@ use std::sync::{Arc, Mutex, PoisonError};
 use rayon::prelude::*;
 
 use crate::control::{ControlOutput, ControllerKind, ControllerState, Reference};
-use crate::data::{EnvState, Fault, nominal_models};
+use crate::data::{EnvState, Fault, episode_nominal};
 use crate::error::{ScenarioError, SimulationError};
 use crate::formation::Anchor;
 use crate::kernel::dispatch::{Kernel, LaneModels};
@@ -203,6 +203,7 @@ impl World {
         let gm = sc.flow.gm_initial(&mut rng);
         let mut episode = Episode::default();
         let mut offsets = vec![[0.0; 3]; n];
+        let mut headings = vec![0.0; n];
         if let Some(r) = &sc.config.randomize {
             let mut uniform = |lo: f64, hi: f64| lo + (hi - lo) * rng.random::<f64>();
             if let Some([lo, hi]) = r.flow_speed {
@@ -225,6 +226,30 @@ impl World {
                 let o = r.start_offset;
                 *off = [uniform(-o, o), uniform(-o, o), uniform(-o, o)];
             }
+            // Draws of the ocean tier's randomisation, after the others (so they shift none).
+            if let Some(pe) = &r.parameter_error {
+                let b = [pe.mass, pe.added_mass, pe.damping, pe.buoyancy];
+                episode.parameter_errors = (0..n)
+                    .map(|_| std::array::from_fn(|k| uniform(-b[k], b[k])))
+                    .collect();
+            }
+            if let Some([lo, hi]) = r.start_distance {
+                for off in offsets.iter_mut().skip(1) {
+                    // A distance in [lo, hi], an azimuth anywhere, an elevation within ±30°.
+                    let d = uniform(lo, hi);
+                    let az = uniform(-std::f64::consts::PI, std::f64::consts::PI);
+                    let el = uniform(-std::f64::consts::FRAC_PI_6, std::f64::consts::FRAC_PI_6);
+                    off[0] += d * el.cos() * az.cos();
+                    off[1] += d * el.cos() * az.sin();
+                    off[2] += d * el.sin();
+                }
+            }
+            if r.start_heading > 0.0 {
+                let h = r.start_heading;
+                for head in headings.iter_mut().skip(1) {
+                    *head = uniform(-h, h);
+                }
+            }
         }
         let (lo, hi) = (sc.config.workspace.min, sc.config.workspace.max);
         for (i, spec) in sc.config.vehicles.iter().enumerate() {
@@ -234,11 +259,13 @@ impl World {
                 eta[k] = (spec.position[k] + shift + offsets[i][k]).clamp(lo[k], hi[k]);
             }
             eta[3..].copy_from_slice(&spec.attitude);
+            eta[5] = crate::control::guidance::wrap(eta[5] + headings[i]);
             self.vehicles[e * n + i] = VehicleState {
                 eta,
                 nu: spec.body_velocity,
                 thrust: [0.0; 3],
                 tau: [0.0; 6],
+                fins: [0.0; 4],
             };
         }
         let na = sc.actuator.action_dim();
@@ -302,7 +329,7 @@ impl World {
             refs: vec![Reference::default(); n],
             previous: vec![0.0; n * na],
             metrics: EnvMetrics::new(sc.offsets.len()),
-            nominal: episode.model_error.map(|err| nominal_models(sc, err)),
+            nominal: episode_nominal(sc, &episode),
             episode,
             diag: vec![ControlOutput::default(); n],
             expert_diag: vec![ControlOutput::default(); n],
@@ -630,10 +657,7 @@ impl World {
             env.diag = vec![ControlOutput::default(); n];
             env.expert_diag = vec![ControlOutput::default(); n];
             env.expert_fresh = vec![false; n];
-            env.nominal = env
-                .episode
-                .model_error
-                .map(|err| nominal_models(&world.scenario, err));
+            env.nominal = episode_nominal(&world.scenario, &env.episode);
             // Recompute the expert's diagnostics (its committed state is in the snapshot).
             if env.status == Status::Running {
                 observe_expert(&world.scenario, env);

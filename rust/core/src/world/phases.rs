@@ -198,7 +198,7 @@ fn references(
             AnchorSource::Path => (on_path, leader_acc),
             AnchorSource::One(b) => (b.at(t), leader_acc),
             // A follower that only hears the leader knows no acceleration of it.
-            AnchorSource::PerFollower(links) => (links[f].heard.at(t), [0.0; 3]),
+            AnchorSource::PerFollower(links) => (links[f].reckon(t), [0.0; 3]),
         };
         let (p, v, a) = slot(offset, lp, vl, acc, psi, yaw_rate);
         let mut r = Reference::default();

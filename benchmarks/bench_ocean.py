@@ -1,0 +1,158 @@
+"""The ocean tier measured (not a timed test).
+
+    python benchmarks/bench_ocean.py [--seeds 20] [--steps N] [--speed-steps 100]
+
+1. The ocean preset's table over the seeds (`shoal.ocean.ocean_table`): every analytic
+   controller flying the followers, and the adaptive SMC with exact information (the leader's
+   true state, the true navigation) so the cost of information is visible; then the ablations
+   that show what breaks the baseline: without the per-parameter model error, without the start
+   offsets. Targets of the ocean issue: every seed converges; p95 of the max slot distance after
+   max(convergence, 30 s) ≤ 0.30 m; mean steady-state slot distance ≤ 0.10 m.
+2. The paper scenario's σ sign flips after convergence (< 10 % of control steps, the implicit
+   SMC).
+3. Speed: the vector env of `ocean` against `paper`'s, 1024 envs, interleaved, best of 3
+   (target ≥ 0.75×).
+Prints, saves `benchmarks/results/ocean.json` and `ocean.png`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import shoal
+from shoal import ocean
+from shoal.gym_env import FormationVectorEnv
+
+RESULTS = Path(__file__).resolve().parent / "results"
+SPEED_ENVS = 1024
+RUNS = ["adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid"]
+TARGETS = {"max_after_p95": 0.30, "steady_rms_mean": 0.10, "speed_ratio": 0.75, "flips": 0.10}
+
+
+def sign_flips(seeds: list[int]) -> dict[str, Any]:
+    """σ sign changes per control step after 11 s in `paper`, both followers, x y z."""
+    rates = []
+    for seed in seeds:
+        w = shoal.World("paper", 1)
+        w.reset(seed=seed)
+        zero = np.zeros((1, 3, w.action_dim))
+        sig = []
+        for _ in range(round(w.duration / w.control_dt)):
+            w.step(zero)
+            sig.append(w.control_info()["sigma"][0, 1:, :3].copy())
+        s = np.array(sig)[110:]
+        rates.append(float(((np.sign(s[1:]) != np.sign(s[:-1])) & (s[1:] != 0)).mean(0).max()))
+    return {"per_seed_max": rates, "max": max(rates), "mean": float(np.mean(rates))}
+
+
+def speed(steps: int, rounds: int = 3) -> dict[str, Any]:
+    envs = {k: FormationVectorEnv(num_envs=SPEED_ENVS, scenario=k) for k in ("paper", "ocean")}
+    rates: dict[str, list[float]] = {k: [] for k in envs}
+    for env in envs.values():
+        env.reset(seed=0)
+    for r in range(rounds):
+        for name, env in envs.items():
+            shape = env.single_action_space.shape
+            assert shape is not None
+            actions = np.zeros((env.num_envs, *shape), np.float32)
+            env.step(actions)
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                env.step(actions)
+            rates[name].append(steps * env.num_envs / (time.perf_counter() - t0))
+            print(f"  round {r + 1}, {name:<6} {rates[name][-1]:.3e} env-steps/s")
+    for env in envs.values():
+        env.close()
+    best = {k: max(v) for k, v in rates.items()}
+    return {
+        "num_envs": SPEED_ENVS,
+        "steps_per_round": steps,
+        "env_steps_per_s": rates,
+        "best": best,
+        "ratio_ocean_over_paper": best["ocean"] / best["paper"],
+    }
+
+
+def figure(out: dict[str, Any], path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    rows = out["table"]
+    names = list(rows)
+    for i, name in enumerate(names):
+        mx = [e["max_after"] for e in rows[name]["envs"]]
+        ax.scatter(np.full(len(mx), i) + np.linspace(-0.2, 0.2, len(mx)), mx, s=12)
+    ax.axhline(TARGETS["max_after_p95"], color="k", linestyle="--", label="target p95 0.30 m")
+    ax.set_xticks(range(len(names)))
+    ax.set_xticklabels([n.replace(" (", "\n(") for n in names], fontsize=7)
+    ax.set_yscale("log")
+    ax.set_ylabel("max slot distance after convergence (m), per seed")
+    ax.set_title("ocean preset: every seed's worst follower")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    p.add_argument("--seeds", type=int, default=20)
+    p.add_argument("--steps", type=int, default=None)
+    p.add_argument("--speed-steps", type=int, default=100)
+    args = p.parse_args()
+    seeds = list(range(args.seeds))
+    text = shoal.World("ocean").scenario_toml
+    t0 = time.perf_counter()
+    table = ocean.ocean_table(text, RUNS, seeds, args.steps)
+    print(ocean.format_table(table))
+    ablations = {
+        "no parameter error": ocean._drop_section(text, "randomize.parameter_error"),
+        "no start offsets": text.replace(
+            "start_distance = [1.0, 2.0]", "start_distance = [0.0, 0.0]"
+        ).replace("start_heading = 0.5236", "start_heading = 0.0"),
+    }
+    ablation_rows = {}
+    for name, variant in ablations.items():
+        rows = ocean.ocean_table(variant, ["adaptive_smc"], seeds, args.steps)
+        print(f"\n{name}:\n{ocean.format_table(rows)}")
+        ablation_rows[name] = rows
+    flips = sign_flips(list(range(5)))
+    print(f"\npaper: σ sign flips after 11 s, max over axes and followers: {flips}")
+    sp = speed(args.speed_steps)
+    print(f"speed: ocean / paper = {sp['ratio_ocean_over_paper']:.2f}")
+    smc = table["adaptive_smc"]
+    out = {
+        "machine": {"platform": platform.platform(), "processor": platform.processor()},
+        "seeds": seeds,
+        "table": table,
+        "ablations": ablation_rows,
+        "sign_flips_paper": flips,
+        "speed": sp,
+        "targets": TARGETS,
+        "met": {
+            "all_converged": smc["all_converged"],
+            "max_after_p95": smc["max_after_p95"] <= TARGETS["max_after_p95"],
+            "steady_rms_mean": smc["steady_rms_mean"] <= TARGETS["steady_rms_mean"],
+            "flips": flips["max"] < TARGETS["flips"],
+            "speed_ratio": sp["ratio_ocean_over_paper"] >= TARGETS["speed_ratio"],
+        },
+        "wall_time_s": time.perf_counter() - t0,
+    }
+    print("targets met:", out["met"])
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "ocean.json").write_text(json.dumps(out, indent=1) + "\n")
+    figure(out, RESULTS / "ocean.png")
+    print(f"saved {RESULTS / 'ocean.json'} and ocean.png")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
