@@ -94,7 +94,7 @@ def figure(out: dict[str, Any], path: Path) -> None:
     ax.set_xticks(range(len(names)))
     ax.set_xticklabels([n.replace(" (", "\n(") for n in names], fontsize=7)
     ax.set_yscale("log")
-    ax.set_ylabel("max slot distance after convergence (m), per seed")
+    ax.set_ylabel("max slot distance after 30 s (m), per seed")
     ax.set_title("ocean preset: every seed's worst follower")
     ax.legend()
     fig.tight_layout()

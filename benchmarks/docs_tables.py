@@ -194,10 +194,10 @@ def control_table(r: Results) -> str:
         [f"robustness to ±30 % model error ({n} seeds)",
          f"max \\|e\\| after 11 s ≤ {metres(robust['mean'])} ± {metres(robust['ci95'])} m"],
         ["stretch: the torpedo (`paper_torpedo`) converges to ≤ 0.25 m after convergence",
-         (f"{metres(torpedo)} m" if torpedo <= 0.25 else f"**not met**: {sig(torpedo, 2)} m (not the 1 m "
-          "raster: seed 0 misses by as much with `raster_cell = 0`; the current alone, 0.62 m, "
-          "and the ±20 N disturbance alone, 0.42 m, are more than a vehicle without sway "
-          "authority answers; the real LAUV is the ocean tier's, docs/ocean.md)")],
+         (f"{metres(torpedo)} m" if torpedo <= 0.25 else f"**not met**: {sig(torpedo, 2)} m "
+          "(not the 1 m raster: without it seed 0 misses by as much; the current alone and the "
+          "±20 N disturbance alone are each more than a vehicle without sway authority "
+          "answers; the real LAUV is the ocean tier's, docs/ocean.md)")],
     ]  # fmt: skip
     intro = (
         f"Measured with `python benchmarks/bench_control.py` ({n} seeds; "
@@ -626,7 +626,9 @@ def ocean_table(r: Results) -> str:
             metres(x["steady_rms_mean"]),
             f"{x['chattering_mean']:.0f}",
             f"{x['energy_j_mean']:.0f}",
-            f"{100 * x['packets_received_fraction']:.0f} %" if x["packets_received_fraction"] else "—",
+            f"{100 * x['packets_received_fraction']:.0f} %"
+            if x["packets_received_fraction"]
+            else "—",
         ]
 
     rows = [row(k, v) for k, v in o["table"].items()]

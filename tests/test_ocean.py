@@ -328,3 +328,36 @@ def test_bad_ocean_tier_keys_are_named(extra: str, match: str) -> None:
         toml = 'base = "paper"\n' + FINLESS_LEADER + extra
     with pytest.raises(shoal.ScenarioError, match=match):
         shoal.World.from_toml(toml)
+
+
+def _ocean_trajectory(world: shoal.World, steps: int = 150) -> np.ndarray:
+    zero = np.zeros((world.num_envs, world.num_vehicles, world.action_dim))
+    rows = []
+    for _ in range(steps):
+        s = world.step(zero)
+        rows.append(np.concatenate([s["position"], s["attitude"], s["fins"]], axis=-1))
+    return np.array(rows)
+
+
+def test_the_ocean_is_the_same_bits_on_every_kernel_batch_and_thread_count() -> None:
+    # The propeller and fins (servo steps lane by lane, lift at every stage), the link, the
+    # navigation and the per-parameter model error: env 3 alone and inside batches.
+    seeds = list(range(40, 53))
+    alone = shoal.World("ocean", 1)
+    alone.reset(seed=[seeds[3]])
+    want = _ocean_trajectory(alone)[:, 0]
+    for n, threads in ((8, 1), (13, 2)):
+        for kernel in ("scalar", "avx2", "avx512"):
+            world = shoal.World("ocean", n, threads=threads)
+            try:
+                world.kernel = kernel
+            except (ValueError, shoal.SimulationError):
+                continue  # this CPU lacks the instruction set
+            world.reset(seed=seeds[:n])
+            got = _ocean_trajectory(world)[:, 3]
+            np.testing.assert_array_equal(got, want, err_msg=f"{n} envs {threads} {kernel}")
+    # The scalar reference model (vehicle.rs and a classical RK4) agrees to rounding.
+    ref = shoal.World("ocean", 1)
+    ref.kernel = "reference"
+    ref.reset(seed=[seeds[3]])
+    np.testing.assert_allclose(_ocean_trajectory(ref)[:, 0], want, atol=1e-9, rtol=0)
