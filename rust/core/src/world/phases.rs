@@ -197,8 +197,12 @@ fn references(
         let ((lp, vl, psi, yaw_rate), acc) = match source {
             AnchorSource::Path => (on_path, leader_acc),
             AnchorSource::One(b) => (b.at(t), leader_acc),
-            // A follower that only hears the leader knows no acceleration of it.
-            AnchorSource::PerFollower(links) => (links[f].reckon(t), [0.0; 3]),
+            // A follower that only hears the leader reckons it turning at the course rate: its
+            // acceleration is the centripetal r ẑ × v.
+            AnchorSource::PerFollower(links) => {
+                let (p, v, course, rate) = links[f].reckon(t);
+                ((p, v, course, rate), [-rate * v[1], rate * v[0], 0.0])
+            }
         };
         let (p, v, a) = slot(offset, lp, vl, acc, psi, yaw_rate);
         let mut r = Reference::default();
