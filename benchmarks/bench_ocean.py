@@ -5,9 +5,10 @@
 1. The ocean preset's table over the seeds (`shoal.ocean.ocean_table`): every analytic
    controller flying the followers, and the adaptive SMC with exact information (the leader's
    true state, the true navigation) so the cost of information is visible; then the ablations
-   that show what breaks the baseline: without the per-parameter model error, without the start
-   offsets. Targets of the ocean issue: every seed converges; p95 of the max slot distance after
-   max(convergence, 30 s) ≤ 0.30 m; mean steady-state slot distance ≤ 0.10 m.
+   that show what breaks the baseline: each of the two information sources alone, without the
+   per-parameter model error, without the start offsets. Targets of the ocean issue: every seed
+   converges; p95 of the max slot distance after 30 s ≤ 0.30 m; mean steady-state slot
+   distance ≤ 0.10 m.
 2. The paper scenario's σ sign flips after convergence (< 10 % of control steps, the implicit
    SMC).
 3. Speed: the vector env of `ocean` against `paper`'s, 1024 envs, interleaved, best of 3
@@ -114,6 +115,10 @@ def main() -> int:
     table = ocean.ocean_table(text, RUNS, seeds, args.steps)
     print(ocean.format_table(table))
     ablations = {
+        "exact leader (navigation on)": ocean._drop_section(text, "acoustic").replace(
+            'anchor = "acoustic"', 'anchor = "leader_state"'
+        ),
+        "exact navigation (acoustic link on)": ocean._drop_section(text, "navigation"),
         "no parameter error": ocean._drop_section(text, "randomize.parameter_error"),
         "no start offsets": text.replace(
             "start_distance = [1.0, 2.0]", "start_distance = [0.0, 0.0]"

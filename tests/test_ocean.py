@@ -361,3 +361,18 @@ def test_the_ocean_is_the_same_bits_on_every_kernel_batch_and_thread_count() -> 
     ref.kernel = "reference"
     ref.reset(seed=[seeds[3]])
     np.testing.assert_allclose(_ocean_trajectory(ref)[:, 0], want, atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize(
+    ("extra", "match"),
+    [
+        ("[controller.smc]\nresponse_margin = 0.5\n", r"controller\.smc\.response_margin"),
+        ("[controller.smc]\nsign_layer = -0.1\n", r"controller\.smc\.sign_layer"),
+        ('[controller.smc]\ndiscretization = "tustin"\n', r"an unknown variant"),
+        ("[controller.guidance]\nmax_crab = 2.0\n", r"controller\.guidance\.max_crab"),
+        ("[controller.guidance]\ncrab_time_constant = 0.0\n", r"guidance\.crab_time_constant"),
+    ],
+)
+def test_bad_controller_keys_of_the_tier_are_named(extra: str, match: str) -> None:
+    with pytest.raises(shoal.ScenarioError, match=match):
+        shoal.World.from_toml('base = "paper"\n' + extra)

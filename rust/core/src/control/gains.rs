@@ -342,6 +342,14 @@ impl ControllerConfig {
             true,
         )?;
         check_arr("guidance.gain", &[self.guidance.gain], false)?;
+        let g = &self.guidance;
+        if !(g.max_crab.is_finite() && (0.0..=std::f64::consts::FRAC_PI_2).contains(&g.max_crab)) {
+            return Err(ScenarioError::invalid(
+                "controller.guidance.max_crab",
+                format!("must lie in [0, π/2] rad, got {}", g.max_crab),
+            ));
+        }
+        check_arr("guidance.crab_time_constant", &[g.crab_time_constant], false)?;
         check_arr("guidance.max_speed", &[self.guidance.max_speed], false)?;
         Ok(())
     }
