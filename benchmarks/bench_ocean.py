@@ -115,10 +115,8 @@ def main() -> int:
     table = ocean.ocean_table(text, RUNS, seeds, args.steps)
     print(ocean.format_table(table))
     ablations = {
-        "exact leader (navigation on)": ocean._drop_section(text, "acoustic").replace(
-            'anchor = "acoustic"', 'anchor = "leader_state"'
-        ),
-        "exact navigation (acoustic link on)": ocean._drop_section(text, "navigation"),
+        "exact leader (navigation on)": ocean.oracle_toml(text, navigation=False),
+        "exact navigation (acoustic link on)": ocean.oracle_toml(text, link=False),
         "no parameter error": ocean._drop_section(text, "randomize.parameter_error"),
         "no start offsets": text.replace(
             "start_distance = [1.0, 2.0]", "start_distance = [0.0, 0.0]"

@@ -29,11 +29,24 @@ def _drop_section(text: str, name: str) -> str:
     return re.sub(r"(?m)^\[" + re.escape(name) + r"\]\n(?:(?!\[).*\n?)*", "", text)
 
 
-def oracle_toml(scenario_toml: str) -> str:
-    """The same scenario with exact information: the followers anchored on the leader's true
-    state (no acoustic link) and navigating on the true state (no ``[navigation]``)."""
-    text = _drop_section(_drop_section(scenario_toml, "acoustic"), "navigation")
-    return text.replace('anchor = "acoustic"', 'anchor = "leader_state"')
+#: A perfect acoustic link: the leader's true state every control step, lost never, heard at
+#: the next step (0.1 s old).
+PERFECT_LINK = (
+    "[acoustic]\nperiod = 0.1\nprocessing_delay = 0.0\nsound_speed = 10000.0\nloss = 0.0\n"
+    "max_range = 100000.0\n"
+)
+
+
+def oracle_toml(scenario_toml: str, link: bool = True, navigation: bool = True) -> str:
+    """The same scenario with exact information: the leader's true state over a perfect link
+    (the same course-framed anchor, so the rows compare) and navigation on the true state (no
+    ``[navigation]``); ``link`` / ``navigation`` False keep that part as it is."""
+    text = scenario_toml
+    if navigation:
+        text = _drop_section(text, "navigation")
+    if link:
+        text = _drop_section(text, "acoustic") + "\n" + PERFECT_LINK
+    return text
 
 
 def fly_table(world: World, seeds: list[int], steps: int | None = None) -> dict[str, Any]:
@@ -98,10 +111,14 @@ def ocean_table(
     scenario_toml: str, kinds: list[str], seeds: list[int], steps: int | None = None
 ) -> dict[str, Any]:
     """Every controller kind in ``kinds`` flying the followers of the scenario, and the
-    adaptive SMC again with exact information (``oracle``)."""
+    adaptive SMC again with exact information: the leader over a perfect link, exact navigation."""
     rows: dict[str, Any] = {}
     for label, text, kind in [(k, scenario_toml, k) for k in kinds] + [
-        ("adaptive_smc (exact leader and navigation)", oracle_toml(scenario_toml), "adaptive_smc")
+        (
+            "adaptive_smc (perfect link, exact navigation)",
+            oracle_toml(scenario_toml),
+            "adaptive_smc",
+        )
     ]:
         world = World.from_toml(text, len(seeds))
         for name in world.vehicle_names[1:]:

@@ -164,12 +164,17 @@ impl AcousticConfig {
     }
 }
 
+/// The shortest span (s) between the two packets whose course change gives the leader's turn
+/// rate: over one control step, velocity noise would dominate it.
+pub const RATE_SPAN: f64 = 1.0;
+
 /// What one follower has heard of the leader.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct AcousticLink {
     /// The newest packet received (by the leader's time stamp).
     pub heard: Broadcast,
-    /// The one received before it (its course change gives the turn rate).
+    /// An older one, at least `RATE_SPAN` before the newest once there is one (their course
+    /// change gives the turn rate).
     #[serde(default)]
     pub prior: Broadcast,
     /// Packets on their way: (arrival time, packet), in the order sent.
@@ -198,7 +203,10 @@ impl AcousticLink {
                 let (_, p) = self.in_flight.remove(k);
                 self.received += 1;
                 if p.time >= self.heard.time {
-                    self.prior = self.heard;
+                    // The course rate is taken over at least RATE_SPAN seconds of packets.
+                    if self.heard.time - self.prior.time >= RATE_SPAN {
+                        self.prior = self.heard;
+                    }
                     self.heard = p;
                 }
             } else {
@@ -210,7 +218,8 @@ impl AcousticLink {
     /// The leader as the follower reckons it at time `t`: the newest packet moved on at its
     /// velocity, the formation frame turned to the leader's course over ground (the direction
     /// of its velocity: its heading wanders with the crab angle and its fins' corrections) at
-    /// the course rate of the last two packets (at most 0.5 rad/s). Returns (position,
+    /// the course rate between the newest packet and one at least `RATE_SPAN` older (at most
+    /// 0.5 rad/s). Returns (position,
     /// velocity, course, course rate).
     pub fn reckon(&self, t: f64) -> ([f64; 3], [f64; 3], f64, f64) {
         let b = &self.heard;

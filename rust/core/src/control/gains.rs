@@ -349,7 +349,11 @@ impl ControllerConfig {
                 format!("must lie in [0, π/2] rad, got {}", g.max_crab),
             ));
         }
-        check_arr("guidance.crab_time_constant", &[g.crab_time_constant], false)?;
+        check_arr(
+            "guidance.crab_time_constant",
+            &[g.crab_time_constant],
+            false,
+        )?;
         check_arr("guidance.max_speed", &[self.guidance.max_speed], false)?;
         Ok(())
     }

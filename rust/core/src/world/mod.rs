@@ -293,15 +293,7 @@ impl World {
         };
         let acoustic = if sc.config.acoustic.is_some() {
             // The followers start knowing the leader's planned start (the mission plan).
-            let leader = &self.vehicles[e * n];
-            let (velocity, yaw_rate) = phases::inertial_rates(leader);
-            let start = crate::formation::Broadcast {
-                time: 0.0,
-                position: [leader.eta[0], leader.eta[1], leader.eta[2]],
-                velocity,
-                yaw: leader.eta[5],
-                yaw_rate,
-            };
+            let start = phases::leader_frame(&self.vehicles[e * n], 0.0, true);
             vec![crate::acoustic::AcousticLink::new(start); n - 1]
         } else {
             Vec::new()

@@ -130,6 +130,27 @@ pub(crate) fn inertial_rates(v: &VehicleState) -> ([f64; 3], f64) {
     ([p.x, p.y, p.z], yaw_rate)
 }
 
+/// The leader's formation frame as seen in state `leader` at time `t`: its position and inertial
+/// velocity, and as the frame's direction its heading, or with `on_course` its course over
+/// ground (the direction of its horizontal velocity; its heading below 0.1 m/s), turning at its
+/// yaw rate. The acoustic anchor frames on the course: the real LAUV crabs in a current, its
+/// heading pointing away from where it goes (docs/control.md).
+pub(crate) fn leader_frame(leader: &VehicleState, t: f64, on_course: bool) -> Broadcast {
+    let (velocity, yaw_rate) = inertial_rates(leader);
+    let course = if on_course && velocity[0].hypot(velocity[1]) > 0.1 {
+        velocity[1].atan2(velocity[0])
+    } else {
+        leader.eta[5]
+    };
+    Broadcast {
+        time: t,
+        position: [leader.eta[0], leader.eta[1], leader.eta[2]],
+        velocity,
+        yaw: course,
+        yaw_rate,
+    }
+}
+
 /// The references of every vehicle at the env's current time: the leader follows the path
 /// (or holds its start pose), followers their slots on the formation's anchor (or hold their
 /// start poses): the leader's desired path, or its oldest broadcast in the log dead-reckoned to
@@ -341,15 +362,7 @@ fn listen(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState], t: f64, 
     let dt = sc.control_dt();
     let control_step = (t / dt).round() as u64;
     if control_step % a.period_steps(dt) == 0 {
-        let leader = &env.measured[0];
-        let (velocity, yaw_rate) = inertial_rates(leader);
-        let packet = Broadcast {
-            time: t,
-            position: [leader.eta[0], leader.eta[1], leader.eta[2]],
-            velocity,
-            yaw: leader.eta[5],
-            yaw_rate,
-        };
+        let packet = leader_frame(&env.measured[0], t, true);
         let l = &vehicles[0].eta;
         let ranges: Vec<f64> = vehicles[1..]
             .iter()
@@ -385,24 +398,16 @@ fn sense(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState], t: f64) {
     else {
         return;
     };
-    let leader = &env.measured[0];
-    let (mut velocity, yaw_rate) = inertial_rates(leader);
-    let mut position = [leader.eta[0], leader.eta[1], leader.eta[2]];
+    let mut packet = leader_frame(&env.measured[0], t, false);
     if f.comm_position_noise > 0.0 || f.comm_velocity_noise > 0.0 {
         let np = crate::rng::normal3(&mut env.sensor_rng);
         let nv = crate::rng::normal3(&mut env.sensor_rng);
         for k in 0..3 {
-            position[k] += f.comm_position_noise * np[k];
-            velocity[k] += f.comm_velocity_noise * nv[k];
+            packet.position[k] += f.comm_position_noise * np[k];
+            packet.velocity[k] += f.comm_velocity_noise * nv[k];
         }
     }
-    env.leader_log.push_back(Broadcast {
-        time: t,
-        position,
-        velocity,
-        yaw: leader.eta[5],
-        yaw_rate,
-    });
+    env.leader_log.push_back(packet);
     let delay_steps = (f.comm_delay / sc.control_dt()).round() as usize;
     while env.leader_log.len() > delay_steps + 1 {
         env.leader_log.pop_front();
@@ -472,15 +477,7 @@ pub(crate) fn observe_state(
     env.refs = refs;
     if anchor != Anchor::LeaderPath {
         // The slots on the leader as it really is now: what the metrics and rewards measure.
-        let leader = &vehicles[0];
-        let (velocity, yaw_rate) = inertial_rates(leader);
-        let now = Broadcast {
-            time: t,
-            position: [leader.eta[0], leader.eta[1], leader.eta[2]],
-            velocity,
-            yaw: leader.eta[5],
-            yaw_rate,
-        };
+        let now = leader_frame(&vehicles[0], t, anchor == Anchor::Acoustic);
         let mut truth = std::mem::take(&mut env.true_refs);
         truth.resize(env.refs.len(), Reference::default());
         references(
