@@ -141,48 +141,20 @@ pub fn surface(
     } else if is_guided(input.actuator) {
         // Guidance: velocity command toward the moving reference.
         let g = guidance;
-        let mut vc = [0.0; 2];
-        for i in 0..2 {
-            vc[i] = r.eta_dot[i] + g.gain * (r.eta[i] - eta[i]);
-        }
-        let sp = vc[0].hypot(vc[1]);
-        if sp > g.max_speed {
-            vc = [vc[0] * g.max_speed / sp, vc[1] * g.max_speed / sp];
-        }
-        let speed = vc[0].hypot(vc[1]);
-        let (course, course_rate) = if speed > 0.05 {
-            let (ax, ay) = (r.eta_ddot[0], r.eta_ddot[1]);
-            (
-                vc[1].atan2(vc[0]),
-                (vc[0] * ay - vc[1] * ax) / (speed * speed),
-            )
-        } else {
-            (r.eta[5], r.eta_dot[5])
-        };
+        let VelocityCommand {
+            speed,
+            course,
+            course_rate,
+            speed_rate: u_d_dot,
+        } = velocity_command(r, eta, g);
         let e_course = wrap(eta[5] - course);
         // Surge speed: the command's projection on the heading (slow down when misaligned).
         let u_d = speed * e_course.cos().max(0.0);
-        let u_d_dot = if speed > 0.05 {
-            (vc[0] * r.eta_ddot[0] + vc[1] * r.eta_ddot[1]) / speed
-        } else {
-            0.0
-        };
         // Depth through pitch, as a torpedo flies: the heave thruster acts at the body origin,
         // so it steers pitch only through the heave velocity it sets (the Munk and fin
         // moments grow with u·w). Depth error → desired pitch → desired pitch moment →
         // desired heave velocity w_d; the heave slot tracks w_d.
-        let u_ref = nu[0].abs().max(0.3);
-        let theta_ff = (-r.eta_dot[2] / u_ref).clamp(-0.5, 0.5).asin();
-        let z_e = eta[2] - r.eta[2];
-        let z_e_dot = pdot[2] - r.eta_dot[2];
-        // Integral of the depth error (anti-windup: clamped to the pitch it may ask for).
-        let lim = g.max_pitch / g.depth_integral_gain.max(1e-12);
-        state.depth_integral = (state.depth_integral + z_e * input.dt).clamp(-lim, lim);
-        let theta_d = (theta_ff
-            + g.depth_gain * z_e
-            + g.depth_rate_gain * z_e_dot
-            + g.depth_integral_gain * state.depth_integral)
-            .clamp(-g.max_pitch, g.max_pitch);
+        let theta_d = depth_pitch(input, g, state, pdot);
         let moment = -g.pitch_gain * wrap(eta[4] - theta_d) - g.pitch_rate_gain * nu[4];
         let m_w = pitch_moment_per_heave(input.model, nu[0], &att);
         let w_d = if m_w.abs() > 0.5 {
@@ -287,19 +259,17 @@ pub fn surface(
     s
 }
 
-/// The guidance of the real LAUV (propeller and fins; docs/control.md): a velocity command
-/// towards the moving slot gives the course over ground χ_d and the speed; the heading is the
-/// course less the crab angle the DVL measures (the current's drift compensated); the depth
-/// error gives a pitch. The slots: surge speed (0), pitch (4), heading (5).
-fn finned_guidance(
-    input: &ControlInput<'_>,
-    g: &GuidanceConfig,
-    state: &mut ControllerState,
-    s: &mut Surface,
-    pdot: [f64; 3],
-    thdot: [f64; 3],
-) {
-    let (eta, nu, r) = (input.eta, input.nu, input.reference);
+/// The guidance's velocity command towards the moving reference, v_c = ṗ_d + k (p_d − p)
+/// capped at `max_speed`: its direction (the desired course) and speed, their rates from the
+/// reference's acceleration.
+struct VelocityCommand {
+    speed: f64,
+    course: f64,
+    course_rate: f64,
+    speed_rate: f64,
+}
+
+fn velocity_command(r: &super::Reference, eta: &[f64; 6], g: &GuidanceConfig) -> VelocityCommand {
     let mut vc = [0.0; 2];
     for i in 0..2 {
         vc[i] = r.eta_dot[i] + g.gain * (r.eta[i] - eta[i]);
@@ -318,6 +288,60 @@ fn finned_guidance(
     } else {
         (r.eta[5], r.eta_dot[5])
     };
+    let speed_rate = if speed > 0.05 {
+        (vc[0] * r.eta_ddot[0] + vc[1] * r.eta_ddot[1]) / speed
+    } else {
+        0.0
+    };
+    VelocityCommand {
+        speed,
+        course,
+        course_rate,
+        speed_rate,
+    }
+}
+
+/// Depth through pitch: the desired pitch from the feed-forward of the reference's depth rate
+/// and a PID on the depth error, its integral clamped to the pitch it may ask for (anti-windup).
+fn depth_pitch(
+    input: &ControlInput<'_>,
+    g: &GuidanceConfig,
+    state: &mut ControllerState,
+    pdot: [f64; 3],
+) -> f64 {
+    let (eta, nu, r) = (input.eta, input.nu, input.reference);
+    let u_ref = nu[0].abs().max(0.3);
+    let theta_ff = (-r.eta_dot[2] / u_ref).clamp(-0.5, 0.5).asin();
+    let z_e = eta[2] - r.eta[2];
+    let z_e_dot = pdot[2] - r.eta_dot[2];
+    let lim = g.max_pitch / g.depth_integral_gain.max(1e-12);
+    state.depth_integral = (state.depth_integral + z_e * input.dt).clamp(-lim, lim);
+    (theta_ff
+        + g.depth_gain * z_e
+        + g.depth_rate_gain * z_e_dot
+        + g.depth_integral_gain * state.depth_integral)
+        .clamp(-g.max_pitch, g.max_pitch)
+}
+
+/// The guidance of the real LAUV (propeller and fins; docs/control.md): a velocity command
+/// towards the moving slot gives the course over ground χ_d and the speed; the heading is the
+/// course less the crab angle the DVL measures (the current's drift compensated); the depth
+/// error gives a pitch. The slots: surge speed (0), pitch (4), heading (5).
+fn finned_guidance(
+    input: &ControlInput<'_>,
+    g: &GuidanceConfig,
+    state: &mut ControllerState,
+    s: &mut Surface,
+    pdot: [f64; 3],
+    thdot: [f64; 3],
+) {
+    let (eta, nu, r) = (input.eta, input.nu, input.reference);
+    let VelocityCommand {
+        speed,
+        course,
+        course_rate,
+        speed_rate: u_d_dot,
+    } = velocity_command(r, eta, g);
     // Crab angle: the direction of the velocity over ground in the body's horizontal plane,
     // low-passed (a turn's own sideslip would otherwise feed back into the heading).
     let ground = nu[0].hypot(nu[1]);
@@ -333,23 +357,7 @@ fn finned_guidance(
     let e_heading = wrap(eta[5] - heading);
     // A torpedo steers only while it moves: off course it slows to half the speed, never less.
     let u_d = speed * crab.cos() * e_heading.cos().max(0.5);
-    let u_d_dot = if speed > 0.05 {
-        (vc[0] * r.eta_ddot[0] + vc[1] * r.eta_ddot[1]) / speed
-    } else {
-        0.0
-    };
-    // Depth through pitch: feed-forward of the slot's depth rate, PID on the depth error.
-    let u_ref = nu[0].abs().max(0.3);
-    let theta_ff = (-r.eta_dot[2] / u_ref).clamp(-0.5, 0.5).asin();
-    let z_e = eta[2] - r.eta[2];
-    let z_e_dot = pdot[2] - r.eta_dot[2];
-    let lim = g.max_pitch / g.depth_integral_gain.max(1e-12);
-    state.depth_integral = (state.depth_integral + z_e * input.dt).clamp(-lim, lim);
-    let theta_d = (theta_ff
-        + g.depth_gain * z_e
-        + g.depth_rate_gain * z_e_dot
-        + g.depth_integral_gain * state.depth_integral)
-        .clamp(-g.max_pitch, g.max_pitch);
+    let theta_d = depth_pitch(input, g, state, pdot);
     s.eps = [
         nu[0] - u_d,
         0.0,
