@@ -40,6 +40,62 @@ pub struct AcousticConfig {
     /// Noise of the broadcast velocity (m/s, per axis, standard deviation).
     #[serde(default)]
     pub velocity_noise: f64,
+    /// How a follower turns the packets it hears into the leader now: `"filter"` (an extended
+    /// Kalman filter on a coordinated-turn model, fed every packet) or `"last_packet"` (the
+    /// newest packet dead-reckoned on the course change since one at least `RATE_SPAN` older).
+    #[serde(default)]
+    pub tracking: Tracking,
+    /// The filter's model of the packets: the standard deviation of their position (m) and
+    /// velocity (m/s) errors (the leader's navigation error and the packet's own).
+    #[serde(default = "default_track_position")]
+    pub track_position_noise: f64,
+    #[serde(default = "default_track_velocity")]
+    pub track_velocity_noise: f64,
+    /// The filter's model of the leader: white noise on its acceleration (speed and depth
+    /// rate change, m/s² per √Hz) and on its turn rate's rate (rad/s² per √Hz).
+    #[serde(default = "default_track_acceleration")]
+    pub track_acceleration: f64,
+    #[serde(default = "default_track_turn")]
+    pub track_turn_acceleration: f64,
+    /// Whether each follower's modem also fixes the packet's source relative to itself (an
+    /// inverted USBL: range from the one-way travel time, bearing from its array), so the
+    /// leader's position is the follower's own navigation estimate plus that fix, rather than
+    /// the leader's navigation estimate it broadcasts.
+    #[serde(default)]
+    pub relative: bool,
+    /// The relative fix's range noise (m) and bearing noise (rad), standard deviations.
+    #[serde(default = "default_relative_range")]
+    pub relative_range_noise: f64,
+    #[serde(default = "default_relative_bearing")]
+    pub relative_bearing_noise: f64,
+}
+
+/// How a follower reckons the leader from its packets (`AcousticConfig::tracking`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Tracking {
+    #[default]
+    Filter,
+    LastPacket,
+}
+
+fn default_track_position() -> f64 {
+    0.1
+}
+fn default_track_velocity() -> f64 {
+    0.02
+}
+fn default_track_acceleration() -> f64 {
+    0.02
+}
+fn default_track_turn() -> f64 {
+    0.005
+}
+fn default_relative_range() -> f64 {
+    0.02
+}
+fn default_relative_bearing() -> f64 {
+    0.01
 }
 
 fn default_period() -> f64 {
@@ -68,6 +124,14 @@ impl Default for AcousticConfig {
             max_range: default_max_range(),
             position_noise: 0.0,
             velocity_noise: 0.0,
+            tracking: Tracking::Filter,
+            track_position_noise: default_track_position(),
+            track_velocity_noise: default_track_velocity(),
+            track_acceleration: default_track_acceleration(),
+            track_turn_acceleration: default_track_turn(),
+            relative: false,
+            relative_range_noise: default_relative_range(),
+            relative_bearing_noise: default_relative_bearing(),
         }
     }
 }
@@ -113,7 +177,31 @@ impl AcousticConfig {
             return Err(bad("max_range", "must be finite and > 0 m", self.max_range));
         }
         crate::limits::check_std("acoustic.position_noise", self.position_noise, 100.0)?;
-        crate::limits::check_std("acoustic.velocity_noise", self.velocity_noise, 10.0)
+        crate::limits::check_std("acoustic.velocity_noise", self.velocity_noise, 10.0)?;
+        for (field, x, max) in [
+            ("track_position_noise", self.track_position_noise, 100.0),
+            ("track_velocity_noise", self.track_velocity_noise, 10.0),
+            ("track_acceleration", self.track_acceleration, 10.0),
+            (
+                "track_turn_acceleration",
+                self.track_turn_acceleration,
+                10.0,
+            ),
+        ] {
+            if !(x.is_finite() && x > 0.0 && x <= max) {
+                return Err(bad(field, &format!("must be finite, > 0 and ≤ {max}"), x));
+            }
+        }
+        crate::limits::check_std(
+            "acoustic.relative_range_noise",
+            self.relative_range_noise,
+            100.0,
+        )?;
+        crate::limits::check_std(
+            "acoustic.relative_bearing_noise",
+            self.relative_bearing_noise,
+            1.0,
+        )
     }
 
     /// Control steps between broadcasts.
@@ -138,11 +226,15 @@ impl AcousticConfig {
     /// One broadcast: add the packet's noise to the leader's navigation state `packet` (two
     /// normal triples from `rng` when a noise is set), then, per follower, draw its loss (one
     /// uniform each, always) and put the packet in flight. `ranges[f]`: the true range from
-    /// the leader to follower f.
+    /// the leader to follower f. With `relative`, `fixes[f]` is (the leader's true position
+    /// less follower f's, follower f's navigation estimate): after its loss, each follower
+    /// draws its fix's noise (two normal triples, always) and its copy of the packet carries
+    /// its estimate plus the fix as the leader's position.
     pub fn broadcast(
         &self,
         mut packet: Broadcast,
         ranges: &[f64],
+        fixes: &[([f64; 3], [f64; 3])],
         rng: &mut Pcg64,
         links: &mut [AcousticLink],
     ) {
@@ -154,13 +246,39 @@ impl AcousticConfig {
                 packet.velocity[k] += self.velocity_noise * nv[k];
             }
         }
-        for (link, &r) in links.iter_mut().zip(ranges) {
+        for (f, (link, &r)) in links.iter_mut().zip(ranges).enumerate() {
             let u: f64 = rng.random();
             link.sent += 1;
+            let mut copy = packet;
+            if self.relative {
+                let (d, own) = fixes[f];
+                copy.position = self.relative_fix(d, own, rng);
+            }
             if u >= self.loss_at(r) {
-                link.in_flight.push((self.arrival(packet.time, r), packet));
+                link.in_flight.push((self.arrival(packet.time, r), copy));
             }
         }
+    }
+
+    /// A follower's fix of the leader: its own estimate `own` plus the true offset `d` with the
+    /// range off by `relative_range_noise` and the direction by `relative_bearing_noise`
+    /// (isotropic across the line of sight).
+    fn relative_fix(&self, d: [f64; 3], own: [f64; 3], rng: &mut Pcg64) -> [f64; 3] {
+        let nr = normal3(rng);
+        let nb = normal3(rng);
+        let r = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        if r < 1e-9 {
+            return own;
+        }
+        let u = [d[0] / r, d[1] / r, d[2] / r];
+        let along = nb[0] * u[0] + nb[1] * u[1] + nb[2] * u[2];
+        let range = r + self.relative_range_noise * nr[0];
+        let mut out = [0.0; 3];
+        for k in 0..3 {
+            let across = nb[k] - along * u[k];
+            out[k] = own[k] + range * u[k] + self.relative_bearing_noise * r * across;
+        }
+        out
     }
 }
 
@@ -182,19 +300,243 @@ pub struct AcousticLink {
     /// Packets the leader sent towards this follower, and those that arrived.
     pub sent: u64,
     pub received: u64,
+    /// The follower's filter of the leader (`tracking = "filter"`).
+    #[serde(default)]
+    pub track: LeaderTrack,
+}
+
+/// A follower's filter of the leader (docs/control.md "The acoustic link"): horizontally an
+/// extended Kalman filter on the coordinated-turn model [x, y, speed, course, turn rate]
+/// (the leader flies arcs: a constant-acceleration model lags their turn and misplaces every
+/// slot off its track), vertically a linear one on [z, ż]. Each packet's position, speed and
+/// course are fused at the packet's own time stamp.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LeaderTrack {
+    /// The leader's time stamp the state is at.
+    pub time: f64,
+    /// [x, y, speed, course, turn rate].
+    pub turn: [f64; 5],
+    pub turn_cov: [[f64; 5]; 5],
+    /// [z, ż].
+    pub depth: [f64; 2],
+    pub depth_cov: [[f64; 2]; 2],
+}
+
+type M5 = nalgebra::SMatrix<f64, 5, 5>;
+type M4 = nalgebra::SMatrix<f64, 4, 4>;
+type M54 = nalgebra::SMatrix<f64, 5, 4>;
+
+/// sin(e)/e and its derivative, with their series near 0.
+fn sinc(e: f64) -> (f64, f64) {
+    if e.abs() < 1e-4 {
+        (1.0 - e * e / 6.0, -e / 3.0)
+    } else {
+        let (s, c) = e.sin_cos();
+        (s / e, (e * c - s) / (e * e))
+    }
+}
+
+/// The coordinated turn `dt` on: the chord of the arc, L = v dt sinc(ω dt / 2), along the
+/// mid-course χ + ω dt / 2, and its Jacobian.
+fn turn_step(h: &[f64; 5], dt: f64) -> ([f64; 5], M5) {
+    let [x, y, v, chi, w] = *h;
+    let half = 0.5 * w * dt;
+    let (sc, dsc) = sinc(half);
+    let len = v * dt * sc;
+    let mid = chi + half;
+    let (sm, cm) = mid.sin_cos();
+    let next = [x + len * cm, y + len * sm, v, chi + w * dt, w];
+    let dlen_dv = dt * sc;
+    let dlen_dw = v * dt * dsc * 0.5 * dt;
+    let mut f = M5::identity();
+    f[(0, 2)] = dlen_dv * cm;
+    f[(0, 3)] = -len * sm;
+    f[(0, 4)] = dlen_dw * cm - len * sm * 0.5 * dt;
+    f[(1, 2)] = dlen_dv * sm;
+    f[(1, 3)] = len * cm;
+    f[(1, 4)] = dlen_dw * sm + len * cm * 0.5 * dt;
+    f[(3, 4)] = dt;
+    (next, f)
+}
+
+fn to_m5(a: &[[f64; 5]; 5]) -> M5 {
+    M5::from_fn(|i, j| a[i][j])
+}
+
+fn from_m5(m: &M5) -> [[f64; 5]; 5] {
+    let mut a = [[0.0; 5]; 5];
+    for (i, row) in a.iter_mut().enumerate() {
+        for (j, x) in row.iter_mut().enumerate() {
+            // Symmetrised: the update's rounding would otherwise drift it apart.
+            *x = 0.5 * (m[(i, j)] + m[(j, i)]);
+        }
+    }
+    a
+}
+
+impl LeaderTrack {
+    /// The filter at the mission plan's packet: its position and velocity as uncertain as a
+    /// packet's, the turn rate unknown to 0.05 rad/s.
+    pub fn new(start: &Broadcast, cfg: &AcousticConfig) -> Self {
+        let (sp, sv) = (cfg.track_position_noise, cfg.track_velocity_noise);
+        let (speed, course) = speed_course(start);
+        let mut turn_cov = [[0.0; 5]; 5];
+        turn_cov[0][0] = sp * sp;
+        turn_cov[1][1] = sp * sp;
+        turn_cov[2][2] = sv * sv;
+        turn_cov[3][3] = 0.01;
+        turn_cov[4][4] = 0.05 * 0.05;
+        Self {
+            time: start.time,
+            turn: [start.position[0], start.position[1], speed, course, 0.0],
+            turn_cov,
+            depth: [start.position[2], start.velocity[2]],
+            depth_cov: [[sp * sp, 0.0], [0.0, sv * sv]],
+        }
+    }
+
+    /// Fuse a packet (its position and velocity at its time stamp).
+    pub fn update(&mut self, p: &Broadcast, cfg: &AcousticConfig) {
+        let dt = (p.time - self.time).max(0.0);
+        let (sp, sv) = (cfg.track_position_noise, cfg.track_velocity_noise);
+        // Horizontal: predict (F P Fᵀ + Q, white speed and turn-rate accelerations), then
+        // update with z = [x, y, speed, course] (H = [I₄ 0]), the course innovation wrapped.
+        let (pred, f) = turn_step(&self.turn, dt);
+        let (qa, qw) = (
+            cfg.track_acceleration.powi(2),
+            cfg.track_turn_acceleration.powi(2),
+        );
+        let mut q = M5::zeros();
+        let (d2, d3) = (dt * dt, dt * dt * dt);
+        q[(0, 0)] = qa * d3 / 3.0;
+        q[(1, 1)] = qa * d3 / 3.0;
+        q[(2, 2)] = qa * dt;
+        q[(3, 3)] = qw * d3 / 3.0;
+        q[(3, 4)] = qw * d2 / 2.0;
+        q[(4, 3)] = qw * d2 / 2.0;
+        q[(4, 4)] = qw * dt;
+        let cov = f * to_m5(&self.turn_cov) * f.transpose() + q;
+        let (speed, course) = speed_course(p);
+        let s_course = if speed > 0.1 {
+            sv / speed.max(0.2)
+        } else {
+            std::f64::consts::PI
+        };
+        let r = M4::from_diagonal(&nalgebra::Vector4::new(
+            sp * sp,
+            sp * sp,
+            sv * sv,
+            s_course * s_course,
+        ));
+        let hp = cov.fixed_view::<4, 5>(0, 0).into_owned();
+        let s = hp.fixed_view::<4, 4>(0, 0).into_owned() + r;
+        let mut turn = pred;
+        let mut next = cov;
+        if let Some(s_inv) = s.try_inverse() {
+            let k: M54 = hp.transpose() * s_inv;
+            let innovation = nalgebra::Vector4::new(
+                p.position[0] - pred[0],
+                p.position[1] - pred[1],
+                speed - pred[2],
+                crate::kinematics::wrap_angle(course - pred[3]),
+            );
+            let dx = k * innovation;
+            for (i, t) in turn.iter_mut().enumerate() {
+                *t += dx[i];
+            }
+            // Joseph form: (I − K H) P (I − K H)ᵀ + K R Kᵀ.
+            let mut ikh = M5::identity();
+            for i in 0..5 {
+                for j in 0..4 {
+                    ikh[(i, j)] -= k[(i, j)];
+                }
+            }
+            next = ikh * cov * ikh.transpose() + k * r * k.transpose();
+        }
+        turn[3] = crate::kinematics::wrap_angle(turn[3]);
+        self.turn = turn;
+        self.turn_cov = from_m5(&next);
+        // Vertical: [z, ż] under white acceleration, both measured.
+        let [z, zd] = self.depth;
+        let pz = self.depth_cov;
+        let pred = [z + zd * dt, zd];
+        let c = [
+            [
+                pz[0][0] + 2.0 * dt * pz[0][1] + d2 * pz[1][1] + qa * d3 / 3.0,
+                pz[0][1] + dt * pz[1][1] + qa * d2 / 2.0,
+            ],
+            [0.0, pz[1][1] + qa * dt],
+        ];
+        let c = [[c[0][0], c[0][1]], [c[0][1], c[1][1]]];
+        let s = [[c[0][0] + sp * sp, c[0][1]], [c[1][0], c[1][1] + sv * sv]];
+        let det = s[0][0] * s[1][1] - s[0][1] * s[1][0];
+        let inv = [
+            [s[1][1] / det, -s[0][1] / det],
+            [-s[1][0] / det, s[0][0] / det],
+        ];
+        let mut k = [[0.0; 2]; 2];
+        for i in 0..2 {
+            for j in 0..2 {
+                k[i][j] = c[i][0] * inv[0][j] + c[i][1] * inv[1][j];
+            }
+        }
+        let nu = [p.position[2] - pred[0], p.velocity[2] - pred[1]];
+        for i in 0..2 {
+            self.depth[i] = pred[i] + k[i][0] * nu[0] + k[i][1] * nu[1];
+        }
+        let mut next = [[0.0; 2]; 2];
+        for i in 0..2 {
+            for j in 0..2 {
+                next[i][j] = c[i][j] - k[i][0] * c[0][j] - k[i][1] * c[1][j];
+            }
+        }
+        let off = 0.5 * (next[0][1] + next[1][0]);
+        self.depth_cov = [[next[0][0], off], [off, next[1][1]]];
+        self.time = p.time;
+    }
+
+    /// The leader at time `t`: position, velocity, course, turn rate and acceleration (the
+    /// turn's centripetal one).
+    pub fn at(&self, t: f64) -> ([f64; 3], [f64; 3], f64, f64, [f64; 3]) {
+        let dt = t - self.time;
+        let (h, _) = turn_step(&self.turn, dt);
+        let [x, y, v, chi, w] = h;
+        let (s, c) = chi.sin_cos();
+        let vel = [v * c, v * s, self.depth[1]];
+        (
+            [x, y, self.depth[0] + self.depth[1] * dt],
+            vel,
+            chi,
+            w,
+            [-w * vel[1], w * vel[0], 0.0],
+        )
+    }
+}
+
+/// A packet's horizontal speed and course (its yaw when it hardly moves).
+fn speed_course(p: &Broadcast) -> (f64, f64) {
+    let speed = p.velocity[0].hypot(p.velocity[1]);
+    let course = if speed > 0.1 {
+        p.velocity[1].atan2(p.velocity[0])
+    } else {
+        p.yaw
+    };
+    (speed, course)
 }
 
 impl AcousticLink {
     /// A link that knows the leader's state at the start (the mission plan) and nothing since.
-    pub fn new(start: Broadcast) -> Self {
+    pub fn new(start: Broadcast, cfg: &AcousticConfig) -> Self {
         Self {
             heard: start,
+            track: LeaderTrack::new(&start, cfg),
             ..Self::default()
         }
     }
 
-    /// Deliver every packet that has arrived by time `t`.
-    pub fn deliver(&mut self, t: f64) {
+    /// Deliver every packet that has arrived by time `t` (each newer one fused into the
+    /// filter).
+    pub fn deliver(&mut self, t: f64, cfg: &AcousticConfig) {
         // A small tolerance: an arrival computed as 0.1 + 0.2 lands on its control step.
         let due = t + 1e-9;
         let mut k = 0;
@@ -208,6 +550,9 @@ impl AcousticLink {
                         self.prior = self.heard;
                     }
                     self.heard = p;
+                    if cfg.tracking == Tracking::Filter {
+                        self.track.update(&p, cfg);
+                    }
                 }
             } else {
                 k += 1;
@@ -220,9 +565,13 @@ impl AcousticLink {
     /// of its velocity: its heading wanders with the crab angle and its fins' corrections) at
     /// the course rate between the newest packet and one at least `RATE_SPAN` older (at most
     /// 0.5 rad/s). Returns (position,
-    /// velocity, course, course rate).
-    pub fn reckon(&self, t: f64) -> ([f64; 3], [f64; 3], f64, f64) {
+    /// velocity, course, course rate, acceleration). With the filter: its state predicted to
+    /// `t` on the coordinated turn.
+    pub fn reckon(&self, t: f64, cfg: &AcousticConfig) -> ([f64; 3], [f64; 3], f64, f64, [f64; 3]) {
         let b = &self.heard;
+        if cfg.tracking == Tracking::Filter {
+            return self.track.at(t);
+        }
         let course = |p: &Broadcast| {
             if p.velocity[0].hypot(p.velocity[1]) > 0.1 {
                 p.velocity[1].atan2(p.velocity[0])
@@ -248,7 +597,13 @@ impl AcousticLink {
             b.position[1] + 0.5 * (b.velocity[1] + v[1]) * age,
             b.position[2] + b.velocity[2] * age,
         ];
-        (p, v, course(b) + rate * age, rate)
+        (
+            p,
+            v,
+            course(b) + rate * age,
+            rate,
+            [-rate * v[1], rate * v[0], 0.0],
+        )
     }
 
     /// The age (s) at time `t` of what the follower knows of the leader.
@@ -278,17 +633,17 @@ mod tests {
     fn packets_arrive_after_travel_and_processing() {
         let c = AcousticConfig::default();
         let mut rng = crate::rng::stream(1, crate::rng::Purpose::Sensors);
-        let mut links = vec![AcousticLink::new(Broadcast::default()); 1];
+        let mut links = vec![AcousticLink::new(Broadcast::default(), &c); 1];
         let c0 = AcousticConfig { loss: 0.0, ..c };
         let p = Broadcast {
             time: 1.0,
             ..Broadcast::default()
         };
-        c0.broadcast(p, &[300.0], &mut rng, &mut links);
-        links[0].deliver(1.3999);
+        c0.broadcast(p, &[300.0], &[], &mut rng, &mut links);
+        links[0].deliver(1.3999, &c0);
         assert_eq!(links[0].received, 0);
         assert_eq!(links[0].age(1.3999), 1.3999);
-        links[0].deliver(1.4);
+        links[0].deliver(1.4, &c0);
         assert_eq!(links[0].received, 1);
         assert!((links[0].age(2.0) - 1.0).abs() < 1e-15);
     }

@@ -227,6 +227,7 @@ fn sliding_surface_and_reference_acceleration_follow_eq_15_16() {
         dt: 0.1,
         previous: &[0.0; 6],
         forecast: None,
+        current: None,
     };
     let mut st = ControllerState::default();
     let s = surface(&input, &GuidanceConfig::default(), &mut st, &[1.0; 6]);

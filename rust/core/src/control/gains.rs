@@ -198,6 +198,25 @@ pub struct GuidanceConfig {
     /// Time constant of its low-pass filter (s).
     #[serde(skip_serializing_if = "is_default_crab_time")]
     pub crab_time_constant: f64,
+    /// How the propeller-and-fins guidance learns the current it flies in: `"crab"` (the crab
+    /// angle of the DVL's ground velocity, low-passed) or `"measured"` (the water velocity
+    /// where the vehicle is, as a DVL's bottom track against its water track gives it).
+    #[serde(skip_serializing_if = "is_default_current")]
+    pub current: CurrentSource,
+}
+
+/// What the propeller-and-fins guidance knows of the current (see `GuidanceConfig::current`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CurrentSource {
+    #[default]
+    Crab,
+    Measured,
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn is_default_current(x: &CurrentSource) -> bool {
+    *x == CurrentSource::Crab
 }
 
 // The propeller-and-fins keys are written out only when set (the other modes' files stay as
@@ -225,6 +244,7 @@ impl Default for GuidanceConfig {
             max_heave: 0.3,
             max_crab: 0.6,
             crab_time_constant: 10.0,
+            current: CurrentSource::Crab,
         }
     }
 }

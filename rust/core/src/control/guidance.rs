@@ -6,7 +6,7 @@ use crate::actuation::{Actuator, Allocation};
 use crate::kinematics::Attitude;
 use crate::vehicle::VehicleModel;
 
-use super::gains::GuidanceConfig;
+use super::gains::{CurrentSource, GuidanceConfig};
 use super::{ControlInput, ControllerState};
 
 /// Wrap an angle to (−π, π] ([`crate::kinematics::wrap_angle`]).
@@ -35,6 +35,9 @@ pub struct Surface {
     pub accel_bias: [f64; 6],
     /// The slots' desired accelerations (feed-forward), e.g. η̈_d.
     pub ddot_d: [f64; 6],
+    /// The water velocity (body axes) the law knows of: zero (still water assumed) unless the
+    /// guidance measures the current (`[controller.guidance] current = "measured"`).
+    pub water: [f64; 3],
 }
 
 /// ∂M/∂w of the nominal model at surge speed u: the pitch moment a heave velocity produces
@@ -135,6 +138,7 @@ pub fn surface(
         accel_map: [[0.0; 6]; 6],
         accel_bias: [0.0; 6],
         ddot_d: r.eta_ddot,
+        water: [0.0; 3],
     };
     if input.actuator.has_fins() {
         finned_guidance(input, guidance, state, &mut s, pdot, thdot);
@@ -146,6 +150,7 @@ pub fn surface(
             course,
             course_rate,
             speed_rate: u_d_dot,
+            ..
         } = velocity_command(r, eta, g);
         let e_course = wrap(eta[5] - course);
         // Surge speed: the command's projection on the heading (slow down when misaligned).
@@ -154,7 +159,7 @@ pub fn surface(
         // so it steers pitch only through the heave velocity it sets (the Munk and fin
         // moments grow with u·w). Depth error → desired pitch → desired pitch moment →
         // desired heave velocity w_d; the heave slot tracks w_d.
-        let theta_d = depth_pitch(input, g, state, pdot);
+        let theta_d = depth_pitch(input, g, state, pdot, 0.0);
         let moment = -g.pitch_gain * wrap(eta[4] - theta_d) - g.pitch_rate_gain * nu[4];
         let m_w = pitch_moment_per_heave(input.model, nu[0], &att);
         let w_d = if m_w.abs() > 0.5 {
@@ -263,6 +268,8 @@ pub fn surface(
 /// capped at `max_speed`: its direction (the desired course) and speed, their rates from the
 /// reference's acceleration.
 struct VelocityCommand {
+    /// The command itself (inertial x, y).
+    vector: [f64; 2],
     speed: f64,
     course: f64,
     course_rate: f64,
@@ -294,6 +301,7 @@ fn velocity_command(r: &super::Reference, eta: &[f64; 6], g: &GuidanceConfig) ->
         0.0
     };
     VelocityCommand {
+        vector: vc,
         speed,
         course,
         course_rate,
@@ -308,10 +316,11 @@ fn depth_pitch(
     g: &GuidanceConfig,
     state: &mut ControllerState,
     pdot: [f64; 3],
+    water_z: f64,
 ) -> f64 {
     let (eta, nu, r) = (input.eta, input.nu, input.reference);
     let u_ref = nu[0].abs().max(0.3);
-    let theta_ff = (-r.eta_dot[2] / u_ref).clamp(-0.5, 0.5).asin();
+    let theta_ff = (-(r.eta_dot[2] - water_z) / u_ref).clamp(-0.5, 0.5).asin();
     let z_e = eta[2] - r.eta[2];
     let z_e_dot = pdot[2] - r.eta_dot[2];
     let lim = g.max_pitch / g.depth_integral_gain.max(1e-12);
@@ -324,9 +333,12 @@ fn depth_pitch(
 }
 
 /// The guidance of the real LAUV (propeller and fins; docs/control.md): a velocity command
-/// towards the moving slot gives the course over ground χ_d and the speed; the heading is the
-/// course less the crab angle the DVL measures (the current's drift compensated); the depth
-/// error gives a pitch. The slots: surge speed (0), pitch (4), heading (5).
+/// towards the moving slot gives the velocity over ground; the depth error gives a pitch. The
+/// hull moves through the water along its heading, so the heading and speed are those of the
+/// velocity through the water: with `current = "measured"` the command less the current
+/// measured where the vehicle is (a DVL's bottom track against its water track); with
+/// `"crab"` the course less the crab angle the DVL's ground velocity shows, low-passed. The
+/// slots: surge speed through the water (0), pitch (4), heading (5).
 fn finned_guidance(
     input: &ControlInput<'_>,
     g: &GuidanceConfig,
@@ -336,38 +348,75 @@ fn finned_guidance(
     thdot: [f64; 3],
 ) {
     let (eta, nu, r) = (input.eta, input.nu, input.reference);
-    let VelocityCommand {
-        speed,
-        course,
-        course_rate,
-        speed_rate: u_d_dot,
-    } = velocity_command(r, eta, g);
-    // Crab angle: the direction of the velocity over ground in the body's horizontal plane,
-    // low-passed (a turn's own sideslip would otherwise feed back into the heading).
-    let ground = nu[0].hypot(nu[1]);
-    let measured = if ground > 0.2 {
-        nu[1].atan2(nu[0]).clamp(-g.max_crab, g.max_crab)
-    } else {
-        0.0
+    let cmd = velocity_command(r, eta, g);
+    let measured = match g.current {
+        CurrentSource::Measured => input.current,
+        CurrentSource::Crab => None,
     };
-    let alpha = (input.dt / g.crab_time_constant.max(input.dt)).min(1.0);
-    state.crab += alpha * (measured - state.crab);
-    let crab = state.crab;
-    let heading = wrap(course - crab);
+    // The low-passed angle between the heading and the velocity `rel` (body axes): over ground
+    // without a current measurement (the crab angle), through the water with one (the hull's
+    // sideslip in turns and under side forces). Unfiltered it would feed the turn's own
+    // sideslip back into the heading.
+    let mut slip = |rel: [f64; 2]| {
+        let sp = rel[0].hypot(rel[1]);
+        let measured = if sp > 0.2 {
+            rel[1].atan2(rel[0]).clamp(-g.max_crab, g.max_crab)
+        } else {
+            0.0
+        };
+        let alpha = (input.dt / g.crab_time_constant.max(input.dt)).min(1.0);
+        state.crab += alpha * (measured - state.crab);
+        state.crab
+    };
+    let (heading, heading_rate, speed, speed_rate, water_z) = if let Some(c) = measured {
+        // Through the water: v_w = v_c − v_current; its direction (less the sideslip) is the
+        // heading, its size the speed; their rates from the reference's acceleration (the
+        // current's own rate is not known).
+        let rot = s.att.rotation();
+        s.water = [
+            rot[(0, 0)] * c[0] + rot[(1, 0)] * c[1] + rot[(2, 0)] * c[2],
+            rot[(0, 1)] * c[0] + rot[(1, 1)] * c[1] + rot[(2, 1)] * c[2],
+            rot[(0, 2)] * c[0] + rot[(1, 2)] * c[1] + rot[(2, 2)] * c[2],
+        ];
+        let beta = slip([nu[0] - s.water[0], nu[1] - s.water[1]]);
+        let vw = [cmd.vector[0] - c[0], cmd.vector[1] - c[1]];
+        let sp = vw[0].hypot(vw[1]);
+        let (ax, ay) = (r.eta_ddot[0], r.eta_ddot[1]);
+        if sp > 0.05 {
+            (
+                wrap(vw[1].atan2(vw[0]) - beta),
+                (vw[0] * ay - vw[1] * ax) / (sp * sp),
+                sp * beta.cos(),
+                (vw[0] * ax + vw[1] * ay) / sp,
+                c[2],
+            )
+        } else {
+            (r.eta[5], r.eta_dot[5], sp, 0.0, c[2])
+        }
+    } else {
+        let crab = slip([nu[0], nu[1]]);
+        (
+            wrap(cmd.course - crab),
+            cmd.course_rate,
+            cmd.speed * crab.cos(),
+            cmd.speed_rate,
+            0.0,
+        )
+    };
     let e_heading = wrap(eta[5] - heading);
     // A torpedo steers only while it moves: off course it slows to half the speed, never less.
-    let u_d = speed * crab.cos() * e_heading.cos().max(0.5);
-    let theta_d = depth_pitch(input, g, state, pdot);
+    let u_d = speed * e_heading.cos().max(0.5);
+    let theta_d = depth_pitch(input, g, state, pdot, water_z);
     s.eps = [
-        nu[0] - u_d,
+        nu[0] - s.water[0] - u_d,
         0.0,
         0.0,
         0.0,
         wrap(eta[4] - theta_d),
         e_heading,
     ];
-    s.eps_dot = [0.0, 0.0, 0.0, 0.0, thdot[1], thdot[2] - course_rate];
-    s.ddot_d = [u_d_dot, 0.0, 0.0, 0.0, 0.0, 0.0];
+    s.eps_dot = [0.0, 0.0, 0.0, 0.0, thdot[1], thdot[2] - heading_rate];
+    s.ddot_d = [speed_rate, 0.0, 0.0, 0.0, 0.0, 0.0];
     s.active = [true, false, false, false, true, true];
     for i in 0..6 {
         s.to_body[i][i] = 1.0;
@@ -486,7 +535,11 @@ impl Surface {
         for i in 0..6 {
             a[i] += self.accel_bias[i];
         }
-        let bias = model.bias(nu, &self.att);
+        let bias = if self.water == [0.0; 3] {
+            model.bias(nu, &self.att)
+        } else {
+            model.bias_in_current(nu, &self.water, &self.att)
+        };
         let mut tau = [0.0; 6];
         for i in 0..6 {
             tau[i] = (0..6).map(|j| model.m_total[(i, j)] * a[j]).sum::<f64>() + bias[i];

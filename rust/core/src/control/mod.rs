@@ -19,7 +19,8 @@ use crate::actuation::Actuator;
 use crate::vehicle::VehicleModel;
 
 pub use gains::{
-    ControllerConfig, Forecasting, GuidanceConfig, MpcConfig, PidGains, SmcGains, TraditionalGains,
+    ControllerConfig, CurrentSource, Forecasting, GuidanceConfig, MpcConfig, PidGains, SmcGains,
+    TraditionalGains,
 };
 
 /// Which controller flies a vehicle.
@@ -80,6 +81,10 @@ pub struct ControlInput<'a> {
     /// What the vehicle knows of the water ahead (the MPC's flow forecast); `None` when the
     /// caller gives none (still water is assumed then).
     pub forecast: Option<Forecast<'a>>,
+    /// The water velocity (inertial) the vehicle measures where it is now (a DVL's bottom
+    /// track against its water track), for guidance that flies through the water
+    /// (`[controller.guidance] current = "measured"`); `None` when not measured.
+    pub current: Option<[f64; 3]>,
 }
 
 /// A flow forecast: the scenario's current field as the env will have it, with this vehicle's

@@ -277,11 +277,18 @@ impl MpcShell {
             let t0 = k as f64 * dt;
             rk4_nominal(input, &mut eta, &mut nu, &tau, dt, t0, &water);
             let reference = reference_ahead(input.reference, t0 + dt);
+            // The guidance's measured current at the stage: the MPC's forecast there, or the
+            // measurement held over the horizon.
+            let current = match (input.current, self.cfg.forecast) {
+                (Some(_), Forecasting::Path) => Some(water([eta[0], eta[1], eta[2]], t0 + dt)),
+                (c, _) => c,
+            };
             let stage = ControlInput {
                 eta: &eta,
                 nu: &nu,
                 reference: &reference,
                 forecast: None,
+                current,
                 ..*input
             };
             let s = surface(
@@ -625,6 +632,7 @@ mod tests {
                     scale: 1.0,
                     time_error: 0.0,
                 }),
+                current: None,
             };
             let shell = &sc.controllers.adaptive_mpc;
             let mut memory = env.ctrl[1].clone();

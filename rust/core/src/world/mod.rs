@@ -291,10 +291,10 @@ impl World {
                 .collect(),
             None => Vec::new(),
         };
-        let acoustic = if sc.config.acoustic.is_some() {
+        let acoustic = if let Some(a) = &sc.config.acoustic {
             // The followers start knowing the leader's planned start (the mission plan).
             let start = phases::leader_frame(&self.vehicles[e * n], 0.0, true);
-            vec![crate::acoustic::AcousticLink::new(start); n - 1]
+            vec![crate::acoustic::AcousticLink::new(start, a); n - 1]
         } else {
             Vec::new()
         };

@@ -5,7 +5,9 @@
 
 use nalgebra::Vector3;
 
-use crate::control::{ControlInput, ControlOutput, Controller, ControllerKind, Reference};
+use crate::control::{
+    ControlInput, ControlOutput, Controller, ControllerKind, CurrentSource, Reference,
+};
 use crate::data::{EnvState, Fault};
 use crate::formation::{Anchor, Broadcast, slot};
 use crate::kinematics::Attitude;
@@ -221,8 +223,13 @@ fn references(
             // A follower that only hears the leader reckons it turning at the course rate: its
             // acceleration is the centripetal r ẑ × v.
             AnchorSource::PerFollower(links) => {
-                let (p, v, course, rate) = links[f].reckon(t);
-                ((p, v, course, rate), [-rate * v[1], rate * v[0], 0.0])
+                let cfg = sc
+                    .config
+                    .acoustic
+                    .as_ref()
+                    .expect("an acoustic anchor has a link");
+                let (p, v, course, rate, acc) = links[f].reckon(t, cfg);
+                ((p, v, course, rate), acc)
             }
         };
         let (p, v, a) = slot(offset, lp, vl, acc, psi, yaw_rate);
@@ -248,14 +255,22 @@ fn control_input<'a>(sc: &'a Scenario, env: &'a EnvState, v: usize) -> ControlIn
         &env.measured,
     );
     let [gain, timing] = env.forecast_error[v];
+    let forecast = crate::control::Forecast {
+        flow: &sc.flow,
+        time: env.step as f64 * sc.physics_dt(),
+        gm: env.gm,
+        scale: env.episode.flow_scale * (1.0 + gain),
+        time_error: timing,
+    };
+    // The current where the vehicle believes it is, now: the forecast's nowcast (with its
+    // configured error), evaluated only when a guidance flies through the water.
+    let eta = &vehicles[v].eta;
+    let current = (sc.config.controller.guidance.current == CurrentSource::Measured
+        && sc.actuator.has_fins())
+    .then(|| forecast.velocity([eta[0], eta[1], eta[2]], 0.0));
     ControlInput {
-        forecast: Some(crate::control::Forecast {
-            flow: &sc.flow,
-            time: env.step as f64 * sc.physics_dt(),
-            gm: env.gm,
-            scale: env.episode.flow_scale * (1.0 + gain),
-            time_error: timing,
-        }),
+        forecast: Some(forecast),
+        current,
         model: nominal.map_or(&sc.nominal[v], |m| &m[v]),
         actuator: &sc.actuator,
         eta: &vehicles[v].eta,
@@ -371,10 +386,30 @@ fn listen(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState], t: f64, 
                     .sqrt()
             })
             .collect();
-        a.broadcast(packet, &ranges, &mut env.sensor_rng, &mut env.acoustic);
+        let fixes: Vec<([f64; 3], [f64; 3])> = if a.relative {
+            vehicles[1..]
+                .iter()
+                .zip(&env.measured[1..])
+                .map(|(v, m)| {
+                    (
+                        [l[0] - v.eta[0], l[1] - v.eta[1], l[2] - v.eta[2]],
+                        [m.eta[0], m.eta[1], m.eta[2]],
+                    )
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        a.broadcast(
+            packet,
+            &ranges,
+            &fixes,
+            &mut env.sensor_rng,
+            &mut env.acoustic,
+        );
     }
     for link in &mut env.acoustic {
-        link.deliver(t);
+        link.deliver(t, a);
     }
 }
 
