@@ -59,8 +59,9 @@ pub struct AcousticConfig {
     pub track_turn_acceleration: f64,
     /// Whether each follower's modem also fixes the packet's source relative to itself (an
     /// inverted USBL: range from the one-way travel time, bearing from its array), so the
-    /// leader's position is the follower's own navigation estimate plus that fix, rather than
-    /// the leader's navigation estimate it broadcasts.
+    /// leader's horizontal position is the follower's own navigation estimate plus that fix,
+    /// rather than the leader's navigation estimate it broadcasts (its depth stays the
+    /// broadcast's).
     #[serde(default)]
     pub relative: bool,
     /// The relative fix's range noise (m) and bearing noise (rad), standard deviations.
@@ -89,7 +90,7 @@ fn default_track_acceleration() -> f64 {
     0.02
 }
 fn default_track_turn() -> f64 {
-    0.005
+    0.002
 }
 fn default_relative_range() -> f64 {
     0.02
@@ -251,8 +252,12 @@ impl AcousticConfig {
             link.sent += 1;
             let mut copy = packet;
             if self.relative {
+                // The fix places the leader horizontally; its depth stays the packet's (the
+                // leader's pressure sensor beats the array's elevation at any range).
                 let (d, own) = fixes[f];
-                copy.position = self.relative_fix(d, own, rng);
+                let fix = self.relative_fix(d, own, rng);
+                copy.position[0] = fix[0];
+                copy.position[1] = fix[1];
             }
             if u >= self.loss_at(r) {
                 link.in_flight.push((self.arrival(packet.time, r), copy));

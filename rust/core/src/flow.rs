@@ -109,6 +109,10 @@ pub struct MeanderingJet {
     /// Speed divisor of each equal depth layer, top to bottom (empty: one layer).
     #[serde(default)]
     pub layer_divisors: Vec<f64>,
+    /// Thickness (m) of the blend between neighbouring layers (a smoothstep across each
+    /// boundary, like a pycnocline's shear); 0 for the paper's steps.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub layer_transition: f64,
     /// Side of the square raster cells (m); 0 for the continuous field.
     #[serde(default)]
     pub raster_cell: f64,
@@ -122,6 +126,10 @@ pub struct UniformFlow {
     pub velocity: [f64; 3],
     #[serde(default)]
     pub layer_divisors: Vec<f64>,
+    /// Thickness (m) of the blend between neighbouring layers (a smoothstep across each
+    /// boundary, like a pycnocline's shear); 0 for the paper's steps.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub layer_transition: f64,
     /// An abrupt change: from `change_time` (s) on the current is `velocity_after`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub change_time: Option<f64>,
@@ -144,6 +152,10 @@ pub struct GaussMarkovFlow {
     pub max_speed: f64,
     #[serde(default)]
     pub layer_divisors: Vec<f64>,
+    /// Thickness (m) of the blend between neighbouring layers (a smoothstep across each
+    /// boundary, like a pycnocline's shear); 0 for the paper's steps.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub layer_transition: f64,
 }
 
 /// The `[flow]` section.
@@ -204,6 +216,10 @@ pub struct Flow {
     pub(crate) layer_factors: Vec<f64>,
     pub(crate) z_min: f64,
     pub(crate) layer_depth: f64,
+    /// Half the layer transition in layer units, and 1 / (the transition in layer units);
+    /// 0 and 0 for steps.
+    pub(crate) transition_half: f64,
+    pub(crate) transition_inv: f64,
     pub(crate) x_min: f64,
     pub(crate) y_min: f64,
 }
@@ -326,6 +342,11 @@ pub fn jet_max_speed(b0: f64, e: f64, k: f64) -> f64 {
     best
 }
 
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
 fn layer_factors(field: &str, divisors: &[f64]) -> Result<Vec<f64>, ScenarioError> {
     divisors
         .iter()
@@ -386,10 +407,10 @@ impl Flow {
         hi: [f64; 3],
         fields: Option<GridFields>,
     ) -> Result<Self, ScenarioError> {
-        let (field, divisors): (Field, &[f64]) = match cfg {
-            FlowConfig::None => (Field::None, &[]),
+        let (field, divisors, transition): (Field, &[f64], f64) = match cfg {
+            FlowConfig::None => (Field::None, &[], 0.0),
             FlowConfig::Gridded(_) => match fields {
-                Some(f) => (Field::Gridded(f), &[]),
+                Some(f) => (Field::Gridded(f), &[], 0.0),
                 None => {
                     return Err(ScenarioError::invalid(
                         "flow.kind",
@@ -420,6 +441,7 @@ impl Flow {
                         after,
                     },
                     &u.layer_divisors,
+                    u.layer_transition,
                 )
             }
             FlowConfig::GaussMarkov(g) => {
@@ -449,6 +471,7 @@ impl Flow {
                         max_speed: g.max_speed,
                     },
                     &g.layer_divisors,
+                    g.layer_transition,
                 )
             }
             FlowConfig::MeanderingJet(j) => {
@@ -498,16 +521,50 @@ impl Flow {
                         raster: j.raster_cell,
                     }),
                     &j.layer_divisors,
+                    j.layer_transition,
                 )
             }
         };
         let layer_factors = layer_factors("flow", divisors)?;
         let n = layer_factors.len().max(1) as f64;
+        let layer_depth = (hi[2] - lo[2]) / n;
+        if !(transition.is_finite() && transition >= 0.0) {
+            return Err(ScenarioError::invalid(
+                "flow.layer_transition",
+                format!("must be finite and ≥ 0 m, got {transition}"),
+            ));
+        }
+        if transition > 0.0 {
+            if layer_factors.len() < 2 {
+                return Err(ScenarioError::invalid(
+                    "flow.layer_transition",
+                    "blends depth layers: give at least two layer_divisors",
+                ));
+            }
+            if transition > layer_depth {
+                return Err(ScenarioError::invalid(
+                    "flow.layer_transition",
+                    format!(
+                        "must be at most one layer's thickness ({layer_depth} m), got {transition}"
+                    ),
+                ));
+            }
+            if matches!(&field, Field::Jet(j) if j.raster > 0.0) {
+                return Err(ScenarioError::invalid(
+                    "flow.layer_transition",
+                    "a rasterised jet (raster_cell > 0) is constant per cell and layer: \
+                     set one of layer_transition and raster_cell to 0",
+                ));
+            }
+        }
+        let width = transition / layer_depth;
         Ok(Self {
             field,
             layer_factors,
             z_min: lo[2],
-            layer_depth: (hi[2] - lo[2]) / n,
+            layer_depth,
+            transition_half: 0.5 * width,
+            transition_inv: if width > 0.0 { 1.0 / width } else { 0.0 },
             x_min: lo[0],
             y_min: lo[1],
         })
@@ -548,7 +605,23 @@ impl Flow {
                 // Truncation is the floor here: negative values go to the top layer anyway.
                 let r = (z - self.z_min) / self.layer_depth;
                 let i = if r < 0.0 { 0 } else { (r as usize).min(n - 1) };
-                self.layer_factors[i]
+                let f = self.layer_factors[i];
+                if self.transition_half > 0.0 {
+                    // Within half a transition of boundary b (1 ≤ b < n): a smoothstep from
+                    // the layer above to the one below (kernel::flow::layer_factor, the same
+                    // operations lane by lane).
+                    let b = (r.max(0.0) + 0.5).floor();
+                    if b >= 1.0 && b <= (n - 1) as f64 && (r - b).abs() < self.transition_half {
+                        let u = (r - b + self.transition_half) * self.transition_inv;
+                        let s = u * u * (3.0 - 2.0 * u);
+                        let (above, below) = (
+                            self.layer_factors[b as usize - 1],
+                            self.layer_factors[b as usize],
+                        );
+                        return above + (below - above) * s;
+                    }
+                }
+                f
             }
         }
     }
@@ -751,6 +824,7 @@ mod tests {
             c: 0.12,
             k: 0.82,
             layer_divisors: PAPER_LAYER_DIVISORS.to_vec(),
+            layer_transition: 0.0,
             raster_cell: raster,
         });
         Flow::new(&cfg, [0.0; 3], [80.0, 80.0, 20.0]).unwrap()
@@ -899,6 +973,7 @@ mod tests {
             time_constant: 5.0,
             max_speed: 0.4,
             layer_divisors: vec![],
+            layer_transition: 0.0,
         });
         let flow = Flow::new(&cfg, [0.0; 3], [80.0, 80.0, 20.0]).unwrap();
         let run = |seed| {
@@ -925,10 +1000,101 @@ mod tests {
         let cfg = FlowConfig::Uniform(UniformFlow {
             velocity: [0.1, 0.0, 0.0],
             layer_divisors: vec![1.0, 0.0],
+            layer_transition: 0.0,
             change_time: None,
             velocity_after: None,
         });
         let err = Flow::new(&cfg, [0.0; 3], [1.0; 3]).unwrap_err();
         assert!(err.to_string().contains("layer_divisors[1]"), "{err}");
+    }
+
+    fn layered(transition: f64) -> Result<Flow, ScenarioError> {
+        let cfg = FlowConfig::Uniform(UniformFlow {
+            velocity: [1.0, 0.0, 0.0],
+            layer_divisors: vec![1.0, 2.0, 4.0],
+            layer_transition: transition,
+            change_time: None,
+            velocity_after: None,
+        });
+        // Three layers of 10 m: boundaries at 10 m and 20 m.
+        Flow::new(&cfg, [0.0; 3], [80.0, 80.0, 30.0])
+    }
+
+    #[test]
+    fn layer_transitions_blend_the_layers_continuously() {
+        let steps = layered(0.0).unwrap();
+        let smooth = layered(2.0).unwrap();
+        // Outside the 2 m blends: the steps; at a boundary: halfway; at the blend's edges: the
+        // layers themselves.
+        for z in [0.0, 5.0, 8.99, 11.01, 15.0, 18.99, 21.01, 29.0, 35.0, -1.0] {
+            assert_eq!(smooth.layer_factor(z), steps.layer_factor(z), "z = {z}");
+        }
+        assert!((smooth.layer_factor(10.0) - 0.75).abs() < 1e-15);
+        assert!((smooth.layer_factor(20.0) - 0.375).abs() < 1e-15);
+        assert!((smooth.layer_factor(9.0 + 1e-9) - 1.0).abs() < 1e-9);
+        assert!((smooth.layer_factor(11.0 - 1e-9) - 0.5).abs() < 1e-9);
+        // Continuous and monotone through each blend (the smoothstep's slope is at most 1.5
+        // per transition).
+        let mut last = smooth.layer_factor(8.0);
+        for k in 1..=1400 {
+            let z = 8.0 + 0.01 * f64::from(k);
+            let f = smooth.layer_factor(z);
+            assert!(f <= last + 1e-15, "z = {z}: {f} after {last}");
+            assert!(
+                last - f < 1.5 * 0.5 * 0.01 / 2.0 + 1e-12,
+                "z = {z}: jump {}",
+                last - f
+            );
+            last = f;
+        }
+    }
+
+    #[test]
+    fn bad_layer_transitions_are_named() {
+        for (t, what) in [
+            (-1.0, "≥ 0"),
+            (f64::NAN, "≥ 0"),
+            (10.5, "at most one layer"),
+        ] {
+            let err = layered(t).unwrap_err().to_string();
+            assert!(
+                err.contains("flow.layer_transition") && err.contains(what),
+                "{err}"
+            );
+        }
+        let single = FlowConfig::Uniform(UniformFlow {
+            velocity: [1.0, 0.0, 0.0],
+            layer_divisors: vec![],
+            layer_transition: 1.0,
+            change_time: None,
+            velocity_after: None,
+        });
+        let err = Flow::new(&single, [0.0; 3], [1.0; 3])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("at least two layer_divisors"), "{err}");
+        let mut raster = FlowConfig::MeanderingJet(MeanderingJet {
+            peak_speed: 0.5,
+            length_scale: 8.0,
+            time_scale: 10.0,
+            center: [40.0, 40.0],
+            b0: 1.2,
+            e: 0.3,
+            omega: 0.4,
+            theta: std::f64::consts::FRAC_PI_2,
+            c: 0.12,
+            k: 0.82,
+            layer_divisors: PAPER_LAYER_DIVISORS.to_vec(),
+            layer_transition: 1.0,
+            raster_cell: 1.0,
+        });
+        let err = Flow::new(&raster, [0.0; 3], [80.0, 80.0, 20.0])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("raster_cell"), "{err}");
+        if let FlowConfig::MeanderingJet(j) = &mut raster {
+            j.raster_cell = 0.0;
+        }
+        assert!(Flow::new(&raster, [0.0; 3], [80.0, 80.0, 20.0]).is_ok());
     }
 }

@@ -40,6 +40,15 @@ pub struct NavigationConfig {
     /// Standard deviation (m, per axis) of the initial position estimate's error.
     #[serde(default = "default_initial_error")]
     pub initial_error: f64,
+    /// A pressure sensor's depth noise (m, standard deviation of each control step's sample),
+    /// fused every control step; 0 = no depth sensor.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub depth_noise: f64,
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 fn default_dvl_noise() -> f64 {
@@ -71,6 +80,7 @@ impl Default for NavigationConfig {
             fix_range_noise: default_fix_range_noise(),
             transceiver: [0.0; 3],
             initial_error: default_initial_error(),
+            depth_noise: 0.0,
         }
     }
 }
@@ -87,6 +97,7 @@ impl NavigationConfig {
         check_std("navigation.fix_noise", self.fix_noise, 1000.0)?;
         check_std("navigation.fix_range_noise", self.fix_range_noise, 1.0)?;
         check_std("navigation.initial_error", self.initial_error, 100.0)?;
+        check_std("navigation.depth_noise", self.depth_noise, 100.0)?;
         if !(self.fix_period.is_finite() && (0.0..=3600.0).contains(&self.fix_period)) {
             return Err(ScenarioError::invalid(
                 "navigation.fix_period",
@@ -216,6 +227,25 @@ impl NavigationConfig {
         state.covariance = matrix_to_rows(&(0.5 * (p + p.transpose())));
         state.fixes += 1;
     }
+
+    /// The pressure sensor's depth at the true depth `z` (one normal triple from `rng`, its
+    /// first used), fused by the scalar Kalman update with H = e_z, R = `depth_noise`².
+    pub fn depth(&self, state: &mut NavState, z: f64, rng: &mut Pcg64) {
+        let n = normal3(rng);
+        let r = self.depth_noise.powi(2).max(1e-12);
+        let measured = z + self.depth_noise * n[0];
+        let p = rows_to_matrix(&state.covariance);
+        let s = p[(2, 2)] + r;
+        let k = p.column(2) / s;
+        let mut x = Vector6::from_row_slice(&state.estimate);
+        x += k * (measured - x[2]);
+        let mut h = SMatrix::<f64, 1, 6>::zeros();
+        h[(0, 2)] = 1.0;
+        let ikh = Matrix6::identity() - k * h;
+        let p = ikh * p * ikh.transpose() + k * k.transpose() * r;
+        state.estimate.copy_from_slice(x.as_slice());
+        state.covariance = matrix_to_rows(&(0.5 * (p + p.transpose())));
+    }
 }
 
 /// One vehicle's navigation filter and its DVL's bias.
@@ -289,5 +319,33 @@ mod tests {
         assert!((s.estimate[0] - truth[0]).abs() < 0.5);
         assert!(s.position_sigma()[0] < before);
         assert_eq!(s.fixes, 1);
+    }
+
+    #[test]
+    fn a_depth_sensor_holds_the_depth_estimate_to_its_noise() {
+        let c = NavigationConfig {
+            fix_period: 0.0,
+            depth_noise: 0.02,
+            ..NavigationConfig::default()
+        };
+        let mut rng = crate::rng::stream(5, crate::rng::Purpose::Sensors);
+        let mut s = c.start([0.0; 3], &mut rng);
+        s.bias = [0.0, 0.0, 0.02];
+        let rot = Matrix3::identity();
+        let mut worst: f64 = 0.0;
+        for k in 0..2000 {
+            let dvl = c.dvl(&s, [1.0, 0.0, 0.0], &mut rng);
+            c.predict(&mut s, dvl, &rot, 0.1);
+            c.depth(&mut s, 0.0, &mut rng);
+            if k > 100 {
+                worst = worst.max(s.estimate[2].abs());
+            }
+        }
+        // Dead reckoning alone would be 4 m deep by now (0.02 m/s × 200 s); the pressure
+        // sensor keeps it within a few of its 2 cm samples, and the filter says so.
+        assert!(worst < 0.05, "{worst}");
+        assert!(s.position_sigma()[2] < 0.02, "{:?}", s.position_sigma());
+        // It learns the heave bias the depth contradicts.
+        assert!((s.estimate[5] - 0.02).abs() < 0.005, "{:?}", s.estimate);
     }
 }

@@ -40,12 +40,30 @@ fn layer_factor<const N: usize>(flow: &Flow, z: L<N>) -> L<N> {
     if n == 0 {
         return L::ONE;
     }
-    let r = ((z - flow.z_min) / flow.layer_depth).max(L::ZERO).floor();
+    let rr = (z - flow.z_min) / flow.layer_depth;
+    let r = rr.max(L::ZERO).floor();
     let mut f = L::splat(flow.layer_factors[n - 1]);
     for i in (0..n - 1).rev() {
         f = r
             .le(L::splat(i as f64))
             .select(L::splat(flow.layer_factors[i]), f);
+    }
+    if flow.transition_half > 0.0 {
+        // `Flow::layer_factor`'s smoothstep across each boundary, the same operations.
+        let half = L::splat(flow.transition_half);
+        let nearest = (rr.max(L::ZERO) + L::splat(0.5)).floor();
+        for b in 1..n {
+            let bl = L::splat(b as f64);
+            let inside = nearest.eq_lanes(bl).and((rr - bl).abs().lt(half));
+            if !inside.any() {
+                continue;
+            }
+            let u = (rr - bl + half) * L::splat(flow.transition_inv);
+            let s = u * u * (L::splat(3.0) - u * L::splat(2.0));
+            let (above, below) = (flow.layer_factors[b - 1], flow.layer_factors[b]);
+            let blend = L::splat(above) + L::splat(below - above) * s;
+            f = inside.select(blend, f);
+        }
     }
     f
 }

@@ -355,6 +355,9 @@ fn navigate(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState], advanc
                         &mut env.sensor_rng,
                     );
                 }
+                if nav.depth_noise > 0.0 {
+                    nav.depth(state, truth.eta[2], &mut env.sensor_rng);
+                }
             }
         }
         let m = &mut env.measured[v];
