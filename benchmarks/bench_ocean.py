@@ -5,8 +5,11 @@
 1. The ocean preset's table over the seeds (`shoal.ocean.ocean_table`): every analytic
    controller flying the followers, and the adaptive SMC with exact information (the leader's
    true state, the true navigation) so the cost of information is visible; then the ablations
-   that show what breaks the baseline: each of the two information sources alone, without the
-   per-parameter model error, without the start offsets. Targets of the ocean issue: every seed
+   that show what each part costs or buys: each of the two information sources alone, without
+   the per-parameter model error, without the start offsets, the paper's layer steps, the
+   leader's own position instead of the relative fix, no depth sensor, guidance on the crab
+   angle instead of the measured current, the last packet instead of the leader filter, and
+   the MPC with the oracle forecast of the future field. Targets of the ocean issue: every seed
    converges; p95 of the max slot distance after 30 s ≤ 0.30 m; mean steady-state slot
    distance ≤ 0.10 m.
 2. The paper scenario's σ sign flips after convergence (< 10 % of control steps, the implicit
@@ -38,6 +41,13 @@ RESULTS = Path(__file__).resolve().parent / "results"
 SPEED_ENVS = 1024
 RUNS = ["adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid"]
 TARGETS = {"max_after_p95": 0.30, "steady_rms_mean": 0.10, "speed_ratio": 0.75, "flips": 0.10}
+
+
+def _set(text: str, old: str, new: str) -> str:
+    """``text`` with its one line ``old`` replaced (the preset's resolved TOML must hold it)."""
+    if text.count(old) != 1:
+        raise SystemExit(f"the ocean preset's TOML no longer holds {old!r} once")
+    return text.replace(old, new)
 
 
 def sign_flips(seeds: list[int]) -> dict[str, Any]:
@@ -118,15 +128,33 @@ def main() -> int:
         "exact leader (navigation on)": ocean.oracle_toml(text, navigation=False),
         "exact navigation (acoustic link on)": ocean.oracle_toml(text, link=False),
         "no parameter error": ocean._drop_section(text, "randomize.parameter_error"),
-        "no start offsets": text.replace(
-            "start_distance = [1.0, 2.0]", "start_distance = [0.0, 0.0]"
-        ).replace("start_heading = 0.5236", "start_heading = 0.0"),
+        "no start offsets": _set(
+            _set(text, "start_distance = [1.0, 2.0]", "start_distance = [0.0, 0.0]"),
+            "start_heading = 0.5236",
+            "start_heading = 0.0",
+        ),
+        "layers as steps (the paper's)": _set(text, "layer_transition = 2.0\n", ""),
+        "the leader's own position (no relative fix)": _set(
+            text, "relative = true", "relative = false"
+        ),
+        "no depth sensor": _set(text, "depth_noise = 0.02\n", ""),
+        "guidance on the crab angle (no current measured)": _set(
+            text, 'current = "measured"', 'current = "crab"'
+        ),
+        "the last packet (no leader filter)": _set(
+            text, 'tracking = "filter"', 'tracking = "last_packet"'
+        ),
     }
     ablation_rows = {}
     for name, variant in ablations.items():
         rows = ocean.ocean_table(variant, ["adaptive_smc"], seeds, args.steps)
         print(f"\n{name}:\n{ocean.format_table(rows)}")
         ablation_rows[name] = rows
+    oracle_mpc = _set(text, 'forecast = "now"', 'forecast = "path"')
+    rows = ocean.ocean_table(oracle_mpc, ["adaptive_smc_mpc"], seeds, args.steps)
+    rows.pop("adaptive_smc (perfect link, exact navigation)")
+    print(f"\nthe MPC with the oracle forecast (path):\n{ocean.format_table(rows)}")
+    ablation_rows["the MPC with the oracle forecast (path)"] = rows
     flips = sign_flips(list(range(5)))
     print(f"\npaper: σ sign flips after 11 s, max over axes and followers: {flips}")
     sp = speed(args.speed_steps)

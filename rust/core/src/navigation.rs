@@ -179,21 +179,29 @@ impl NavigationConfig {
         x[0] += dt * v.x;
         x[1] += dt * v.y;
         x[2] += dt * v.z;
-        let mut f = Matrix6::identity();
+        // F P Fᵀ + Q with F = [[I, B], [0, I]], B = −dt R, by blocks:
+        // [[P11 + B P21 + P12 Bᵀ + B P22 Bᵀ, P12 + B P22], [P21 + P22 Bᵀ, P22]].
+        let b = rot * -dt;
+        let c = &state.covariance;
+        let block = |i0: usize, j0: usize| Matrix3::from_fn(|i, j| c[i0 + i][j0 + j]);
+        let (p11, p12, p22) = (block(0, 0), block(0, 3), block(3, 3));
+        let bp22 = b * p22;
+        let n12 = p12 + bp22;
+        let n11 = p11 + b * p12.transpose() + p12 * b.transpose() + bp22 * b.transpose();
+        let qp = (dt * self.dvl_noise).powi(2);
+        let mut out = [[0.0; 6]; 6];
         for i in 0..3 {
             for j in 0..3 {
-                f[(i, j + 3)] = -dt * rot[(i, j)];
+                // Symmetrised: the sum's rounding would otherwise drift it apart.
+                out[i][j] = 0.5 * (n11[(i, j)] + n11[(j, i)]);
+                out[i][j + 3] = n12[(i, j)];
+                out[j + 3][i] = n12[(i, j)];
+                out[i + 3][j + 3] = p22[(i, j)];
             }
+            out[i][i] += qp;
+            out[i + 3][i + 3] += BIAS_WALK * dt;
         }
-        let mut q = Matrix6::zeros();
-        let qp = (dt * self.dvl_noise).powi(2);
-        for k in 0..3 {
-            q[(k, k)] = qp;
-            q[(k + 3, k + 3)] = BIAS_WALK * dt;
-        }
-        let p = rows_to_matrix(&state.covariance);
-        let p = f * p * f.transpose() + q;
-        state.covariance = matrix_to_rows(&(0.5 * (p + p.transpose())));
+        state.covariance = out;
     }
 
     /// A USBL fix at the true position `truth` (one normal triple from `rng`), fused by the
@@ -229,22 +237,22 @@ impl NavigationConfig {
     }
 
     /// The pressure sensor's depth at the true depth `z` (one normal triple from `rng`, its
-    /// first used), fused by the scalar Kalman update with H = e_z, R = `depth_noise`².
+    /// first used), fused by the scalar Kalman update with H = e_z, R = `depth_noise`²:
+    /// K = P e_z / s, P ← P − (P e_z)(P e_z)ᵀ / s with s = P_zz + R (symmetric by construction).
     pub fn depth(&self, state: &mut NavState, z: f64, rng: &mut Pcg64) {
         let n = normal3(rng);
         let r = self.depth_noise.powi(2).max(1e-12);
         let measured = z + self.depth_noise * n[0];
-        let p = rows_to_matrix(&state.covariance);
-        let s = p[(2, 2)] + r;
-        let k = p.column(2) / s;
-        let mut x = Vector6::from_row_slice(&state.estimate);
-        x += k * (measured - x[2]);
-        let mut h = SMatrix::<f64, 1, 6>::zeros();
-        h[(0, 2)] = 1.0;
-        let ikh = Matrix6::identity() - k * h;
-        let p = ikh * p * ikh.transpose() + k * k.transpose() * r;
-        state.estimate.copy_from_slice(x.as_slice());
-        state.covariance = matrix_to_rows(&(0.5 * (p + p.transpose())));
+        let p = &mut state.covariance;
+        let col: [f64; 6] = std::array::from_fn(|i| p[i][2]);
+        let s = col[2] + r;
+        let innovation = measured - state.estimate[2];
+        for i in 0..6 {
+            state.estimate[i] += col[i] / s * innovation;
+            for j in 0..6 {
+                p[i][j] -= col[i] * col[j] / s;
+            }
+        }
     }
 }
 
