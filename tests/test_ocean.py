@@ -376,3 +376,105 @@ def test_the_ocean_is_the_same_bits_on_every_kernel_batch_and_thread_count() -> 
 def test_bad_controller_keys_of_the_tier_are_named(extra: str, match: str) -> None:
     with pytest.raises(shoal.ScenarioError, match=match):
         shoal.World.from_toml('base = "paper"\n' + extra)
+
+
+def _ocean_variant(old: str, new: str) -> str:
+    text = shoal.World("ocean").scenario_toml
+    assert text.count(old) == 1, old
+    return text.replace(old, new)
+
+
+def _flown(text: str, steps: int = 600, seeds: tuple[int, ...] = (0, 1, 2, 3)) -> dict:
+    """RMS of the followers' true slot distance after 30 s, and the worst depth belief error."""
+    w = shoal.World.from_toml(text, len(seeds))
+    w.reset(seed=list(seeds))
+    zero = np.zeros((w.num_envs, w.num_vehicles, w.action_dim))
+    dist, depth = [], []
+    for k in range(steps):
+        s = w.step(zero)
+        if k >= 300:
+            ref = w.references()["eta"][:, 1:, :3]
+            dist.append(np.linalg.norm(s["position"][:, 1:] - ref, axis=-1))
+            believed = w.control_info()["believed_position"]
+            depth.append(np.abs(believed[..., 2] - s["position"][..., 2]))
+    return {
+        "rms": float(np.sqrt(np.mean(np.square(dist)))),
+        "depth_error": float(np.max(depth)),
+        "depth_sigma": float(w.control_info()["navigation_sigma"][..., 2].max()),
+    }
+
+
+def test_each_part_of_the_ocean_baseline_earns_its_place() -> None:
+    # Seeds 0-3, 30-60 s: the preset against itself with one part taken out. Measured: 0.10 m
+    # against 0.20 (the last packet dead-reckoned), 0.26 (the crab angle for the current),
+    # 0.15 (the leader's own navigation instead of the relative fix).
+    ocean = _flown(shoal.World("ocean").scenario_toml)["rms"]
+    assert ocean < 0.13
+    last_packet = _flown(_ocean_variant('tracking = "filter"', 'tracking = "last_packet"'))
+    crab = _flown(_ocean_variant('current = "measured"', 'current = "crab"'))
+    absolute = _flown(_ocean_variant("relative = true", "relative = false"))
+    assert ocean < 0.7 * last_packet["rms"], (ocean, last_packet)
+    assert ocean < 0.6 * crab["rms"], (ocean, crab)
+    assert ocean < 0.8 * absolute["rms"], (ocean, absolute)
+
+
+def test_the_pressure_sensor_holds_the_depth_estimate() -> None:
+    with_sensor = _flown(shoal.World("ocean").scenario_toml, steps=400, seeds=(0, 1))
+    without = _flown(_ocean_variant("depth_noise = 0.02\n", ""), steps=400, seeds=(0, 1))
+    # 2 cm samples every control step: the estimate stays within a few of them and the filter
+    # knows it; USBL alone (0.1 m + 0.5 % of the range every 2 s) wanders several times more.
+    assert with_sensor["depth_error"] < 0.06 and with_sensor["depth_sigma"] < 0.01
+    assert without["depth_error"] > 2 * with_sensor["depth_error"]
+    assert without["depth_sigma"] > 4 * with_sensor["depth_sigma"]
+
+
+def test_the_ocean_layers_blend_over_their_transition() -> None:
+    # Three 6.67 m layers, 2 m transitions: at a boundary the speed is halfway between its
+    # layers', a metre away it is the layer's own; the paper's layers are steps.
+    x, y, t = np.full(5, 50.0), np.full(5, 45.0), np.zeros(5)
+    z = np.array([5.0, 5.6, 20.0 / 3.0, 7.7, 8.5])
+    u = shoal.flow_velocity(x, y, z, t, scenario="ocean")[0]
+    top, second = u[0], u[0] / 2.4
+    assert u[1] == pytest.approx(top, rel=1e-12)
+    assert u[2] == pytest.approx(0.5 * (top + second), rel=1e-12)
+    assert u[3] == pytest.approx(second, rel=1e-12) and u[4] == pytest.approx(second, rel=1e-12)
+    assert np.all(np.diff(u) <= 0.0)
+    paper = shoal.flow_velocity(x, y, z, t, scenario="paper")[0]
+    assert paper[2] == pytest.approx(paper[4], rel=1e-12)  # the paper: a step at 6.67 m
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "match"),
+    [
+        ('tracking = "filter"', 'tracking = "kalman"', r"unknown variant"),
+        ("track_position_noise = 0.05", "track_position_noise = 0.0", r"track_position_noise"),
+        ("track_velocity_noise = 0.03", "track_velocity_noise = nan", r"track_velocity_noise"),
+        ("track_acceleration = 0.02", "track_acceleration = -1.0", r"track_acceleration"),
+        (
+            "track_turn_acceleration = 0.002",
+            "track_turn_acceleration = 11.0",
+            r"track_turn_acceleration",
+        ),
+        ("relative_range_noise = 0.02", "relative_range_noise = -0.1", r"relative_range_noise"),
+        (
+            "relative_bearing_noise = 0.01",
+            "relative_bearing_noise = inf",
+            r"relative_bearing_noise",
+        ),
+        ("depth_noise = 0.02", "depth_noise = -0.02", r"navigation\.depth_noise"),
+        ("layer_transition = 2.0", "layer_transition = -1.0", r"flow\.layer_transition.*≥ 0"),
+        ("layer_transition = 2.0", "layer_transition = 7.0", r"at most one layer"),
+        ("raster_cell = 0.0", "raster_cell = 1.0", r"layer_transition.*raster_cell"),
+        ('current = "measured"', 'current = "gps"', r"unknown variant"),
+    ],
+)
+def test_bad_keys_of_the_ocean_baseline_are_named(old: str, new: str, match: str) -> None:
+    with pytest.raises(shoal.ScenarioError, match=match):
+        shoal.World.from_toml(_ocean_variant(old, new))
+
+
+def test_layer_transitions_need_layers() -> None:
+    toml = 'base = "paper"\n[flow]\nkind = "uniform"\nvelocity = [0.2, 0.0, 0.0]\n'
+    with pytest.raises(shoal.ScenarioError, match=r"at least two layer_divisors"):
+        shoal.World.from_toml(toml + "layer_transition = 1.0\n")
+    shoal.World.from_toml(toml + "layer_divisors = [1.0, 2.0]\nlayer_transition = 1.0\n")

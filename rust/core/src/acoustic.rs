@@ -652,4 +652,151 @@ mod tests {
         assert_eq!(links[0].received, 1);
         assert!((links[0].age(2.0) - 1.0).abs() < 1e-15);
     }
+
+    /// The leader on a circle of radius `r` at speed `v` (counter-clockwise), at time `t`.
+    fn on_circle(r: f64, v: f64, t: f64) -> Broadcast {
+        let w = v / r;
+        let (s, c) = (w * t).sin_cos();
+        Broadcast {
+            time: t,
+            position: [r * c, r * s, -0.05 * t],
+            velocity: [-v * s, v * c, -0.05],
+            yaw: w * t + std::f64::consts::FRAC_PI_2,
+            yaw_rate: w,
+        }
+    }
+
+    #[test]
+    fn the_turn_step_is_the_exact_arc() {
+        for (w, dt) in [(0.07, 1.3), (-0.3, 2.0), (0.0, 1.0), (1e-7, 3.0)] {
+            let h = [1.0, -2.0, 1.2, 0.4, w];
+            let (next, _) = turn_step(&h, dt);
+            // The exact arc: the centre sits v/ω to the left of the velocity.
+            let (x, y) = if w == 0.0 {
+                (
+                    1.0 + 1.2 * dt * 0.4f64.cos(),
+                    -2.0 + 1.2 * dt * 0.4f64.sin(),
+                )
+            } else {
+                let rr = 1.2 / w;
+                (
+                    1.0 + rr * ((0.4 + w * dt).sin() - 0.4f64.sin()),
+                    -2.0 + rr * (0.4f64.cos() - (0.4 + w * dt).cos()),
+                )
+            };
+            assert!(
+                (next[0] - x).abs() < 1e-9 && (next[1] - y).abs() < 1e-9,
+                "{w}"
+            );
+            assert!((next[3] - (0.4 + w * dt)).abs() < 1e-15);
+        }
+        // The Jacobian against central differences.
+        let h = [1.0, -2.0, 1.2, 0.4, 0.07];
+        let (_, f) = turn_step(&h, 1.3);
+        for j in 0..5 {
+            let mut a = h;
+            let mut b = h;
+            a[j] += 1e-6;
+            b[j] -= 1e-6;
+            let (na, _) = turn_step(&a, 1.3);
+            let (nb, _) = turn_step(&b, 1.3);
+            for i in 0..5 {
+                let d = (na[i] - nb[i]) / 2e-6;
+                assert!(
+                    (f[(i, j)] - d).abs() < 1e-6,
+                    "∂{i}/∂{j}: {} vs {d}",
+                    f[(i, j)]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_filter_follows_a_turning_leader_without_lag() {
+        // Exact packets every second of a leader on a 14 m circle at 1 m/s, heard 0.3-1.3 s
+        // old: the filter learns the turn rate, and its leader between packets is where the
+        // leader is to millimetres (a constant-acceleration model would lag the turn).
+        let cfg = AcousticConfig::default();
+        let mut track = LeaderTrack::new(&on_circle(14.0, 1.0, 0.0), &cfg);
+        for k in 1..=60 {
+            track.update(&on_circle(14.0, 1.0, f64::from(k)), &cfg);
+        }
+        assert!(
+            (track.turn[4] - 1.0 / 14.0).abs() < 1e-4,
+            "{:?}",
+            track.turn
+        );
+        for age in [0.3, 0.8, 1.3] {
+            let (p, v, course, rate, a) = track.at(60.0 + age);
+            let truth = on_circle(14.0, 1.0, 60.0 + age);
+            for k in 0..3 {
+                assert!((p[k] - truth.position[k]).abs() < 2e-3, "{age}: {p:?}");
+                assert!((v[k] - truth.velocity[k]).abs() < 1e-3, "{age}: {v:?}");
+            }
+            let want = truth.velocity[1].atan2(truth.velocity[0]);
+            assert!(crate::kinematics::wrap_angle(course - want).abs() < 1e-3);
+            assert!((rate - 1.0 / 14.0).abs() < 1e-4);
+            // The centripetal acceleration, v²/r towards the centre.
+            let inward = -(a[0] * p[0] + a[1] * p[1]) / 14.0;
+            assert!((inward - 1.0 / 14.0).abs() < 1e-3, "{a:?}");
+        }
+    }
+
+    #[test]
+    fn relative_fixes_scatter_as_configured() {
+        let c = AcousticConfig {
+            relative: true,
+            relative_range_noise: 0.02,
+            relative_bearing_noise: 0.01,
+            ..AcousticConfig::default()
+        };
+        let mut rng = crate::rng::stream(9, crate::rng::Purpose::Sensors);
+        let d: [f64; 3] = [3.0, -4.0, 0.5];
+        let r = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let own = [10.0, 20.0, 5.0];
+        let (mut radial, mut across) = (vec![], vec![]);
+        for _ in 0..20_000 {
+            let p = c.relative_fix(d, own, &mut rng);
+            let e = [
+                p[0] - own[0] - d[0],
+                p[1] - own[1] - d[1],
+                p[2] - own[2] - d[2],
+            ];
+            let along = (e[0] * d[0] + e[1] * d[1] + e[2] * d[2]) / r;
+            radial.push(along);
+            let perp2 = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]) - along * along;
+            across.push(perp2);
+        }
+        let n = radial.len() as f64;
+        let mean = radial.iter().sum::<f64>() / n;
+        let sd = (radial.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
+        assert!(
+            mean.abs() < 1e-3 && (sd - 0.02).abs() < 0.001,
+            "{mean} {sd}"
+        );
+        // Two axes across the line of sight, each σ_b r.
+        let across_sd = (across.iter().sum::<f64>() / n / 2.0).sqrt();
+        assert!((across_sd - 0.01 * r).abs() < 0.002, "{across_sd}");
+        // A broadcast keeps the leader's depth and carries each follower's own fix.
+        let mut links = vec![AcousticLink::new(Broadcast::default(), &c); 2];
+        let packet = Broadcast {
+            position: [1.0, 2.0, 7.5],
+            ..Broadcast::default()
+        };
+        let c0 = AcousticConfig { loss: 0.0, ..c };
+        c0.broadcast(
+            packet,
+            &[5.0, 5.0],
+            &[
+                ([3.0, 0.0, 0.0], [0.0; 3]),
+                ([0.0, 3.0, 0.0], [9.0, 9.0, 0.0]),
+            ],
+            &mut rng,
+            &mut links,
+        );
+        let (a, b) = (links[0].in_flight[0].1, links[1].in_flight[0].1);
+        assert_eq!((a.position[2], b.position[2]), (7.5, 7.5));
+        assert!((a.position[0] - 3.0).abs() < 0.2 && a.position[1].abs() < 0.2);
+        assert!((b.position[0] - 9.0).abs() < 0.2 && (b.position[1] - 12.0).abs() < 0.2);
+    }
 }
