@@ -14,8 +14,8 @@
    distance ≤ 0.10 m.
 2. The paper scenario's σ sign flips after convergence (< 10 % of control steps, the implicit
    SMC).
-3. Speed: the vector env of `ocean` against `paper`'s, 1024 envs, interleaved, best of 3
-   (target ≥ 0.75×).
+3. Speed: the vector env of `ocean` against `paper`'s, 1024 envs, interleaved, best of 5
+   rounds each (target ≥ 0.75×); each round's ratio is saved too.
 Prints, saves `benchmarks/results/ocean.json` and `ocean.png`.
 """
 
@@ -66,7 +66,7 @@ def sign_flips(seeds: list[int]) -> dict[str, Any]:
     return {"per_seed_max": rates, "max": max(rates), "mean": float(np.mean(rates))}
 
 
-def speed(steps: int, rounds: int = 3) -> dict[str, Any]:
+def speed(steps: int, rounds: int = 5) -> dict[str, Any]:
     envs = {k: FormationVectorEnv(num_envs=SPEED_ENVS, scenario=k) for k in ("paper", "ocean")}
     rates: dict[str, list[float]] = {k: [] for k in envs}
     for env in envs.values():
@@ -85,12 +85,16 @@ def speed(steps: int, rounds: int = 3) -> dict[str, Any]:
     for env in envs.values():
         env.close()
     best = {k: max(v) for k, v in rates.items()}
+    # Each round's ratio too: this machine's wall clock wanders by ±30 %, so one round says
+    # little; the best of each is the figure (the least disturbed run of each).
+    per_round = [o / p for o, p in zip(rates["ocean"], rates["paper"], strict=True)]
     return {
         "num_envs": SPEED_ENVS,
         "steps_per_round": steps,
         "env_steps_per_s": rates,
         "best": best,
         "ratio_ocean_over_paper": best["ocean"] / best["paper"],
+        "ratio_per_round": per_round,
     }
 
 

@@ -633,7 +633,10 @@ def ocean_table(r: Results) -> str:
 
     rows = [row(k, v) for k, v in o["table"].items()]
     for name, variant in o["ablations"].items():
-        rows.append(row(f"adaptive_smc, {name}", variant["adaptive_smc"]))
+        # Each ablation's own controller rows (its exact-information row repeats the table's).
+        for kind, x in variant.items():
+            if "(" not in kind:
+                rows.append(row(f"{kind}, {name}", x))
     met = o["met"]
     t = o["targets"]
     sp = o["speed"]
@@ -656,7 +659,9 @@ def ocean_table(r: Results) -> str:
         f"({metres(smc['steady_rms_mean'])}); `ocean` steps at ≥ {t['speed_ratio']:g}× `paper`'s "
         f"env-steps/s (vector env, {sp['num_envs']} envs) — {verdict(met['speed_ratio'])} "
         f"({ratio(sp['ratio_ocean_over_paper'])}: {rate(sp['best']['ocean'])} vs "
-        f"{rate(sp['best']['paper'])}); in `paper` σ flips sign in < {100 * t['flips']:g} % of "
+        f"{rate(sp['best']['paper'])}, best of {len(sp['ratio_per_round'])} rounds each; the "
+        f"rounds' own ratios {min(sp['ratio_per_round']):.2f}–{max(sp['ratio_per_round']):.2f})"
+        f"; in `paper` σ flips sign in < {100 * t['flips']:g} % of "
         f"the control steps after 11 s — {verdict(met['flips'])} (at most "
         f"{100 * flips['max']:.1f} %, seeds 0–4).",
     ]

@@ -255,12 +255,22 @@ def run_ocean(
     }
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(result, indent=2) + "\n")
-    world = World(scenario, 1)
-    world.reset(seed=seed)
-    n = round(world.duration / world.control_dt) if steps is None else steps
-    rec = record(world, n, desc="adaptive_smc (ocean)")
+    recordings = {}
+    for kind in ("adaptive_smc", "traditional_smc"):
+        world = World(scenario, 1)
+        for name in world.vehicle_names[1:]:
+            world.set_controller(name, kind)
+        world.reset(seed=seed)
+        n = round(world.duration / world.control_dt) if steps is None else steps
+        recordings[kind] = (world, record(world, n, desc=f"{kind} (ocean)"))
+    world, rec = recordings["adaptive_smc"]
     figures.formation_3d(world, rec, out / "formation_3d.png")
-    figures.tracking_errors(rec, rec, out / "tracking_errors.png", after=ocean.STEADY_FROM)
+    figures.tracking_errors(
+        rec,
+        recordings["traditional_smc"][1],
+        out / "tracking_errors.png",
+        after=ocean.STEADY_FROM,
+    )
     return result
 
 
