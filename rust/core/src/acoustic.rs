@@ -611,6 +611,21 @@ impl AcousticLink {
         )
     }
 
+    /// The follower's navigation filter moved its own estimate by `d` (a fix): with relative
+    /// fixes the leader was placed in that estimate's frame, so everything it knows of the
+    /// leader moves with it (horizontally: the depth is the leader's own).
+    pub fn shift(&mut self, d: [f64; 3]) {
+        self.track.turn[0] += d[0];
+        self.track.turn[1] += d[1];
+        for p in [&mut self.heard, &mut self.prior]
+            .into_iter()
+            .chain(self.in_flight.iter_mut().map(|(_, p)| p))
+        {
+            p.position[0] += d[0];
+            p.position[1] += d[1];
+        }
+    }
+
     /// The age (s) at time `t` of what the follower knows of the leader.
     pub fn age(&self, t: f64) -> f64 {
         t - self.heard.time
@@ -798,5 +813,25 @@ mod tests {
         assert_eq!((a.position[2], b.position[2]), (7.5, 7.5));
         assert!((a.position[0] - 3.0).abs() < 0.2 && a.position[1].abs() < 0.2);
         assert!((b.position[0] - 9.0).abs() < 0.2 && (b.position[1] - 12.0).abs() < 0.2);
+    }
+
+    #[test]
+    fn a_navigation_correction_moves_the_leader_it_placed() {
+        let c = AcousticConfig {
+            relative: true,
+            ..AcousticConfig::default()
+        };
+        let mut link = AcousticLink::new(on_circle(14.0, 1.0, 0.0), &c);
+        link.track.update(&on_circle(14.0, 1.0, 1.0), &c);
+        link.in_flight.push((2.3, on_circle(14.0, 1.0, 2.0)));
+        let (p0, v0, ..) = link.reckon(1.5, &c);
+        let z0 = link.heard.position[2];
+        link.shift([0.3, -0.2, 0.0]);
+        let (p1, v1, ..) = link.reckon(1.5, &c);
+        assert!((p1[0] - p0[0] - 0.3).abs() < 1e-12 && (p1[1] - p0[1] + 0.2).abs() < 1e-12);
+        assert_eq!((p1[2], v1), (p0[2], v0));
+        assert_eq!(link.heard.position[2], z0);
+        let flying = on_circle(14.0, 1.0, 2.0);
+        assert!((link.in_flight[0].1.position[0] - flying.position[0] - 0.3).abs() < 1e-12);
     }
 }

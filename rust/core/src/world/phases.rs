@@ -335,6 +335,7 @@ fn navigate(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState], advanc
     let dt = sc.control_dt();
     let control_step = (env.step as f64 * sc.physics_dt() / dt).round() as u64;
     let fix_steps = nav.fix_steps(dt);
+    let relative = sc.config.acoustic.is_some_and(|a| a.relative);
     for (v, truth) in vehicles.iter().enumerate() {
         let state = &mut env.nav[v];
         if advance {
@@ -348,6 +349,7 @@ fn navigate(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState], advanc
                 let m = &env.measured[v];
                 let rot = Attitude::new(m.eta[3], m.eta[4], m.eta[5]).rotation();
                 nav.predict(state, dvl, &rot, dt);
+                let before = [state.estimate[0], state.estimate[1], state.estimate[2]];
                 if fix_steps > 0 && control_step % fix_steps == 0 {
                     nav.fix(
                         state,
@@ -357,6 +359,15 @@ fn navigate(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState], advanc
                 }
                 if nav.depth_noise > 0.0 {
                     nav.depth(state, truth.eta[2], &mut env.sensor_rng);
+                }
+                // A follower that places the leader by relative fixes keeps it in its own
+                // navigation frame: the filter's correction moves the leader too.
+                if v > 0 && relative {
+                    env.acoustic[v - 1].shift([
+                        state.estimate[0] - before[0],
+                        state.estimate[1] - before[1],
+                        0.0,
+                    ]);
                 }
             }
         }
