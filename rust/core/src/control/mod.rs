@@ -128,7 +128,8 @@ pub struct ControllerState {
     /// ∫ depth error dt of the torpedo guidance's depth-through-pitch loop.
     #[serde(default)]
     pub depth_integral: f64,
-    /// The propeller-and-fins guidance's low-passed crab angle (rad).
+    /// The propeller-and-fins guidance's low-passed angle (rad) between the heading and the
+    /// velocity: over ground (the crab angle) or through the water (the sideslip).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub crab: f64,
 }
