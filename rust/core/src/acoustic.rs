@@ -465,14 +465,14 @@ impl LeaderTrack {
         let [z, zd] = self.depth;
         let pz = self.depth_cov;
         let pred = [z + zd * dt, zd];
+        let off = pz[0][1] + dt * pz[1][1] + qa * d2 / 2.0;
         let c = [
             [
                 pz[0][0] + 2.0 * dt * pz[0][1] + d2 * pz[1][1] + qa * d3 / 3.0,
-                pz[0][1] + dt * pz[1][1] + qa * d2 / 2.0,
+                off,
             ],
-            [0.0, pz[1][1] + qa * dt],
+            [off, pz[1][1] + qa * dt],
         ];
-        let c = [[c[0][0], c[0][1]], [c[0][1], c[1][1]]];
         let s = [[c[0][0] + sp * sp, c[0][1]], [c[1][0], c[1][1] + sv * sv]];
         let det = s[0][0] * s[1][1] - s[0][1] * s[1][0];
         let inv = [

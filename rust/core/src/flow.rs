@@ -812,7 +812,11 @@ mod tests {
     use rand::SeedableRng;
 
     fn paper_jet(raster: f64) -> Flow {
-        let cfg = FlowConfig::MeanderingJet(MeanderingJet {
+        Flow::new(&paper_jet_config(raster, 0.0), [0.0; 3], [80.0, 80.0, 20.0]).unwrap()
+    }
+
+    fn paper_jet_config(raster: f64, transition: f64) -> FlowConfig {
+        FlowConfig::MeanderingJet(MeanderingJet {
             peak_speed: 0.5,
             length_scale: 8.0,
             time_scale: 10.0,
@@ -824,10 +828,9 @@ mod tests {
             c: 0.12,
             k: 0.82,
             layer_divisors: PAPER_LAYER_DIVISORS.to_vec(),
-            layer_transition: 0.0,
+            layer_transition: transition,
             raster_cell: raster,
-        });
-        Flow::new(&cfg, [0.0; 3], [80.0, 80.0, 20.0]).unwrap()
+        })
     }
 
     struct Lcg(u64);
@@ -1073,28 +1076,11 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("at least two layer_divisors"), "{err}");
-        let mut raster = FlowConfig::MeanderingJet(MeanderingJet {
-            peak_speed: 0.5,
-            length_scale: 8.0,
-            time_scale: 10.0,
-            center: [40.0, 40.0],
-            b0: 1.2,
-            e: 0.3,
-            omega: 0.4,
-            theta: std::f64::consts::FRAC_PI_2,
-            c: 0.12,
-            k: 0.82,
-            layer_divisors: PAPER_LAYER_DIVISORS.to_vec(),
-            layer_transition: 1.0,
-            raster_cell: 1.0,
-        });
+        let raster = paper_jet_config(1.0, 1.0);
         let err = Flow::new(&raster, [0.0; 3], [80.0, 80.0, 20.0])
             .unwrap_err()
             .to_string();
         assert!(err.contains("raster_cell"), "{err}");
-        if let FlowConfig::MeanderingJet(j) = &mut raster {
-            j.raster_cell = 0.0;
-        }
-        assert!(Flow::new(&raster, [0.0; 3], [80.0, 80.0, 20.0]).is_ok());
+        assert!(Flow::new(&paper_jet_config(0.0, 1.0), [0.0; 3], [80.0, 80.0, 20.0]).is_ok());
     }
 }

@@ -14,6 +14,16 @@ pub fn wrap(a: f64) -> f64 {
     crate::kinematics::wrap_angle(a)
 }
 
+/// Body-frame current ν_c1 = Rᵀ v_c of the inertial water velocity `vc`.
+pub fn body_current(att: &Attitude, vc: [f64; 3]) -> [f64; 3] {
+    let r = att.rotation();
+    [
+        r[(0, 0)] * vc[0] + r[(1, 0)] * vc[1] + r[(2, 0)] * vc[2],
+        r[(0, 1)] * vc[0] + r[(1, 1)] * vc[1] + r[(2, 1)] * vc[2],
+        r[(0, 2)] * vc[0] + r[(1, 2)] * vc[1] + r[(2, 2)] * vc[2],
+    ]
+}
+
 /// The quantities every law is built from, in the coordinates the actuation mode controls.
 #[derive(Debug, Clone)]
 pub struct Surface {
@@ -372,12 +382,7 @@ fn finned_guidance(
         // Through the water: v_w = v_c − v_current; its direction (less the sideslip) is the
         // heading, its size the speed; their rates from the reference's acceleration (the
         // current's own rate is not known).
-        let rot = s.att.rotation();
-        s.water = [
-            rot[(0, 0)] * c[0] + rot[(1, 0)] * c[1] + rot[(2, 0)] * c[2],
-            rot[(0, 1)] * c[0] + rot[(1, 1)] * c[1] + rot[(2, 1)] * c[2],
-            rot[(0, 2)] * c[0] + rot[(1, 2)] * c[1] + rot[(2, 2)] * c[2],
-        ];
+        s.water = body_current(&s.att, c);
         let beta = slip([nu[0] - s.water[0], nu[1] - s.water[1]]);
         let vw = [cmd.vector[0] - c[0], cmd.vector[1] - c[1]];
         let sp = vw[0].hypot(vw[1]);

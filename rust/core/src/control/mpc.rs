@@ -25,7 +25,7 @@ use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, S
 use nalgebra::{DMatrix, DVector};
 
 use super::gains::{Forecasting, MpcConfig};
-use super::guidance::surface;
+use super::guidance::{body_current, surface};
 use super::smc::{AdaptiveSmc, SmcStep};
 use super::{ControlInput, ControlOutput, Controller, ControllerState, Reference};
 use crate::kinematics::Attitude;
@@ -71,16 +71,6 @@ fn reference_ahead(r: &Reference, ahead: f64) -> Reference {
         out.eta_dot[i] = r.eta_dot[i] + r.eta_ddot[i] * ahead;
     }
     out
-}
-
-/// Body-frame current ν_c1 = Rᵀ v_c.
-fn body_current(att: &Attitude, vc: [f64; 3]) -> [f64; 3] {
-    let r = att.rotation();
-    [
-        r[(0, 0)] * vc[0] + r[(1, 0)] * vc[1] + r[(2, 0)] * vc[2],
-        r[(0, 1)] * vc[0] + r[(1, 1)] * vc[1] + r[(2, 1)] * vc[2],
-        r[(0, 2)] * vc[0] + r[(1, 2)] * vc[1] + r[(2, 2)] * vc[2],
-    ]
 }
 
 /// (η̇, ν̇) of the nominal model under the wrench `tau` in the water `vc` (inertial).
