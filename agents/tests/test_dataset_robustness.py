@@ -8,18 +8,23 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import io
 import os
 import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from types import FrameType
 
+import numpy as np
 import pytest
-from shoal_agents.dataset import generate, load
+from shoal_agents.dataset import Interrupted, generate, load
+from shoal_agents.dataset.signals import checkpoint, interruptible, signals_interrupt
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="scans /proc, POSIX signals")
 
@@ -116,6 +121,50 @@ def test_a_signal_mid_run_leaves_no_folder_no_worker_and_one_line(
     assert lines[0].startswith(f"shoal-agents: interrupted by {signal.Signals(sig).name}")
     assert list(tmp_path.iterdir()) == []  # neither the dataset nor its partial folder
     _wait_for(lambda: not _marked(marker), 5, "the workers to exit")
+
+
+def test_a_signal_is_raised_at_a_wait_or_a_checkpoint_never_where_it_lands() -> None:
+    with signals_interrupt():
+        signal.raise_signal(signal.SIGTERM)  # the handler has run when this returns
+        landed = True  # not raised here: this could be the middle of a zipfile write
+        with pytest.raises(Interrupted) as caught:
+            checkpoint()
+        assert landed and caught.value.signum == signal.SIGTERM
+        checkpoint()  # raised once: the cleanup that follows is not interrupted
+        signal.raise_signal(signal.SIGINT)  # later signals are only recorded
+        checkpoint()
+    with signals_interrupt():  # a fresh block; a wait is interrupted at once
+        timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT))
+        timer.start()
+        t0 = time.monotonic()
+        with pytest.raises(Interrupted) as caught, interruptible():
+            threading.Event().wait(30)
+        timer.join()
+        assert caught.value.signum == signal.SIGINT and time.monotonic() - t0 < 10
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handlers are restored
+
+
+def test_a_signal_inside_a_zipfile_write_is_an_interrupt_not_a_value_error() -> None:
+    # Raised from the handler, a signal inside zipfile's member writer (np.savez_compressed of
+    # an episode) left the archive's write handle open, and its close raised "ValueError: Can't
+    # close the ZIP file ..." in place of the interrupt (a CI run's SIGTERM, exit status 2).
+    def deliver_inside_the_writer(frame: FrameType, event: str, arg: object) -> None:
+        if event == "call" and frame.f_code.co_qualname == "_ZipWriteFile.__init__":
+            sys.setprofile(None)
+            signal.raise_signal(signal.SIGTERM)
+
+    with signals_interrupt():
+        buf = io.BytesIO()
+        sys.setprofile(deliver_inside_the_writer)
+        try:
+            np.savez_compressed(buf, a=np.zeros(3), b=np.ones(3))
+        finally:
+            sys.setprofile(None)
+        with np.load(io.BytesIO(buf.getvalue())) as written:  # the write finished whole
+            assert sorted(written.files) == ["a", "b"]
+        with pytest.raises(Interrupted) as caught:
+            checkpoint()
+        assert caught.value.signum == signal.SIGTERM
 
 
 def test_sigkill_of_the_parent_takes_the_workers_and_the_next_run_cleans_up(

@@ -29,8 +29,11 @@ Robustness (what a killed or failing run leaves behind):
 - *Signals.* While ``generate`` runs in the main thread, SIGINT and SIGTERM (if at their default
   dispositions) raise ``Interrupted`` (a ``KeyboardInterrupt`` carrying the signal number): the
   workers are killed, the partial folder is removed and the exception propagates; the CLI exits
-  with 128 + the signal number (130, 143) and one line on stderr. While the pool starts its
-  worker processes the signal is held back until they are all started (and so killed): a
+  with 128 + the signal number (130, 143) and one line on stderr. The handler itself only
+  records the signal; ``Interrupted`` is raised where the parent waits for a worker, or at a
+  checkpoint between the writes, never inside library code (raised inside ``zipfile`` it turned
+  into a ``ValueError``), so a file being written is finished first. While the pool starts its
+  worker processes the signal is also held back until they are all started (and so killed): a
   worker started but not yet handed its start-up data would otherwise outlive the run and print
   a traceback.
 - *Workers die with their parent.* Each (spawned) worker starts with SIGINT and SIGTERM blocked
@@ -52,8 +55,9 @@ Robustness (what a killed or failing run leaves behind):
   naming the target and the OS reason; nothing is left behind.
 
 The modules, floor by floor (each imports only those on the floors below it):
-``episodes`` (one expert episode, ``episode_seed``) and ``store`` (the files, the manifest and
-its checksums, ``load``); ``workers`` (the process pool, the signals) and ``minari_view``;
+``episodes`` (one expert episode, ``episode_seed``), ``store`` (the files, the manifest and its
+checksums, ``load``) and ``signals`` (SIGINT/SIGTERM as ``Interrupted`` at safe points);
+``workers`` (the process pool) and ``minari_view``;
 ``local`` (``generate``, and what closes a dataset for both backends); ``ray_backend``
 (``generate_ray``). This package re-exports their public names.
 """
@@ -70,6 +74,7 @@ from shoal_agents.dataset.ray_backend import (
     scenario_on_node,
     scenario_ref,
 )
+from shoal_agents.dataset.signals import Interrupted
 from shoal_agents.dataset.store import (
     FORMAT,
     MANIFEST,
@@ -78,7 +83,7 @@ from shoal_agents.dataset.store import (
     DatasetWriteError,
     load,
 )
-from shoal_agents.dataset.workers import Interrupted, WorkerDiedError
+from shoal_agents.dataset.workers import WorkerDiedError
 
 __all__ = [
     "FORMAT",

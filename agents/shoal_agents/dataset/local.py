@@ -24,6 +24,12 @@ from tqdm import tqdm
 
 from shoal_agents.dataset.episodes import episode_seed
 from shoal_agents.dataset.minari_view import follower_0, minari_id, write_minari
+from shoal_agents.dataset.signals import (
+    checkpoint,
+    defer_signals,
+    interruptible,
+    signals_interrupt,
+)
 from shoal_agents.dataset.store import (
     FORMAT,
     MANIFEST,
@@ -35,11 +41,9 @@ from shoal_agents.dataset.store import (
 )
 from shoal_agents.dataset.workers import (
     WorkerDiedError,
-    defer_signals,
     episode_file,
     handoff,
     kill_workers,
-    signals_interrupt,
     worker_init,
 )
 from shoal_agents.version import versions
@@ -82,6 +86,7 @@ def generate(
             umask = os.umask(0)
             os.umask(umask)
             tmp.chmod(0o777 & ~umask)
+            checkpoint()  # the last point where a signal still leaves nothing behind
             try:
                 os.replace(tmp, out)
             except OSError as err:
@@ -135,7 +140,8 @@ def _generate(
                 submit(i)
         for i in tqdm(range(episodes), desc=f"{controller} episodes",
                       disable=not sys.stderr.isatty()):  # fmt: skip
-            jobs.popleft().result()
+            with interruptible():  # waiting: nothing is half written
+                jobs.popleft().result()
             if i + window < episodes:
                 submit(i + window)
             name = f"episode_{i:04d}.npz"
@@ -191,9 +197,11 @@ def finish(
     }
     text = (json.dumps(meta, indent=2) + "\n").encode()
     files["metadata.json"] = write_file(multi / "metadata.json", lambda f: f.write(text), sums)
+    checkpoint()
     dataset_id = minari_id(controller, minari_dataset)
     if dataset_id is not None:
         write_minari(root, scenario, views, dataset_id)
+        checkpoint()
     # The completion marker, last: load() refuses a folder without it.
     manifest = {"format": FORMAT, "complete": True, "episodes": len(seeds), "files": files,
                 "sha256": sums, "seeds": seeds, "versions": meta["versions"],

@@ -12,12 +12,9 @@ import json
 import math
 import os
 import shutil
-import signal
 import sys
 import tempfile
-import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +26,7 @@ from tqdm import tqdm
 from shoal_agents.dataset.episodes import episode
 from shoal_agents.dataset.local import finish
 from shoal_agents.dataset.minari_view import follower_0, minari_id
+from shoal_agents.dataset.signals import checkpoint, own_signals, signals_interrupt, signals_seen
 from shoal_agents.dataset.store import (
     MANIFEST,
     MAX_EPISODES,
@@ -37,7 +35,6 @@ from shoal_agents.dataset.store import (
     sha256,
     write_file,
 )
-from shoal_agents.dataset.workers import Interrupted, signals_interrupt
 
 PROGRESS = ".progress.jsonl"
 PROGRESS_FORMAT = "shoal.dataset-progress/1"
@@ -177,6 +174,7 @@ def generate_ray(
                             raise NotADirectoryError(errno.ENOTDIR, f"{parent} is not a "
                                                      "directory")  # fmt: skip
                         break
+            checkpoint()  # a signal while the kept shards were verified
             with connect(address) as cluster:  # before anything is created: a bad address
                 if not out.exists():  # leaves no folder behind
                     multi.mkdir(parents=True)
@@ -215,28 +213,6 @@ def generate_ray(
 DRAIN_TIMEOUT_S = 20.0
 
 
-@contextlib.contextmanager
-def _signals_as_flag() -> Iterator[list[int]]:
-    """SIGINT and SIGTERM append their number to the yielded list instead of raising: a
-    ``KeyboardInterrupt`` raised inside ``ray.wait``/``ray.get`` can leave Ray's core worker
-    mid-reply (a fatal check there, exit 1). The previous handlers are restored afterwards;
-    outside the main thread nothing is changed."""
-    stop: list[int] = []
-    if threading.current_thread() is not threading.main_thread():
-        yield stop
-        return
-
-    def handler(signum: int, frame: object) -> None:
-        stop.append(signum)
-
-    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield stop
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
-
-
 def _run_shards(
     ray: Any, cluster: Any, ref: tuple[str, str], controller: str, seeds: list[int],
     done: dict[int, dict[str, Any]], multi: Path, journal: Any, workers: int | None,
@@ -259,9 +235,12 @@ def _run_shards(
     finished = 0
     bar.set_postfix_str(f"shards 0/{n_shards}")
     drain_until: float | None = None
-    with _signals_as_flag() as stop:
+    # Signals are polled here, never raised: a ``KeyboardInterrupt`` raised inside
+    # ``ray.wait``/``ray.get`` can leave Ray's core worker mid-reply (a fatal check there, exit 1).
+    with own_signals():
         try:
-            while pending or (nxt is not None and not stop):
+            while pending or (nxt is not None and not signals_seen()):
+                stop = signals_seen()
                 if stop and drain_until is None:  # stop submitting; let the in-flight land
                     drain_until = time.monotonic() + DRAIN_TIMEOUT_S
                 if drain_until is not None and (len(stop) > 1
@@ -293,9 +272,9 @@ def _run_shards(
                     bar.set_postfix_str(f"shards {finished}/{n_shards}")
         finally:
             bar.close()
-    if stop:
+    if signals_seen():
         # Tasks still in flight are not cancelled: cancelling (or shutting Ray down) while
         # their replies are on the way can trip a fatal check in Ray's core worker. They are
         # dropped with the driver's connection; their shards are not in the journal.
-        raise Interrupted(stop[0])
+        checkpoint()
     return {"generated": len(todo), "nodes": nodes}

@@ -1,6 +1,6 @@
-"""The local backend's process pool: workers that die with their parent and leave Ctrl-C to it,
-SIGINT and SIGTERM as ``Interrupted`` in the parent (held back while the pool starts its
-workers), and the workers' job, which hands an episode's arrays over in a file."""
+"""The local backend's process pool: workers that die with their parent and leave Ctrl-C to it
+(the parent's side of the signals: ``signals``), and the workers' job, which hands an episode's
+arrays over in a file."""
 
 from __future__ import annotations
 
@@ -11,21 +11,13 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from shoal_agents.dataset.episodes import episode
-
-
-class Interrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM during ``generate``: a ``KeyboardInterrupt`` carrying the signal."""
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(signal.Signals(signum).name)
-        self.signum = signum
+from shoal_agents.dataset.signals import HELD
 
 
 class WorkerDiedError(RuntimeError):
@@ -48,11 +40,11 @@ def _exit_with_parent(parent_pid: int) -> None:
 
 def worker_init(parent_pid: int) -> None:
     """Pool initializer: Ctrl-C is the parent's business; exit when the parent is gone. The
-    worker was started with SIGINT and SIGTERM blocked (``defer_signals``), so a Ctrl-C that
+    worker was started with SIGINT and SIGTERM blocked (``signals.defer_signals``), so a Ctrl-C that
     reached it while it was still importing is pending: ignoring SIGINT discards it, then both
     are unblocked."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, HELD)
     threading.Thread(target=_exit_with_parent, args=(parent_pid,), daemon=True,
                      name="shoal-exit-with-parent").start()  # fmt: skip
 
@@ -70,66 +62,6 @@ def kill_workers(pool: ProcessPoolExecutor) -> None:
     for p in procs:
         with contextlib.suppress(Exception):
             p.join(timeout=5)
-
-
-# ---- signals -------------------------------------------------------------------------------
-
-
-# While not None, ``signals_interrupt``'s handler records the signal here instead of raising.
-_deferred: list[int] | None = None
-_HELD = {signal.SIGINT, signal.SIGTERM}
-
-
-@contextlib.contextmanager
-def defer_signals() -> Iterator[None]:
-    """Hold an ``Interrupted`` back until the block is done, then raise it. Around the pool's
-    process starts: a signal handled between a worker's fork-exec and the write of its start-up
-    data would leave that worker unregistered (never killed) and reading an empty pipe. SIGINT
-    and SIGTERM are also blocked in this thread meanwhile, so the workers it starts inherit them
-    blocked: a Ctrl-C to the process group while a worker is still importing (before its
-    initializer ignores SIGINT) stays pending instead of printing a ``KeyboardInterrupt``
-    traceback. The parent's own pending signal is delivered when the block ends."""
-    global _deferred
-    _deferred = []
-    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
-        pending, _deferred = _deferred, None
-    if pending:
-        raise Interrupted(pending[0])
-
-
-@contextlib.contextmanager
-def signals_interrupt() -> Iterator[None]:
-    """SIGINT and SIGTERM raise ``Interrupted`` once (inside ``defer_signals``: when it ends);
-    later ones are ignored so the cleanup that follows is not itself interrupted. Handlers
-    someone else installed are left alone."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    fired = False
-
-    def handler(signum: int, frame: object) -> None:
-        nonlocal fired
-        if not fired:
-            fired = True
-            if _deferred is not None:
-                _deferred.append(signum)
-                return
-            raise Interrupted(signum)
-
-    previous = {}
-    for sig, default in ((signal.SIGINT, signal.default_int_handler),
-                         (signal.SIGTERM, signal.SIG_DFL)):  # fmt: skip
-        if signal.getsignal(sig) is default:
-            previous[sig] = signal.signal(sig, handler)
-    try:
-        yield
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
 
 
 def handoff(path: Path) -> Path:
