@@ -74,8 +74,8 @@ FLOORS: dict[str, dict[str, int]] = {
     "envs/shoal": {
         # 1 leaves: no shoal imports of their own
         "kinematics": 1, "stats": 1, "currents": 1,
-        # 2 the batched task over the core's World
-        "formation": 2,
+        # 2 the batched task over the core's World; the frozen benchmark tasks
+        "formation": 2, "tasks": 2,
         # 3 what draws or records a task
         "render": 3, "episode": 3, "figures": 3, "viewer": 3, "ocean": 3,
         # 4 the environments
@@ -92,10 +92,10 @@ FLOORS: dict[str, dict[str, int]] = {
         "evaluation": 2,
         "dataset.*": 3, "dataset": 4,
         # 5 learners, 6 loading any saved policy (dispatches to bc / rllib lazily)
-        "bc": 5, "rllib": 5, "train": 5,
+        "bc": 5, "rllib": 5, "train": 5, "deploy": 5,
         "loading": 6,
         # 7 what runs many policies, 8 the CLI and the package facade, 9 python -m
-        "leaderboard": 7, "sweep": 7,
+        "leaderboard": 7, "sweep": 7, "bench": 7,
         "cli": 8, "__init__": 8,
         "__main__": 9,
     },

@@ -348,17 +348,19 @@ def test_a_scenario_may_pin_its_data(tmp_path) -> None:
         shoal.World(scenario(tmp_path, 'path = "f.nc"\n[flow.sha256]\n"f.nc" = "00ff"\n'), 1)
 
 
-def test_the_shipped_field_is_what_its_generator_writes(tmp_path) -> None:
+def test_the_shipped_fields_are_what_their_generator_writes(tmp_path) -> None:
     sys.path.insert(0, str(ROOT / "scenarios" / "fields"))
     try:
         import make_eddies
     finally:
         sys.path.pop(0)
-    make_eddies.write(tmp_path / "eddies.nc")
+    for stem in make_eddies.FIELDS:  # eddies.nc, and ocean_gridded's other and held-out fields
+        make_eddies.write(tmp_path / f"{stem}.nc", stem)
+        shipped = shoal.currents.data_dir() / "fields" / f"{stem}.nc"
+        with xr.open_dataset(shipped) as a, xr.open_dataset(tmp_path / f"{stem}.nc") as b:
+            xr.testing.assert_identical(a.load(), b.load())
+        assert shipped.stat().st_size < 400_000
     shipped = shoal.currents.data_dir() / "fields" / "eddies.nc"
-    with xr.open_dataset(shipped) as a, xr.open_dataset(tmp_path / "eddies.nc") as b:
-        xr.testing.assert_identical(a.load(), b.load())
-    assert shipped.stat().st_size < 400_000
     # A copy of the preset's TOML next to a copy of the field flies the same water.
     shutil.copy(shipped, tmp_path / "eddies.nc")
     text = shoal.preset_toml("gridded").replace("fields/eddies.nc", "eddies.nc")

@@ -202,6 +202,18 @@ def load_bc(path: Path) -> Policy:
             z = torch.tensor((obs - mean) / std, dtype=torch.float32)
             return net(z).numpy().astype(np.float32)
 
+    class Normalised(torch.nn.Module):
+        """``act`` as one module: the observation standardised, then the network."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.net = net
+            self.register_buffer("mean", torch.as_tensor(mean, dtype=torch.float32))
+            self.register_buffer("std", torch.as_tensor(std, dtype=torch.float32))
+
+        def forward(self, obs: Any) -> Any:
+            return self.net((obs - self.mean) / self.std)
+
     return Policy(f"bc:{path.name}", act=act, task=dict(blob.get("task", {})),
                   task_source="model", obs_dim=int(blob["obs_dim"]),
-                  action_dim=int(blob["act_dim"]))  # fmt: skip
+                  action_dim=int(blob["act_dim"]), module=Normalised().eval())  # fmt: skip

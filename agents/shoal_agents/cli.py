@@ -287,6 +287,48 @@ def _leaderboard(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from shoal_agents import bench
+
+    if args.list:
+        tasks = bench.list_tasks()
+        if args.json:
+            print(json.dumps(tasks, indent=1))
+            return 0
+        for t in tasks:
+            train, test = t["train_seeds"], t["test_seeds"]
+            print(f"{t['name']:<18} {t['gym_id']:<30} train seeds {train[0]}–{train[1] - 1}, "
+                  f"test seeds {test[0]}–{test[1] - 1}: {t['description']}")  # fmt: skip
+        return 0
+    if args.json:
+        raise ValueError("--json is for --list")
+    if args.out is None:
+        raise ValueError("bench needs --out (or --list)")
+    r = bench.bench(args.tasks or bench_task_names(), args.policies, args.out,
+                    episodes=args.episodes, reps=args.reps)  # fmt: skip
+    print(bench.markdown(r), end="")
+    print(f"wrote {args.out}/bench.json, bench.md and bench.png")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from shoal_agents.deploy import export_onnx
+    from shoal_agents.loading import load_policy
+
+    contract = export_onnx(load_policy(args.policy), args.out)
+    print(f"wrote {args.out} and {args.out.with_suffix('.json')} (observation "
+          f"{contract['input']['shape'][1]}, action {contract['output']['shape'][1]}; "
+          f"max |ONNX − source| {contract['max_abs_difference']:.2g} over "
+          f"{contract['checked_observations']} observations)")  # fmt: skip
+    return 0
+
+
+def bench_task_names() -> list[str]:
+    from shoal.tasks import names
+
+    return names()
+
+
 def _sweep(args: argparse.Namespace) -> int:
     from importlib import resources
 
@@ -573,6 +615,41 @@ def build_parser() -> argparse.ArgumentParser:
     )
     lb.add_argument("--address", default=None, help=ADDRESS_HELP + " (--backend ray)")
     lb.set_defaults(run=_leaderboard)
+
+    bn = sub.add_parser(
+        "bench",
+        help="Shoal-Bench: policies on the frozen tasks, IQM with bootstrap CIs",
+        description="Fly policies on the frozen tasks' test seeds (shoal.tasks) and report "
+        "each metric as the interquartile mean over the episodes with its 95 %% stratified "
+        "bootstrap CI (rliable), and the probability of improving on the adaptive SMC. "
+        "Writes bench.json, bench.md and bench.png (docs/bench.md).",
+        formatter_class=fmt,
+    )
+    bn.add_argument("--list", action="store_true", help="list the tasks and exit")
+    bn.add_argument("--json", action="store_true", help="with --list: as JSON")
+    bn.add_argument("--tasks", nargs="+", default=None, help="task names (default: all)")
+    bn.add_argument("--policies", nargs="+", default=["adaptive_smc", "pid"],
+                    help=POLICY_HELP + ", or of an .onnx written by export; LABEL=SPEC names "
+                    "one, and {task} in SPEC is each task's name")  # fmt: skip
+    bn.add_argument("--episodes", type=episodes_int, default=10,
+                    help="test episodes per task and policy (the first test seeds)")  # fmt: skip
+    bn.add_argument("--reps", type=positive_int, default=2000,
+                    help="bootstrap resamples per confidence interval")  # fmt: skip
+    bn.add_argument("--out", type=Path, default=None, help="folder for bench.json, .md, .png")
+    bn.set_defaults(run=_bench)
+
+    ex = sub.add_parser(
+        "export",
+        help="export a learned policy to ONNX with its observation/action contract",
+        description="Write an SB3 model.zip or a behaviour-cloned .pt as an ONNX model "
+        "(input observation, output action, float32) and its contract (.json beside it), "
+        "checked against the source policy to 1e-5; evaluate and bench run it through "
+        "onnxruntime.",
+        formatter_class=fmt,
+    )
+    ex.add_argument("--policy", required=True, help="an SB3 model.zip or a bc .pt")
+    ex.add_argument("--out", type=Path, required=True, help="the .onnx file to write")
+    ex.set_defaults(run=_export)
 
     sw = sub.add_parser(
         "sweep",

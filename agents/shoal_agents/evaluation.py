@@ -115,10 +115,17 @@ class SlotErrors:
         self.config = metrics_config(world)
         self.times: list[float] = []
         self.errors: list[NDArray[np.float64]] = []
+        #: Each follower's propulsive work so far (J): ∑ |τ · ν| over the steps recorded after
+        #: the first, τ the applied actuator wrench, ν the body velocity, times control_dt.
+        self.work = np.zeros(len(self.followers))
 
     def record(self, state: dict[str, Any]) -> None:
         pos = state["position"][self.env]
         slots = self.world.references()["eta"][self.env][:, :3]
+        if self.times:  # the first record is the reset's: no step's work yet
+            power = np.abs(np.einsum("vi,vi->v", state["applied_wrench"][self.env, 1:],
+                                     state["body_velocity"][self.env, 1:]))  # fmt: skip
+            self.work += power * self.world.control_dt
         self.times.append(float(state["time"][self.env]))
         self.errors.append(np.asarray(pos[1:] - slots[1:], dtype=np.float64))
 
@@ -146,6 +153,8 @@ class SlotErrors:
         return {
             "position_rmse_ss": float(np.sqrt(np.mean(da**2))) if da.size else math.inf,
             "max_error_after": float(da.max()) if da.size else math.inf,
+            "p95_error_after": float(np.percentile(da, 95)) if da.size else math.inf,
+            "energy": float(self.work.mean()),
             "formation_score_tight": float(np.mean([p["formation_score_tight"] for p in tights])),
             "samples_after": int(after.sum()),
             "followers": per,
@@ -165,7 +174,8 @@ def run_episode(
     *, task: FormationTask | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """One episode; returns ``{"metrics": World.metrics(0), "errors": SlotErrors.summary(),
-    "ended_early": bool}``. ``task`` reuses a learned policy's FormationTask."""
+    "ended_early": bool, "packets": packets received per follower}``. ``task`` reuses a
+    learned policy's FormationTask."""
     if policy.controller is not None:
         world = World(scenario, 1)
         for name in world.vehicle_names[1:]:
@@ -181,22 +191,30 @@ def run_episode(
                 ended = True
                 break
             trace.record(state)
-        return {"metrics": world.metrics(0), "errors": trace.summary(), "ended_early": ended}
-    assert policy.act is not None
+        return {"metrics": world.metrics(0), "errors": trace.summary(), "ended_early": ended,
+                "packets": _packets(world)}  # fmt: skip
     task = task if task is not None else make_task(policy, scenario)
+    act = policy.act_in(task.action_dim)
     trace = SlotErrors(task.world)
     task.reset([seed])
     trace.record(task.state)
     n = task.max_episode_steps if steps is None else steps
     ended = False
     for _ in range(n):
-        action = np.asarray(policy.act(task.observations()[0]), dtype=np.float64)[None]
+        action = np.asarray(act(task.observations()[0]), dtype=np.float64)[None]
         task.step(action)
         trace.record(task.state)
         if task.outcome()["terminated"][0]:
             ended = True
             break
-    return {"metrics": task.world.metrics(0), "errors": trace.summary(), "ended_early": ended}
+    return {"metrics": task.world.metrics(0), "errors": trace.summary(), "ended_early": ended,
+            "packets": _packets(task.world)}  # fmt: skip
+
+
+def _packets(world: World) -> float:
+    """Acoustic packets received per follower in env 0 so far (0 without a link)."""
+    received = world.control_info().get("packets_received")
+    return 0.0 if received is None else float(np.mean(received[0, 1:]))
 
 
 def _mean_ci(values: list[float]) -> tuple[float, float]:

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 from shoal.formation import OBS_DIM_WITHOUT_ACTION
 
-from shoal_agents.policies import ANALYTIC, BASELINES, MODEL_FORMAT, MODEL_KEY, Policy
+from shoal_agents.policies import ANALYTIC, BASELINES, MODEL_FORMAT, MODEL_KEY, ActFn, Policy
 
 log = logging.getLogger(__name__)
 
@@ -38,29 +38,33 @@ def load_policy(spec: str, *, action_dim: int | None = None, seed: int = 0) -> P
     if spec in ANALYTIC:
         return Policy(spec, controller=spec)
     if spec == "zero":
-        return Policy(
-            "zero",
-            act=lambda obs: np.zeros((len(obs), _action_dim(obs, action_dim)), np.float32),
-        )
+
+        def zero_for(dim: int | None) -> ActFn:
+            return lambda obs: np.zeros((len(obs), _action_dim(obs, dim)), np.float32)
+
+        return Policy("zero", act=zero_for(action_dim), act_for=zero_for)
     if spec == "random":
         # Re-seeded at each episode from (seed, the episode's world seed): an episode's actions
         # do not depend on the episodes evaluated before it, nor on where it runs.
         rng = [np.random.default_rng(seed)]
 
-        def act(obs: NDArray[np.float32]) -> NDArray[np.float32]:
-            shape = (len(obs), _action_dim(obs, action_dim))
-            return rng[0].uniform(-1, 1, shape).astype(np.float32)
+        def random_for(dim: int | None) -> ActFn:
+            def act(obs: NDArray[np.float32]) -> NDArray[np.float32]:
+                shape = (len(obs), _action_dim(obs, dim))
+                return rng[0].uniform(-1, 1, shape).astype(np.float32)
+
+            return act
 
         def reset(episode_seed: int) -> None:
             rng[0] = np.random.default_rng([seed, episode_seed])
 
-        return Policy("random", act=act, reset=reset)
+        return Policy("random", act=random_for(action_dim), reset=reset, act_for=random_for)
     path = Path(spec)
     if path.is_dir() and (path / "shoal_agents.json").is_file():
         from shoal_agents.rllib import load_rllib_policy
 
         return load_rllib_policy(path)
-    if path.suffix in (".pt", ".zip") and not path.exists():
+    if path.suffix in (".pt", ".zip", ".onnx") and not path.exists():
         raise ValueError(f"unknown policy {spec!r}: no such file")
     if path.suffix == ".pt" and path.is_file():
         from shoal_agents.bc import load_bc
@@ -68,10 +72,14 @@ def load_policy(spec: str, *, action_dim: int | None = None, seed: int = 0) -> P
         return load_bc(path)
     if path.suffix == ".zip" and path.is_file():
         return _load_sb3(path)
+    if path.suffix == ".onnx" and path.is_file():
+        from shoal_agents.deploy import load_onnx
+
+        return load_onnx(path)
     raise ValueError(
         f"unknown policy {spec!r}: expected one of {', '.join(ANALYTIC + BASELINES)}, "
         "the path of an SB3 model.zip, of an RLlib checkpoint folder (train --backend "
-        "rllib), or of a behaviour-cloned policy .pt"
+        "rllib), of a behaviour-cloned policy .pt, or of an exported .onnx"
     )
 
 
@@ -239,4 +247,35 @@ def _load_sb3(path: Path) -> Policy:
     name = path.stem if path.stem != "model" else str(path)
     return Policy(name, act=act, task=task, task_source=source,
                   obs_dim=int(model.observation_space.shape[0]),
-                  action_dim=int(model.action_space.shape[0]))  # fmt: skip
+                  action_dim=int(model.action_space.shape[0]),
+                  module=_sb3_module(model))  # fmt: skip
+
+
+def _sb3_module(model: Any) -> Any:
+    """A torch module computing ``model.predict(obs, deterministic=True)`` for a batch: PPO's
+    Gaussian mean clipped to the action space, SAC's squashed mean scaled to it (the operations
+    SB3 runs, without its distribution objects, which ONNX export does not take)."""
+    import torch
+
+    policy = model.policy
+    space = model.action_space
+    low = torch.as_tensor(space.low, dtype=torch.float32)
+    high = torch.as_tensor(space.high, dtype=torch.float32)
+
+    class Deterministic(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.policy = policy
+
+        def forward(self, obs: Any) -> Any:
+            p = self.policy
+            if hasattr(p, "actor") and hasattr(p.actor, "mu"):  # SAC
+                a = p.actor
+                latent = a.latent_pi(a.extract_features(obs, a.features_extractor))
+                squashed = torch.tanh(a.mu(latent))
+                return low + 0.5 * (squashed + 1.0) * (high - low)
+            features = p.extract_features(obs, p.pi_features_extractor)
+            mean = p.action_net(p.mlp_extractor.forward_actor(features))
+            return torch.clamp(mean, low, high)
+
+    return Deterministic().eval()

@@ -55,6 +55,19 @@ class Policy:
     task_source: str = "none"
     #: Called with each episode's world seed before it starts (a stateful policy's re-seed).
     reset: Callable[[int], None] | None = None
+    #: For a policy that acts in any action size (the baselines): its act function in a task
+    #: of that size (an observation's length does not tell it: extras such as the packet's
+    #: age follow the action part).
+    act_for: Callable[[int], ActFn] | None = None
+    #: A torch module computing ``act`` (obs (n, obs_dim) float32 → actions (n, A)), for export.
+    module: Any = None
+
+    def act_in(self, action_dim: int) -> ActFn:
+        """The act function in a task of ``action_dim`` actions."""
+        if self.act_for is not None:
+            return self.act_for(action_dim)
+        assert self.act is not None, "an analytic controller has no act function"
+        return self.act
 
     @property
     def is_analytic(self) -> bool:

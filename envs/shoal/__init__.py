@@ -87,6 +87,16 @@ _GYM_VARIANTS: dict[str, dict[str, str]] = {
 }
 
 
+def _bench_variants() -> dict[str, dict[str, str]]:
+    """The frozen tasks' Gymnasium ids (``shoal.tasks``): each flies its training scenario."""
+    from shoal.tasks import TASKS
+
+    return {t.gym_id: {"scenario": t.scenario} for t in TASKS.values()}
+
+
+_GYM_VARIANTS.update(_bench_variants())
+
+
 def _register() -> None:
     """Register the environments with Gymnasium and PettingZoo (done on import).
 
@@ -105,6 +115,12 @@ def _register() -> None:
                 max_episode_steps=_preset_steps(kwargs.get("scenario", "paper")),
                 kwargs=kwargs,
             )
+    for env_id, kwargs in _bench_variants().items():  # the tasks' PettingZoo ids
+        if env_id not in pettingzoo.parallel_registry:
+            pettingzoo.register("parallel", env_id, "shoal.formation_v1:parallel_env",
+                                kwargs=kwargs)  # fmt: skip
+        if env_id not in pettingzoo.aec_registry:
+            pettingzoo.register("aec", env_id, "shoal.formation_v1:env", kwargs=kwargs)
     if "shoal/formation-v1" not in pettingzoo.parallel_registry:
         pettingzoo.register("parallel", "shoal/formation-v1", "shoal.formation_v1:parallel_env")
     if "shoal/formation-v1" not in pettingzoo.aec_registry:

@@ -39,6 +39,23 @@ pub const SCENARIO_PRESETS: &[(&str, &str)] = &[
         include_str!("../../../scenarios/current_step.toml"),
     ),
     ("gridded", include_str!("../../../scenarios/gridded.toml")),
+    (
+        "paper_noisy",
+        include_str!("../../../scenarios/paper_noisy.toml"),
+    ),
+    (
+        "paper_lauv",
+        include_str!("../../../scenarios/paper_lauv.toml"),
+    ),
+    (
+        "ocean_gridded",
+        include_str!("../../../scenarios/ocean_gridded.toml"),
+    ),
+    (
+        "ocean_gridded_test",
+        include_str!("../../../scenarios/ocean_gridded_test.toml"),
+    ),
+    ("swarm", include_str!("../../../scenarios/swarm.toml")),
 ];
 
 /// Vehicle presets shipped with Shoal: (name, TOML text).
@@ -1094,12 +1111,16 @@ mod tests {
 
     #[test]
     fn presets_load() {
-        // `gridded` needs a field reader: rust/core/tests/grid.rs registers one and loads it.
-        for (name, _) in SCENARIO_PRESETS.iter().filter(|(n, _)| *n != "gridded") {
+        // The gridded presets need a field reader: rust/core/tests/grid.rs registers one and
+        // loads `gridded`; the Python tests load both.
+        let gridded = ["gridded", "ocean_gridded", "ocean_gridded_test"];
+        for (name, _) in SCENARIO_PRESETS.iter().filter(|(n, _)| !gridded.contains(n)) {
             Scenario::load(name).unwrap_or_else(|e| panic!("{name}: {e}"));
         }
-        let e = Scenario::load("gridded").unwrap_err().to_string();
-        assert!(e.contains("needs a field reader"), "{e}");
+        for name in gridded {
+            let e = Scenario::load(name).unwrap_err().to_string();
+            assert!(e.contains("needs a field reader"), "{e}");
+        }
         for (name, _) in VEHICLE_PRESETS {
             VehicleModel::new(vehicle_preset(name).unwrap(), name).unwrap();
         }

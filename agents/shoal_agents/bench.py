@@ -1,0 +1,363 @@
+"""Shoal-Bench: follower policies on the frozen tasks (``shoal.tasks``), one scoring protocol.
+
+Protocol (docs/bench.md): every policy flies every follower of each task's first ``episodes``
+test seeds — the environment seeds of ``Task.test_seeds``, on the world seeds the environments
+derive from them (``shoal.tasks.world_seed``), in the task's test scenario (a held-out current
+field for ``ocean-gridded-v1``). Each episode gives the metrics of ``shoal.tasks.METRICS`` (true
+slot distances from the task's window start on; lower is better for all); each metric is
+reported as the interquartile mean over the episodes with a 95 % stratified-bootstrap
+confidence interval (rliable, ``reps`` resamples, seeded: the same numbers every run), and the
+probability that each policy improves on the adaptive SMC (P(X < Y) on the episodes' slot RMSE,
+rliable's Mann-Whitney estimate, with its bootstrap CI). An episode that ends early (a collision,
+a vehicle out of the workspace) counts with an infinite error: the IQM ignores up to a quarter
+of such episodes, a CI that reaches them is infinite.
+
+A policy is an analytic controller, ``zero``/``random``, or a file (SB3 ``model.zip``, RLlib
+checkpoint, BC ``.pt``, ``.onnx``); ``LABEL=SPEC`` names it, and ``{task}`` in SPEC is replaced
+by each task's name (one learned policy per task: ``ppo=runs/ppo-{task}/model.zip``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import sys
+import warnings
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from shoal.tasks import LOWER_IS_BETTER, METRICS, Task, get, world_seed
+from tqdm import tqdm
+
+from shoal_agents.evaluation import json_safe, make_task, run_episode
+from shoal_agents.loading import load_policy
+from shoal_agents.policies import Policy
+from shoal_agents.version import versions
+
+#: The reference policy of the probability-of-improvement matrix.
+REFERENCE = "adaptive_smc"
+#: Bootstrap resamples of each CI (rliable's default is 50 000; 2 000 keep a 7-task suite fast
+#: and move a CI bound by well under its width here).
+REPS = 2000
+CI_SEED = 0
+BENCH_FORMAT = "shoal-bench.results/1"
+
+
+@dataclass
+class Entry:
+    """One ``--policies`` item: its label and the spec (``{task}`` unexpanded)."""
+
+    label: str
+    spec: str
+
+    def spec_for(self, task: str) -> str:
+        return self.spec.replace("{task}", task)
+
+
+def parse_entries(items: list[str]) -> list[Entry]:
+    """``LABEL=SPEC`` or ``SPEC`` items (the label of a bare SPEC is SPEC)."""
+    out: list[Entry] = []
+    for item in items:
+        label, sep, spec = item.partition("=")
+        if not sep:
+            label, spec = item, item
+        if not label or not spec:
+            raise ValueError(f"policy {item!r}: expected SPEC or LABEL=SPEC")
+        out.append(Entry(label, spec))
+    labels = [e.label for e in out]
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"policy labels repeat: {labels}")
+    return out
+
+
+def episode_metrics(policy: Policy, task: Task, seed: int, formation: Any = None) -> dict[str, Any]:
+    """The metrics of one test episode (environment seed ``seed``) of ``task``."""
+    ws = world_seed(seed)
+    if policy.reset is not None:
+        policy.reset(ws)
+    r = run_episode(policy, task.test_scenario, ws, task=formation)
+    err, m = r["errors"], r["metrics"]
+    ended = bool(r["ended_early"])
+    inf = math.inf
+    followers = m["followers"].values()
+    return {
+        "seed": seed,
+        "world_seed": ws,
+        "slot_rmse": inf if ended else err["position_rmse_ss"],
+        "p95_distance": inf if ended else err["p95_error_after"],
+        "max_distance": inf if ended else err["max_error_after"],
+        "energy": err["energy"],
+        "chattering": float(np.mean([f["chattering_index"] for f in followers])),
+        "collisions": int(m["collision_steps"]),
+        "packets": r["packets"],
+        "ended_early": ended,
+    }
+
+
+@contextlib.contextmanager
+def _rliable(seed: int) -> Iterator[None]:
+    """Around a call of rliable's bootstrap: NumPy's global generator seeded with ``seed``, and
+    restored afterwards. rliable 1.2 draws its resamples from ``np.random.choice`` (the global
+    generator), whatever ``random_state`` it is given; seeded here, the same scores give the same
+    CIs bit for bit. arch (under rliable) warns that the ``random_state`` rliable passes is
+    deprecated: not Shoal's to fix, silenced."""
+    saved = np.random.get_state()  # noqa: NPY002 (rliable's generator)
+    np.random.seed(seed)  # noqa: NPY002
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            yield
+    finally:
+        np.random.set_state(saved)  # noqa: NPY002
+
+
+def iqm(scores: np.ndarray) -> float:
+    """The interquartile mean of a (runs, tasks) score matrix, pooled: rliable's
+    ``metrics.aggregate_iqm`` (scipy's ``trim_mean(…, 0.25)``: ⌊n/4⌋ values cut from each end),
+    by a sort (scipy's generic path is ~40× slower, and the bootstrap calls it ``reps`` times;
+    tested equal)."""
+    x = np.sort(np.ravel(scores))
+    cut = int(0.25 * x.size)
+    return float(np.mean(x[cut : x.size - cut]))
+
+
+def improvement_probability(x: np.ndarray, y: np.ndarray) -> float:
+    """P(X > Y) + ½ P(X = Y) over every pair of runs, averaged over the tasks (columns): rliable's
+    ``metrics.probability_of_improvement`` (its Mann-Whitney U / (n m)) by broadcasting (tested
+    equal)."""
+    gt = (x[:, None, :] > y[None, :, :]).mean(axis=(0, 1))
+    eq = (x[:, None, :] == y[None, :, :]).mean(axis=(0, 1))
+    return float(np.mean(gt + 0.5 * eq))
+
+
+def iqm_ci(
+    values: list[float], reps: int = REPS, seed: int = CI_SEED
+) -> tuple[float, float, float]:
+    """(IQM, CI low, CI high) of one policy's episodes on one task, by rliable's
+    ``get_interval_estimates``: the interquartile mean with the 95 % stratified-bootstrap
+    percentile interval (one task: the episodes are the stratum), ``reps`` resamples, seeded
+    by ``seed``."""
+    from rliable import library as rly
+
+    scores = {"x": np.asarray(values, dtype=np.float64).reshape(-1, 1)}
+    with _rliable(seed):
+        point, ci = rly.get_interval_estimates(scores, lambda s: np.array([iqm(s)]), reps=reps)
+    return float(point["x"][0]), float(ci["x"][0, 0]), float(ci["x"][1, 0])
+
+
+def improvement(
+    x: list[float], y: list[float], reps: int = REPS, seed: int = CI_SEED
+) -> tuple[float, float, float]:
+    """P(an episode of X has a lower value than one of Y), with its 95 % bootstrap CI
+    (rliable's ``get_interval_estimates`` on the pair: independent resamples of each): the
+    probability of improvement on the negated values (it scores higher as better)."""
+    from rliable import library as rly
+
+    a = -np.asarray(x, dtype=np.float64).reshape(-1, 1)
+    b = -np.asarray(y, dtype=np.float64).reshape(-1, 1)
+    a, b = np.nan_to_num(a, neginf=-1e300), np.nan_to_num(b, neginf=-1e300)
+    with _rliable(seed):
+        point, ci = rly.get_interval_estimates({"p": (a, b)}, improvement_probability, reps=reps)
+    lo, hi = np.ravel(ci["p"])
+    return float(np.ravel(point["p"])[0]), float(lo), float(hi)
+
+
+def bench(
+    tasks: list[str], policies: list[str], out: Path, *, episodes: int = 10, reps: int = REPS,
+    progress: bool | None = None,
+) -> dict[str, Any]:  # fmt: skip
+    """Fly ``policies`` on ``tasks`` and write ``out/bench.json``, ``bench.md``, ``bench.png``.
+    Every task and policy is loaded and checked before anything is flown or written: a
+    ``ValueError`` (an unknown task, a policy that cannot act in a task) leaves ``out`` alone."""
+    if not tasks:
+        raise ValueError("no tasks to run")
+    if not policies:
+        raise ValueError("no policies to compare")
+    if len(set(tasks)) != len(tasks):
+        raise ValueError(f"tasks repeat: {tasks}")
+    chosen = [get(t) for t in tasks]
+    if not (isinstance(episodes, int) and episodes >= 1):
+        raise ValueError(f"episodes must be an int ≥ 1, got {episodes!r}")
+    for t in chosen:
+        if episodes > len(t.test_seeds):
+            raise ValueError(f"task {t.name} has {len(t.test_seeds)} test seeds, not {episodes}")
+    if not (isinstance(reps, int) and reps >= 100):
+        raise ValueError(f"reps must be an int ≥ 100, got {reps!r}")
+    entries = parse_entries(policies)
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out} exists and is not a folder")
+    plan: list[tuple[Task, Entry, Policy, Any]] = []
+    for t in chosen:
+        t.check_frozen()
+        for e in entries:
+            spec = e.spec_for(t.name)
+            policy = load_policy(spec)
+            formation = None
+            if not policy.is_analytic:
+                formation = make_task(policy, t.test_scenario)  # ValueError if it cannot act
+            plan.append((t, e, policy, formation))
+    show = sys.stderr.isatty() if progress is None else progress
+    bar = tqdm(total=len(plan) * episodes, unit="episode", desc="bench", disable=not show)
+    rows: dict[str, dict[str, list[dict[str, Any]]]] = {t.name: {} for t in chosen}
+    try:
+        for t, e, policy, formation in plan:
+            bar.set_postfix_str(f"{t.name} · {e.label}")
+            eps = []
+            for seed in list(t.test_seeds)[:episodes]:
+                eps.append(episode_metrics(policy, t, seed, formation))
+                bar.update(1)
+            rows[t.name][e.label] = eps
+    finally:
+        bar.close()
+    result = summarize(chosen, entries, rows, episodes, reps)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench.json").write_text(json.dumps(json_safe(result), indent=1) + "\n")
+    (out / "bench.md").write_text(markdown(result))
+    plot(result, out / "bench.png")
+    return result
+
+
+def summarize(
+    tasks: list[Task], entries: list[Entry], rows: dict[str, dict[str, list[dict[str, Any]]]],
+    episodes: int, reps: int,
+) -> dict[str, Any]:  # fmt: skip
+    """IQM and CI of every metric, and the probability of improvement on the reference."""
+    results: dict[str, Any] = {}
+    for t in tasks:
+        per: dict[str, Any] = {}
+        for e in entries:
+            eps = rows[t.name][e.label]
+            cell: dict[str, Any] = {"spec": e.spec_for(t.name), "episodes": eps}
+            for k in METRICS:
+                iqm, lo, hi = iqm_ci([float(x[k]) for x in eps], reps)
+                cell[k] = {"iqm": iqm, "ci95": [lo, hi]}
+            cell["ended_early"] = int(sum(x["ended_early"] for x in eps))
+            per[e.label] = cell
+        ref = per.get(REFERENCE)
+        if ref is not None:
+            theirs = [x["slot_rmse"] for x in ref["episodes"]]
+            for cell in per.values():
+                ours = [x["slot_rmse"] for x in cell["episodes"]]
+                p, lo, hi = improvement(ours, theirs, reps)
+                cell["improvement_over_reference"] = {"p": p, "ci95": [lo, hi]}
+        results[t.name] = per
+    return {
+        "format": BENCH_FORMAT,
+        "episodes": episodes,
+        "reps": reps,
+        "ci_seed": CI_SEED,
+        "reference": REFERENCE,
+        "metrics": METRICS,
+        "lower_is_better": list(LOWER_IS_BETTER),
+        "tasks": {t.name: t.to_dict() for t in tasks},
+        "policies": [{"label": e.label, "spec": e.spec} for e in entries],
+        "results": results,
+        "versions": versions(),
+    }
+
+
+def _num(x: float | None) -> str:
+    if x is None or not math.isfinite(x):
+        return "∞" if x == math.inf else "n/a"
+    if x == 0:
+        return "0"
+    digits = max(0, min(4, 2 - math.floor(math.log10(abs(x)))))
+    return f"{x:.{digits}f}"
+
+
+def _cell(c: dict[str, Any]) -> str:
+    lo, hi = c["ci95"]
+    return f"{_num(c['iqm'])} [{_num(lo)}, {_num(hi)}]"
+
+
+COLUMNS = (("slot_rmse", "slot RMSE (m)"), ("p95_distance", "p95 distance (m)"),
+           ("max_distance", "max distance (m)"), ("energy", "energy (J)"),
+           ("chattering", "chattering"), ("collisions", "collisions"),
+           ("packets", "packets"))  # fmt: skip
+
+
+def markdown(result: dict[str, Any]) -> str:
+    """``bench.md``: one table per task, IQM [95 % CI] over the test episodes."""
+    lines = [
+        f"IQM [95 % stratified-bootstrap CI] over {result['episodes']} test episodes per task "
+        f"(rliable, {result['reps']} resamples); lower is better. P(better than "
+        f"{result['reference']}): the probability that an episode of the policy has a lower "
+        "slot RMSE than one of the adaptive SMC.",
+        "",
+    ]
+    for name, per in result["results"].items():
+        task = result["tasks"][name]
+        lines += [f"### {name}", "", task["description"] + ".", ""]
+        head = "| policy | " + " | ".join(h for _, h in COLUMNS) + " | P(better than SMC) |"
+        lines += [head, "|" + "---|" * (len(COLUMNS) + 2)]
+        for label, cell in per.items():
+            imp = cell.get("improvement_over_reference")
+            p = (
+                "–"
+                if imp is None
+                else f"{imp['p']:.2f} [{imp['ci95'][0]:.2f}, {imp['ci95'][1]:.2f}]"
+            )
+            ended = f" ({cell['ended_early']} ended early)" if cell["ended_early"] else ""
+            cols = " | ".join(_cell(cell[k]) for k, _ in COLUMNS)
+            lines.append(f"| {label}{ended} | {cols} | {p} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def plot(result: dict[str, Any], path: Path) -> None:
+    """``bench.png``: per task, each policy's slot RMSE and p95 distance (IQM, 95 % CI), log
+    scale."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(result["results"])
+    labels = [p["label"] for p in result["policies"]]
+    cols = min(4, len(names))
+    nrows = math.ceil(len(names) / cols)
+    size = (3.6 * cols, (0.35 * len(labels) + 2.2) * nrows)
+    fig, axes = plt.subplots(nrows, cols, figsize=size, squeeze=False, sharey=True)
+    for ax in axes.flat[len(names) :]:
+        ax.axis("off")
+    y = np.arange(len(labels))
+    for ax, name in zip(axes.flat, names, strict=False):
+        per = result["results"][name]
+        for key, color, off in (
+            ("slot_rmse", "tab:blue", -0.15),
+            ("p95_distance", "tab:orange", 0.15),
+        ):
+            for i, label in enumerate(labels):
+                c = per[label][key]
+                m, (lo, hi) = c["iqm"], c["ci95"]
+                if m is None or not math.isfinite(m):
+                    continue
+                hi = hi if hi is not None and math.isfinite(hi) else m * 10
+                name_ = key.replace("_", " ") if i == 0 else None
+                ax.errorbar([m], [i + off], xerr=[[m - lo], [hi - m]], fmt="o", ms=4,
+                            capsize=2, color=color, label=name_)  # fmt: skip
+        ax.set_xscale("log")
+        ax.set_title(name, fontsize=10)
+        ax.grid(axis="x", which="both", alpha=0.3)
+        ax.set_xlabel("m")
+    axes[0, 0].set_yticks(y, labels)
+    axes[0, 0].set_ylim(len(labels) - 0.5, -0.5)
+    handles, hl = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, hl, loc="lower center", ncol=2, frameon=False)
+    fig.suptitle(f"Shoal-Bench: IQM and 95 % CI over {result['episodes']} test episodes "
+                 "(lower is better)", fontsize=10)  # fmt: skip
+    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def list_tasks() -> list[dict[str, Any]]:
+    """Every task's description (``--list``)."""
+    from shoal.tasks import TASKS
+
+    return [t.to_dict() for t in TASKS.values()]

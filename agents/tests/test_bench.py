@@ -1,0 +1,180 @@
+"""Shoal-Bench: the frozen tasks through ``shoal-agents bench``, the scoring against rliable, and
+ONNX export round trips (the real CLI, rliable, torch.onnx and onnxruntime)."""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shoal.tasks
+from shoal_agents import load_policy
+from shoal_agents.bench import bench, improvement, improvement_probability, iqm, iqm_ci
+from shoal_agents.cli import main
+
+rliable = pytest.importorskip("rliable")
+from rliable import library as rly  # noqa: E402
+from rliable import metrics  # noqa: E402
+
+TINY_PPO = ('algo = "ppo"\nnum_envs = 2\nn_steps = 64\nbatch_size = 128\nn_epochs = 1\n'
+            "net_arch = [32, 32]\n")  # fmt: skip
+
+
+def test_list_json_names_the_seven_tasks_with_disjoint_seeds(capsys) -> None:
+    assert main(["bench", "--list", "--json"]) == 0
+    tasks = json.loads(capsys.readouterr().out)
+    names = [t["name"] for t in tasks]
+    assert names == ["paper-v1", "paper-noisy-v1", "current-step-v1", "torpedo-v1", "ocean-v1",
+                     "ocean-gridded-v1", "swarm-v1"]  # fmt: skip
+    for t in tasks:
+        train, test = range(*t["train_seeds"]), range(*t["test_seeds"])
+        assert len(test) >= 20 and len(train) > len(test)
+        assert not set(range(train.start, train.stop)) & set(test), t["name"]
+        assert t["gym_id"] == f"shoal/bench-{t['name']}"
+
+
+def test_two_tasks_two_policies_three_episodes_reproduce_bit_for_bit(tmp_path, capsys) -> None:
+    argv = ["bench", "--tasks", "paper-v1", "ocean-v1", "--policies", "adaptive_smc", "pid",
+            "--episodes", "3", "--reps", "500"]  # fmt: skip
+    assert main([*argv, "--out", str(tmp_path / "a")]) == 0
+    assert main([*argv, "--out", str(tmp_path / "b")]) == 0
+    a = (tmp_path / "a" / "bench.json").read_bytes()
+    assert a == (tmp_path / "b" / "bench.json").read_bytes()
+    for f in ("bench.md", "bench.png"):
+        assert (tmp_path / "a" / f).stat().st_size > 0
+    r = json.loads(a)
+    for task in ("paper-v1", "ocean-v1"):
+        for policy in ("adaptive_smc", "pid"):
+            cell = r["results"][task][policy]
+            assert [e["seed"] for e in cell["episodes"]] == [1_000_000, 1_000_001, 1_000_002]
+            for k in shoal.tasks.METRICS:
+                lo, hi = cell[k]["ci95"]
+                assert lo <= cell[k]["iqm"] <= hi, (task, policy, k)
+            assert 0.0 <= cell["improvement_over_reference"]["p"] <= 1.0
+        # The ocean is graded far above the paper; the PID trails the SMC in both.
+        ocean, paper = r["results"]["ocean-v1"], r["results"]["paper-v1"]
+    assert ocean["adaptive_smc"]["p95_distance"]["iqm"] > 4 * paper["adaptive_smc"][
+        "p95_distance"]["iqm"]  # fmt: skip
+    assert paper["pid"]["improvement_over_reference"]["p"] == 0.0
+    assert ocean["adaptive_smc"]["packets"]["iqm"] > 100 and paper["pid"]["packets"]["iqm"] == 0
+    out = capsys.readouterr().out
+    assert "### ocean-v1" in out and "P(better than SMC)" in out
+
+
+def test_bench_checks_everything_before_it_writes(tmp_path, capsys) -> None:
+    for argv, why in (
+        (["--tasks", "paper-v9"], "unknown task 'paper-v9'"),
+        (["--tasks", "paper-v1", "paper-v1"], "tasks repeat"),
+        (["--policies", "adaptive_smc", "nope.zip"], "no such file"),
+        (["--policies", "a=adaptive_smc", "a=pid"], "policy labels repeat"),
+        (["--episodes", "101"], "has 100 test seeds"),
+    ):
+        rc = main(["bench", *argv, "--out", str(tmp_path / "x")])
+        err = capsys.readouterr().err
+        assert rc == 2 and why in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "x").exists()
+
+
+def test_iqm_and_improvement_are_rliables_on_fixed_numbers() -> None:
+    rng = np.random.default_rng(3)
+    for n in (3, 4, 5, 8, 10, 13):
+        x, y = rng.random((n, 1)), rng.random((n, 1))
+        y[0] = x[0]  # a tie counts one half
+        assert iqm(x) == pytest.approx(metrics.aggregate_iqm(x), rel=1e-14)
+        assert improvement_probability(x, y) == pytest.approx(
+            metrics.probability_of_improvement(x, y), rel=1e-14
+        )
+    # The intervals are rliable's own bootstrap: with rliable's metric functions and the same
+    # resamples (rliable draws them from NumPy's global generator) they are the same numbers.
+    values = [0.31, 0.12, 0.55, 0.18, 0.27, 0.9, 0.22, 0.15, 0.4, 0.33]
+    point, lo, hi = iqm_ci(values, reps=1000, seed=5)
+    np.random.seed(5)  # noqa: NPY002
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        p, ci = rly.get_interval_estimates({"x": np.array(values)[:, None]},
+                                           lambda s: np.array([metrics.aggregate_iqm(s)]),
+                                           reps=1000)  # fmt: skip
+    assert point == pytest.approx(p["x"][0], rel=1e-14)
+    assert (lo, hi) == pytest.approx(tuple(ci["x"][:, 0]), rel=1e-12)
+    assert point == pytest.approx(np.mean(sorted(values)[2:8]))  # ⌊10/4⌋ cut from each end
+    other = [v + 0.05 for v in values]
+    pt, plo, phi = improvement(values, other, reps=1000, seed=5)
+    np.random.seed(5)  # noqa: NPY002
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        p, ci = rly.get_interval_estimates(
+            {"p": (-np.array(values)[:, None], -np.array(other)[:, None])},
+            metrics.probability_of_improvement, reps=1000,
+        )  # fmt: skip
+    assert (pt, plo, phi) == pytest.approx((float(p["p"]), *np.ravel(ci["p"])), rel=1e-12)
+    assert 0.5 < pt < 1.0  # lower errors than ``other`` more often than not
+
+
+def test_the_seed_of_the_bootstrap_does_not_leak_into_numpys_global_generator() -> None:
+    np.random.seed(11)  # noqa: NPY002
+    before = np.random.random()  # noqa: NPY002
+    np.random.seed(11)  # noqa: NPY002
+    iqm_ci([1.0, 2.0, 3.0, 4.0], reps=200)
+    assert np.random.random() == before  # noqa: NPY002
+
+
+@pytest.fixture(scope="module")
+def tiny_ppo(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("ppo")
+    (root / "tiny.toml").write_text(TINY_PPO)
+    out = root / "run"
+    assert main(["train", "--algo", "ppo", "--timesteps", "256", "--seed", "2", "--out",
+                 str(out), "--config", str(root / "tiny.toml"), "--episode-steps", "40",
+                 "--eval-every", "0"]) == 0  # fmt: skip
+    return out / "model.zip"
+
+
+def test_onnx_export_acts_as_the_source_policy(tiny_ppo, tmp_path, capsys) -> None:
+    onnx_path = tmp_path / "policy.onnx"
+    assert main(["export", "--policy", str(tiny_ppo), "--out", str(onnx_path)]) == 0
+    assert "max |ONNX − source|" in capsys.readouterr().out
+    contract = json.loads(onnx_path.with_suffix(".json").read_text())
+    assert contract["input"]["shape"] == ["batch", 27] and contract["output"]["shape"] == [
+        "batch", 3]  # fmt: skip
+    assert contract["task"]["scenario"] == "paper" and contract["max_abs_difference"] <= 1e-5
+    source, exported = load_policy(str(tiny_ppo)), load_policy(str(onnx_path))
+    assert exported.task == source.task
+    rng = np.random.default_rng(1)
+    obs = rng.normal(0.0, 2.0, (64, 27)).astype(np.float32)
+    assert source.act is not None and exported.act is not None
+    np.testing.assert_allclose(exported.act(obs), source.act(obs), atol=1e-5, rtol=0)
+    # Through the evaluation: the same episode, action for action to 1e-5.
+    from shoal_agents.evaluation import evaluate
+
+    a = evaluate(source, episodes=1, steps=60)
+    b = evaluate(exported, episodes=1, steps=60)
+    assert b.position_rmse_ss == pytest.approx(a.position_rmse_ss, abs=1e-4)
+
+
+def test_export_refuses_what_it_cannot_export(tmp_path, capsys) -> None:
+    rc = main(["export", "--policy", "adaptive_smc", "--out", str(tmp_path / "p.onnx")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "cannot be exported" in err
+    (tmp_path / "bad.onnx").write_bytes(b"not a model")
+    (tmp_path / "bad.json").write_text('{"format": "shoal-agents.onnx-contract/1"}')
+    with pytest.raises(ValueError, match="not an ONNX model"):
+        load_policy(str(tmp_path / "bad.onnx"))
+    (tmp_path / "lone.onnx").write_bytes(b"x")
+    with pytest.raises(ValueError, match="contract"):
+        load_policy(str(tmp_path / "lone.onnx"))
+
+
+def test_a_learned_policy_per_task_by_its_placeholder(tiny_ppo, tmp_path) -> None:
+    # {task} in the spec: one file per task (here the same model under the task's name).
+    folder = tmp_path / "paper-v1"
+    folder.mkdir()
+    (folder / "model.zip").write_bytes(tiny_ppo.read_bytes())
+    r = bench(["paper-v1"], ["smc=adaptive_smc", f"ppo={tmp_path}/{{task}}/model.zip"],
+              tmp_path / "out", episodes=2, reps=200)  # fmt: skip
+    cell = r["results"]["paper-v1"]["ppo"]
+    assert cell["spec"] == f"{tmp_path}/paper-v1/model.zip"
+    assert r["results"]["paper-v1"]["smc"]["slot_rmse"]["iqm"] < cell["slot_rmse"]["iqm"]
+    with pytest.raises(ValueError, match="acts in 3 dimensions"):  # a paper model on the ocean
+        bench(["ocean-v1"], [str(tiny_ppo)], tmp_path / "o", episodes=1, reps=200)

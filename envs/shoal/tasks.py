@@ -1,0 +1,214 @@
+"""Shoal-Bench: frozen tasks, from the paper's idealisation to the ocean (docs/bench.md).
+
+A task is a scenario preset (the water, the vehicles, what a follower knows), the split of
+environment seeds into training and test seeds (disjoint), the scenario its test episodes fly
+(``ocean-gridded-v1`` tests on a held-out current field) and the definition of its metrics (the
+window after convergence they are measured in). A task never changes under its name: the
+scenario each split resolves to is pinned by its SHA-256 (``Task.scenario_sha256``, checked by
+the tests and by ``Task.check_frozen``); a change makes a new version, ``-v2``.
+
+Seeds are environment seeds, as ``reset(seed=…)`` takes them: test episode i is what
+``gymnasium.make(task.gym_id).reset(seed=task.test_seeds[i])`` flies (its follower_0; every
+follower in ``pettingzoo.make("parallel", task.gym_id)``), on the world seed the environments
+derive from it (``world_seed``). Train on ``train_seeds`` only.
+
+>>> import shoal.tasks
+>>> [t.name for t in shoal.tasks.TASKS.values()][:2]
+['paper-v1', 'paper-noisy-v1']
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from shoal._core import World
+
+__all__ = ["TASKS", "Task", "TaskChangedError", "get", "names", "world_seed"]
+
+#: Every task's metrics, measured on the true slot distance d of every follower (the core's
+#: samples: at reset and after every control step) from ``window_start`` on.
+METRICS = {
+    "slot_rmse": "sqrt(mean d²) over the window, pooled over the followers (m)",
+    "p95_distance": "95th percentile of d over the window's samples and followers (m)",
+    "max_distance": "the largest d in the window, any follower (m)",
+    "energy": "propulsive work per follower: ∑ |τ · ν| Δt over the episode (J)",
+    "chattering": "the chattering index, mean over the followers (N/s, or N·m/s)",
+    "collisions": "control steps with two vehicles closer than the collision distance",
+    "packets": "acoustic packets received per follower (0 without a link)",
+}
+#: Lower is better for every metric.
+LOWER_IS_BETTER = tuple(METRICS)
+
+
+class TaskChangedError(RuntimeError):
+    """A frozen task's scenario no longer resolves to the text it was frozen with."""
+
+
+@dataclass(frozen=True)
+class Task:
+    """One frozen task (module docstring). ``scenario`` and ``test_scenario`` are presets."""
+
+    name: str
+    description: str
+    scenario: str
+    test_scenario: str
+    train_seeds: range
+    test_seeds: range
+    #: SHA-256 of the resolved scenario TOML of (training, test), shipped paths made relative.
+    scenario_sha256: tuple[str, str]
+    #: Extra keyword arguments of the environments (``FormationTask``'s).
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def gym_id(self) -> str:
+        """The Gymnasium id (one learned follower, follower_0) and PettingZoo id (every
+        follower) of the task's training scenario."""
+        return f"shoal/bench-{self.name}"
+
+    @property
+    def version(self) -> int:
+        return int(self.name.rsplit("-v", 1)[1])
+
+    def scenario_of(self, split: str) -> str:
+        """The preset ``split`` ("train" or "test") flies."""
+        if split not in ("train", "test"):
+            raise ValueError(f"split must be 'train' or 'test', got {split!r}")
+        return self.scenario if split == "train" else self.test_scenario
+
+    def window_start(self) -> float:
+        """Where the metrics' window starts (s): the scenario's ``[metrics]
+        convergence_time``, the time from which Table 2 and the ocean tier measure."""
+        import tomllib
+
+        cfg = tomllib.loads(World(self.test_scenario, 1).scenario_toml)
+        return float(cfg.get("metrics", {}).get("convergence_time", 11.0))
+
+    def resolved_sha256(self) -> tuple[str, str]:
+        """The digests ``scenario_sha256`` pins, computed now."""
+        return scenario_digest(self.scenario), scenario_digest(self.test_scenario)
+
+    def check_frozen(self) -> None:
+        """``TaskChangedError`` if the task's scenarios changed since it was frozen."""
+        now = self.resolved_sha256()
+        if now != self.scenario_sha256:
+            raise TaskChangedError(
+                f"task {self.name}'s scenarios ({self.scenario}, {self.test_scenario}) resolve to "
+                f"sha256 {now}, not the frozen {self.scenario_sha256}: a task never changes "
+                "under its name (restore the preset, or register a new version)"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready description (what ``shoal-agents bench --list --json`` prints)."""
+        return {
+            "name": self.name,
+            "version": self.version,
+            "description": self.description,
+            "gym_id": self.gym_id,
+            "scenario": self.scenario,
+            "test_scenario": self.test_scenario,
+            "train_seeds": [self.train_seeds.start, self.train_seeds.stop],
+            "test_seeds": [self.test_seeds.start, self.test_seeds.stop],
+            "scenario_sha256": list(self.scenario_sha256),
+            "window_start": self.window_start(),
+            "metrics": METRICS,
+            "lower_is_better": list(LOWER_IS_BETTER),
+        }
+
+
+def scenario_digest(preset: str) -> str:
+    """SHA-256 of a preset's resolved TOML (every key, defaults filled in), with the paths of
+    Shoal's shipped data files written relative to its data folder (so the digest does not
+    depend on where Shoal is installed)."""
+    from shoal.currents import data_dir
+
+    text = World(preset, 1).scenario_toml
+    text = text.replace(str(data_dir()) + "/", "shoal/data/")
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def world_seed(seed: int) -> int:
+    """The world seed of the episode an environment reset with ``seed`` flies (the first
+    draw of ``numpy.random.default_rng(seed)`` in [0, 2⁶³ − 1), as every Shoal env draws it)."""
+    return int(np.random.default_rng(seed).integers(0, 2**63 - 1))
+
+
+TRAIN = range(0, 1_000_000)
+TEST = range(1_000_000, 1_000_100)
+
+TASKS: dict[str, Task] = {
+    t.name: t
+    for t in (
+        Task(
+            "paper-v1",
+            "The paper's scenario as Table 2 reproduces it: eq. 24 thrusters, the layered jet, "
+            "the ±20 N disturbance, the leader's desired path known exactly",
+            "paper", "paper", TRAIN, TEST,
+            ("59b9202e6e62fe7c6612a27d907e5a3c842a2ecc41f04bdeb141cb1b2e6c9a87",
+             "59b9202e6e62fe7c6612a27d907e5a3c842a2ecc41f04bdeb141cb1b2e6c9a87"),
+        ),
+        Task(
+            "paper-noisy-v1",
+            "The paper's water with realistic information: the leader heard over the acoustic "
+            "link, DVL/USBL navigation, noisy attitude sensors",
+            "paper_noisy", "paper_noisy", TRAIN, TEST,
+            ("7fb3c44795b00b6c99eb9ab23d09299ffe63c007051395ede8c74f55da00e34c",
+             "7fb3c44795b00b6c99eb9ab23d09299ffe63c007051395ede8c74f55da00e34c"),
+        ),
+        Task(
+            "current-step-v1",
+            "A straight run through a uniform current that switches abruptly at t = 30 s",
+            "current_step", "current_step", TRAIN, TEST,
+            ("106f7b8cc981d7d7341b82e9a9a160b1c70f7e3197c63ffda861f27511db654b",
+             "106f7b8cc981d7d7341b82e9a9a160b1c70f7e3197c63ffda861f27511db654b"),
+        ),
+        Task(
+            "torpedo-v1",
+            "The real LAUV (one propeller, four tail fins) in the paper's water, exact "
+            "information",
+            "paper_lauv", "paper_lauv", TRAIN, TEST,
+            ("0021c0948f47d8b0fd2cba6f51640e56daee8a68aa71188a186e3651d4ef6cae",
+             "0021c0948f47d8b0fd2cba6f51640e56daee8a68aa71188a186e3651d4ef6cae"),
+        ),
+        Task(
+            "ocean-v1",
+            "The ocean tier: the real LAUV, the acoustic link, DVL/USBL navigation, a harder "
+            "sea, two helix turns through both layer boundaries",
+            "ocean", "ocean", TRAIN, TEST,
+            ("6ee896210bdb8552b91fadaa0e47004a9df7d1d866cbfee3c59eec624b41f292",
+             "6ee896210bdb8552b91fadaa0e47004a9df7d1d866cbfee3c59eec624b41f292"),
+        ),
+        Task(
+            "ocean-gridded-v1",
+            "The ocean tier in gridded eddy fields: three for training, test episodes on a "
+            "held-out field",
+            "ocean_gridded", "ocean_gridded_test", TRAIN, TEST,
+            ("a9766eb50e0a9ec0ec8736961764e60f25ff5c567d8af2105b89fb6d64f5e53c",
+             "7124a1f81be43cb0357e4498a2046e42f89ec79626261355a551cceb6e21bc97"),
+        ),
+        Task(
+            "swarm-v1",
+            "Eight followers in ocean conditions; a follower's observation does not depend on "
+            "the team size",
+            "swarm", "swarm", TRAIN, TEST,
+            ("9b3352cc76e57ef7f6e9b49390f982f06b658f045c3bae24a2a4610c25ec841d",
+             "9b3352cc76e57ef7f6e9b49390f982f06b658f045c3bae24a2a4610c25ec841d"),
+        ),
+    )
+}  # fmt: skip
+
+
+def names() -> list[str]:
+    """The tasks' names, in the suite's order (from the paper to the ocean)."""
+    return list(TASKS)
+
+
+def get(name: str) -> Task:
+    """A task by name; ``ValueError`` listing the tasks for an unknown one."""
+    try:
+        return TASKS[name]
+    except KeyError:
+        raise ValueError(f"unknown task {name!r}: one of {', '.join(TASKS)}") from None

@@ -1,0 +1,79 @@
+"""The frozen Shoal-Bench tasks (shoal.tasks): they load and step from Gymnasium and PettingZoo,
+their seeds are split, they are frozen, and the swarm's observation does not grow with the team."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pettingzoo
+import pytest
+import shoal
+import shoal.tasks
+from shoal.formation import FormationTask
+
+TASKS = list(shoal.tasks.TASKS.values())
+
+
+@pytest.mark.parametrize("task", TASKS, ids=lambda t: t.name)
+def test_each_task_loads_and_steps_in_gymnasium_and_pettingzoo(task) -> None:
+    task.check_frozen()
+    env = gym.make(task.gym_id)
+    obs, _ = env.reset(seed=task.test_seeds[0])
+    assert env.observation_space.contains(obs)
+    for _ in range(3):
+        obs, reward, terminated, _, _ = env.step(env.action_space.sample())
+        assert np.isfinite(reward) and not terminated
+    env.close()
+    par = pettingzoo.make("parallel", task.gym_id)
+    obs, _ = par.reset(seed=task.test_seeds[0])
+    world = shoal.World(task.scenario, 1)
+    assert sorted(obs) == sorted(world.vehicle_names[1:])
+    par.step({a: par.action_space(a).sample() for a in par.agents})
+    assert par.state().shape == par.state_space.shape
+    par.close()
+
+
+def test_train_and_test_seeds_are_disjoint_and_the_test_field_is_held_out() -> None:
+    for t in TASKS:
+        assert t.train_seeds.stop <= t.test_seeds.start or t.test_seeds.stop <= t.train_seeds.start
+        assert len(set(map(shoal.tasks.world_seed, t.test_seeds))) == len(t.test_seeds)
+    gridded = shoal.tasks.get("ocean-gridded-v1")
+    train = {f["file"] for f in shoal.World(gridded.scenario, 1).flow_fields}
+    test = {f["file"] for f in shoal.World(gridded.test_scenario, 1).flow_fields}
+    assert len(train) == 3 and len(test) == 1 and not train & test
+
+
+def test_a_task_never_changes_under_its_name(monkeypatch) -> None:
+    task = shoal.tasks.get("ocean-v1")
+    changed = shoal.tasks.Task(**{**task.__dict__, "scenario_sha256": ("0" * 64, "0" * 64)})
+    with pytest.raises(shoal.tasks.TaskChangedError, match="never changes under its name"):
+        changed.check_frozen()
+    with pytest.raises(ValueError, match="unknown task 'ocean-v2'"):
+        shoal.tasks.get("ocean-v2")
+    # The digest does not depend on where Shoal is installed: data paths are written relative.
+    assert "shoal/data/fields/eddies" in shoal.World("ocean_gridded", 1).scenario_toml.replace(
+        str(shoal.currents.data_dir()) + "/", "shoal/data/"
+    )  # fmt: skip
+
+
+def test_the_test_episode_is_what_the_gym_env_flies_on_that_seed() -> None:
+    task = shoal.tasks.get("torpedo-v1")
+    seed = task.test_seeds[4]
+    env = gym.make(task.gym_id)
+    obs, _ = env.reset(seed=seed)
+    ft = FormationTask(scenario=task.test_scenario, num_envs=1)
+    ft.reset([shoal.tasks.world_seed(seed)])
+    np.testing.assert_array_equal(obs, ft.observations()[0, 0])
+
+
+def test_the_swarm_observation_does_not_depend_on_the_team_size() -> None:
+    swarm = FormationTask(scenario="swarm", num_envs=1, learned="all")
+    trio = FormationTask(scenario="ocean", num_envs=1, learned="all")
+    assert swarm.num_learned == 8 and trio.num_learned == 2
+    assert swarm.obs_dim == trio.obs_dim
+    swarm.reset([1])
+    assert swarm.observations().shape == (1, 8, trio.obs_dim)
+    # One policy for any team: the same act function flies both teams.
+    par = pettingzoo.make("parallel", "shoal/bench-swarm-v1")
+    par.reset(seed=0)
+    assert {par.observation_space(a).shape for a in par.agents} == {(trio.obs_dim,)}
