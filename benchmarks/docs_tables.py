@@ -668,7 +668,87 @@ def ocean_table(r: Results) -> str:
     return "\n\n".join(lines)
 
 
+def _suite_num(x: float | None) -> str:
+    if x is None or not math.isfinite(x):
+        return "∞"
+    if x == 0:
+        return "0"
+    digits = max(0, min(4, 2 - math.floor(math.log10(abs(x)))))
+    return f"{x:.{digits}f}"
+
+
+def _suite_cell(c: dict[str, Any]) -> str:
+    lo, hi = c["ci95"]
+    return f"{_suite_num(c['iqm'])} [{_suite_num(lo)}, {_suite_num(hi)}]"
+
+
+def suite_table(r: Results, metric: str = "slot_rmse") -> str:
+    """The Shoal-Bench suite (benchmarks/results/suite/bench.json): one row per task, one column
+    per policy, the metric's IQM [95 % CI] over the test episodes."""
+    suite = r["suite/bench"]
+    labels = [p["label"] for p in suite["policies"]]
+    rows = []
+    for task, per in suite["results"].items():
+        rows.append([f"`{task}`", *(_suite_cell(per[label][metric]) for label in labels)])
+    return table(["task", *labels], rows)
+
+
+def suite_detail(r: Results) -> str:
+    """Every task's full table (all metrics), as ``shoal-agents bench`` writes bench.md."""
+    suite = r["suite/bench"]
+    cols = (("slot_rmse", "slot RMSE (m)"), ("p95_distance", "p95 (m)"),
+            ("max_distance", "max (m)"), ("energy", "energy (J)"),
+            ("chattering", "chattering"), ("collisions", "collisions"),
+            ("packets", "packets"))  # fmt: skip
+    out = []
+    for task, per in suite["results"].items():
+        rows = []
+        for label, cell in per.items():
+            imp = cell.get("improvement_over_reference")
+            p = "–" if imp is None else (
+                f"{imp['p']:.2f} [{imp['ci95'][0]:.2f}, {imp['ci95'][1]:.2f}]")
+            rows.append([label, *(_suite_cell(cell[k]) for k, _ in cols), p])
+        out.append(f"**{task}**\n\n" + table(["policy", *(h for _, h in cols),
+                                                "P(better than SMC)"], rows))  # fmt: skip
+    return "\n\n".join(out)
+
+
+def suite_value(r: Results, task: str, policy: str, metric: str) -> str:
+    """One IQM of the suite (a metric of a policy on a task)."""
+    return _suite_num(r["suite/bench"]["results"][task][policy][metric]["iqm"])
+
+
+def suite_ratio(r: Results, task: str, other: str, metric: str = "p95_distance",
+                policy: str = "adaptive_smc") -> str:  # fmt: skip
+    """How many times ``policy``'s IQM of ``metric`` on ``task`` is its IQM on ``other``."""
+    res = r["suite/bench"]["results"]
+    return sig(res[task][policy][metric]["iqm"] / res[other][policy][metric]["iqm"], 2)
+
+
+def suite_vs(r: Results, task: str, a: str, b: str, metric: str = "slot_rmse") -> str:
+    """How many times policy ``a``'s IQM of ``metric`` on ``task`` is policy ``b``'s."""
+    res = r["suite/bench"]["results"][task]
+    return sig(res[a][metric]["iqm"] / res[b][metric]["iqm"], 2)
+
+
+def suite_p(r: Results, task: str, policy: str) -> str:
+    """A policy's probability of improvement on the adaptive SMC on a task."""
+    return f"{r['suite/bench']['results'][task][policy]['improvement_over_reference']['p']:.2f}"
+
+
+def suite_episodes(r: Results) -> str:
+    suite = r["suite/bench"]
+    return f"{suite['episodes']} test episodes per task and policy ({suite['reps']} resamples)"
+
+
 RENDERERS: dict[str, Callable[..., str]] = {
+    "suite-table": suite_table,
+    "suite-detail": suite_detail,
+    "suite-episodes": suite_episodes,
+    "suite-value": suite_value,
+    "suite-ratio": suite_ratio,
+    "suite-p": suite_p,
+    "suite-vs": suite_vs,
     "control-table": control_table,
     "still-water": still_water,
     "mpc-measured": mpc_measured,

@@ -14,7 +14,10 @@ of such episodes, a CI that reaches them is infinite.
 
 A policy is an analytic controller, ``zero``/``random``, or a file (SB3 ``model.zip``, RLlib
 checkpoint, BC ``.pt``, ``.onnx``); ``LABEL=SPEC`` names it, and ``{task}`` in SPEC is replaced
-by each task's name (one learned policy per task: ``ppo=runs/ppo-{task}/model.zip``).
+by each task's name (one learned policy per task: ``ppo=runs/ppo-{task}/model.zip``). Several
+comma-separated specs (``ppo=runs/ppo-{task}-s0/model.zip,runs/ppo-{task}-s1/model.zip``: one
+per training seed) are pooled into one row: every model flies the same test episodes, and the
+IQM and its bootstrap run over all of them (runs = training seeds × episodes).
 """
 
 from __future__ import annotations
@@ -54,8 +57,10 @@ class Entry:
     label: str
     spec: str
 
-    def spec_for(self, task: str) -> str:
-        return self.spec.replace("{task}", task)
+    def specs_for(self, task: str) -> list[str]:
+        """The policies of this entry on ``task``: several (``A,B,C``, e.g. one per training
+        seed) are pooled into one row, their episodes together."""
+        return [s.replace("{task}", task) for s in self.spec.split(",")]
 
 
 def parse_entries(items: list[str]) -> list[Entry]:
@@ -191,27 +196,26 @@ def bench(
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"{out} exists and is not a folder")
-    plan: list[tuple[Task, Entry, Policy, Any]] = []
+    plan: list[tuple[Task, Entry, int, Policy, Any]] = []
     for t in chosen:
         t.check_frozen()
         for e in entries:
-            spec = e.spec_for(t.name)
-            policy = load_policy(spec)
-            formation = None
-            if not policy.is_analytic:
-                formation = make_task(policy, t.test_scenario)  # ValueError if it cannot act
-            plan.append((t, e, policy, formation))
+            for k, spec in enumerate(e.specs_for(t.name)):
+                policy = load_policy(spec)
+                formation = None
+                if not policy.is_analytic:  # ValueError if it cannot act in the task
+                    formation = make_task(policy, t.test_scenario)
+                plan.append((t, e, k, policy, formation))
     show = sys.stderr.isatty() if progress is None else progress
     bar = tqdm(total=len(plan) * episodes, unit="episode", desc="bench", disable=not show)
     rows: dict[str, dict[str, list[dict[str, Any]]]] = {t.name: {} for t in chosen}
     try:
-        for t, e, policy, formation in plan:
+        for t, e, k, policy, formation in plan:
             bar.set_postfix_str(f"{t.name} · {e.label}")
-            eps = []
+            eps = rows[t.name].setdefault(e.label, [])
             for seed in list(t.test_seeds)[:episodes]:
-                eps.append(episode_metrics(policy, t, seed, formation))
+                eps.append({**episode_metrics(policy, t, seed, formation), "model": k})
                 bar.update(1)
-            rows[t.name][e.label] = eps
     finally:
         bar.close()
     result = summarize(chosen, entries, rows, episodes, reps)
@@ -232,7 +236,7 @@ def summarize(
         per: dict[str, Any] = {}
         for e in entries:
             eps = rows[t.name][e.label]
-            cell: dict[str, Any] = {"spec": e.spec_for(t.name), "episodes": eps}
+            cell: dict[str, Any] = {"specs": e.specs_for(t.name), "episodes": eps}
             for k in METRICS:
                 iqm, lo, hi = iqm_ci([float(x[k]) for x in eps], reps)
                 cell[k] = {"iqm": iqm, "ci95": [lo, hi]}

@@ -127,9 +127,11 @@ def _train_rllib(args: argparse.Namespace) -> int:
                       address=args.address, num_env_runners=args.num_env_runners,
                       num_envs_per_env_runner=args.num_envs_per_env_runner,
                       policies=args.policies, env_route=args.env_route, resume=args.resume,
-                      stop_score=args.stop_score, progress=sys.stderr.isatty())  # fmt: skip
+                      stop_score=args.stop_score, progress=sys.stderr.isatty(),
+                      critic=args.critic)  # fmt: skip
     c = cfg["cluster"]
-    print(f"trained RLlib PPO ({args.action_mode} actions, {args.scenario}, {args.policies} "
+    algo = "MAPPO" if args.critic == "centralised" else "PPO"
+    print(f"trained RLlib {algo} ({args.action_mode} actions, {args.scenario}, {args.policies} "
           f"policy) for {cfg['env_steps']} env steps ({cfg['agent_steps']} agent steps; asked "
           f"{cfg['timesteps_requested']}) in {cfg['training_wall_time_s']:.1f} s on "
           f"{c['nodes']} node(s) / {c['cpus']} CPUs → {args.out / 'checkpoint'}")  # fmt: skip
@@ -463,6 +465,14 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("shared", "per_follower"),
         default="shared",
         help="one policy for every learned follower, or one per follower",
+    )
+    r.add_argument(
+        "--critic",
+        choices=("local", "centralised"),
+        default="local",
+        help="the value function's input: the agent's observation (independent PPO), or that "
+        "and the global state (MAPPO: a centralised critic; the policy still acts on its own "
+        "observation)",
     )
     r.add_argument(
         "--env-route",

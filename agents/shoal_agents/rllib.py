@@ -58,6 +58,10 @@ RECORD_FORMAT = "shoal-agents.rllib/1"
 SHARED = "shared"
 ROUTES = ("native", "pettingzoo")
 POLICY_MODES = ("shared", "per_follower")
+#: The value function's input: the agent's own observation (independent PPO), or with the
+#: PettingZoo global state appended (MAPPO's centralised critic; the policy still acts on the
+#: agent's own observation).
+CRITICS = ("local", "centralised")
 CONFIG_KEYS = ("fcnet_hiddens", "fcnet_activation")  # RLModule model_config, not training()
 EVAL_SEED = 10_000  # as SB3 training's evaluations
 
@@ -87,14 +91,22 @@ def _define_env() -> type:
         ``shoal.formation_v1`` (all agents end together), the same episode for the same reset seed.
         ``config``: ``FormationTask`` keyword arguments (``learned`` defaults to every follower)."""
 
-        def __init__(self, config: dict[str, Any] | None = None) -> None:
+        def __init__(self, config: dict[str, Any] | None = None,
+                     critic: str = "local") -> None:  # fmt: skip
             super().__init__()
             kwargs = dict(config or {})
             kwargs.setdefault("learned", "all")
+            if critic not in CRITICS:
+                raise ValueError(f"critic must be one of {CRITICS}, got {critic!r}")
             self.task = FormationTask(num_envs=1, **kwargs)
+            self.centralised = critic == "centralised"
             self.possible_agents = list(self.task.learned)
             self.agents = list(self.possible_agents)
-            obs = spaces.Box(self.task.obs_low, self.task.obs_high, dtype=np.float32)
+            low, high = self.task.obs_low, self.task.obs_high
+            if self.centralised:  # each agent's observation, then the global state
+                low = np.concatenate([low, self.task.state_low])
+                high = np.concatenate([high, self.task.state_high])
+            obs = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
             act = spaces.Box(-1.0, 1.0, (self.task.action_dim,), dtype=np.float32)
             self.observation_spaces = dict.fromkeys(self.possible_agents, obs)
             self.action_spaces = dict.fromkeys(self.possible_agents, act)
@@ -108,8 +120,15 @@ def _define_env() -> type:
             # The world seed as formation_v1.parallel_env draws it: the same episode.
             self.task.reset([int(self._rng.integers(0, 2**63 - 1))])
             self.agents = list(self.possible_agents)
-            obs = self.task.observations()[0]
+            obs = self._observations()
             return {a: obs[i] for i, a in enumerate(self.agents)}, {}
+
+        def _observations(self) -> NDArray[np.float32]:
+            obs = self.task.observations()[0]
+            if not self.centralised:
+                return obs
+            state = self.task.global_state()[0]
+            return np.concatenate([obs, np.broadcast_to(state, (len(obs), len(state)))], axis=1)
 
         def step(self, action_dict: dict[str, Any]) -> tuple[dict[str, Any], ...]:
             agents = self.agents
@@ -121,7 +140,7 @@ def _define_env() -> type:
                 raise ValueError(f"each action must have shape ({self.task.action_dim},)")
             self.task.step(np.clip(a, -1.0, 1.0)[None])
             out = self.task.outcome()
-            obs = self.task.observations()[0]
+            obs = self._observations()
             term, trunc = bool(out["terminated"][0]), bool(out["truncated"][0])
             rewards = out["reward"][0].tolist()
             if term or trunc:
@@ -139,23 +158,74 @@ def _define_env() -> type:
     return FormationMultiAgentEnv
 
 
+def _define_critic_module() -> type:
+    """MAPPO's RLModule: a Gaussian policy on the agent's own observation (the first
+    ``local_obs_dim`` values of its input) and a value function on the whole input (the
+    observation and the global state: a centralised, agent-specific critic)."""
+    require_ray()
+    import torch
+    from ray.rllib.core.columns import Columns
+    from ray.rllib.core.distribution.torch.torch_distribution import TorchDiagGaussian
+    from ray.rllib.core.rl_module.apis import ValueFunctionAPI
+    from ray.rllib.core.rl_module.torch import TorchRLModule
+
+    def mlp(inputs: int, hidden: list[int], outputs: int, activation: str) -> Any:
+        act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[activation]
+        layers: list[Any] = []
+        for h in hidden:
+            layers += [torch.nn.Linear(inputs, h), act()]
+            inputs = h
+        layers.append(torch.nn.Linear(inputs, outputs))
+        return torch.nn.Sequential(*layers)
+
+    class CentralisedCriticModule(TorchRLModule, ValueFunctionAPI):  # type: ignore[misc]
+        def setup(self) -> None:
+            cfg = self.model_config
+            self.local_dim = int(cfg["local_obs_dim"])
+            hidden = list(cfg.get("fcnet_hiddens", [128, 128]))
+            activation = cfg.get("fcnet_activation", "tanh")
+            actions = int(self.action_space.shape[0])
+            self._pi = mlp(self.local_dim, hidden, 2 * actions, activation)
+            if not self.inference_only:
+                self._vf = mlp(int(self.observation_space.shape[0]), hidden, 1, activation)
+            self.action_dist_cls = TorchDiagGaussian
+
+        def _forward(self, batch: dict[str, Any], **kwargs: Any) -> dict[str, Any]:
+            local = batch[Columns.OBS][..., : self.local_dim]
+            return {Columns.ACTION_DIST_INPUTS: self._pi(local)}
+
+        def compute_values(self, batch: dict[str, Any], embeddings: Any = None) -> Any:
+            return self._vf(batch[Columns.OBS]).squeeze(-1)
+
+    CentralisedCriticModule.__qualname__ = "CentralisedCriticModule"  # pickled by reference
+    CentralisedCriticModule.__module__ = __name__
+    return CentralisedCriticModule
+
+
 def __getattr__(name: str) -> Any:
-    """``FormationMultiAgentEnv``, defined (Ray imported) when first asked for."""
-    if name == "FormationMultiAgentEnv":
-        cls = globals().get("_env_class") or _define_env()
-        globals()["_env_class"] = cls
+    """``FormationMultiAgentEnv`` and ``CentralisedCriticModule``, defined (Ray imported) when
+    first asked for."""
+    makers = {"FormationMultiAgentEnv": _define_env,
+              "CentralisedCriticModule": _define_critic_module}  # fmt: skip
+    if name in makers:
+        key = f"_class_{name}"
+        cls = globals().get(key) or makers[name]()
+        globals()[key] = cls
         return cls
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def make_env(env_config: dict[str, Any]) -> Any:
     """The env creator registered as ``shoal-formation``: ``{"route": "native" |
-    "pettingzoo", "task": FormationTask kwargs}``."""
+    "pettingzoo", "task": FormationTask kwargs, "critic": "local" | "centralised"}``."""
     cfg = dict(env_config)
     route = cfg.get("route", "native")
     task = dict(cfg.get("task", {}))
+    critic = cfg.get("critic", "local")
     if route == "native":
-        return __getattr__("FormationMultiAgentEnv")(task)
+        return __getattr__("FormationMultiAgentEnv")(task, critic)
+    if critic != "local":
+        raise ValueError("a centralised critic needs the native env route")
     if route == "pettingzoo":
         from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
         from shoal.formation_v1 import parallel_env
@@ -212,8 +282,10 @@ def load_rllib_config(path: str | Path | None = None) -> dict[str, Any]:
 def build_config(
     task: dict[str, Any], hyper: dict[str, Any], *, seed: int, num_env_runners: int,
     num_envs_per_env_runner: int, policies: str = "shared", route: str = "native",
+    critic: str = "local",
 ) -> Any:  # fmt: skip
-    """The ``PPOConfig`` of a run (no Ray connection needed to build it)."""
+    """The ``PPOConfig`` of a run (no Ray connection needed to build it). ``critic =
+    "centralised"``: MAPPO (``CentralisedCriticModule`` on the observation + global state)."""
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
@@ -222,6 +294,10 @@ def build_config(
         raise ValueError(f"policies must be one of {POLICY_MODES}, got {policies!r}")
     if route not in ROUTES:
         raise ValueError(f"env route must be one of {ROUTES}, got {route!r}")
+    if critic not in CRITICS:
+        raise ValueError(f"critic must be one of {CRITICS}, got {critic!r}")
+    if critic == "centralised" and route != "native":
+        raise ValueError("a centralised critic needs the native env route")
     probe = FormationTask(num_envs=1, **{"learned": "all", **task})  # ValueError early
     agents = list(probe.learned)
     model = {k: hyper[k] for k in CONFIG_KEYS if k in hyper}
@@ -231,10 +307,15 @@ def build_config(
         training["lambda_"] = training.pop("lambda")
     module_ids = [SHARED] if policies == "shared" else agents
     mapping = map_shared if policies == "shared" else map_per_follower
-    specs = {m: RLModuleSpec(model_config=dict(model)) for m in module_ids}
+    if critic == "centralised":
+        cls = __getattr__("CentralisedCriticModule")
+        model["local_obs_dim"] = probe.obs_dim
+        specs = {m: RLModuleSpec(module_class=cls, model_config=dict(model)) for m in module_ids}
+    else:
+        specs = {m: RLModuleSpec(model_config=dict(model)) for m in module_ids}
     return (
         PPOConfig()
-        .environment(ENV_NAME, env_config={"route": route, "task": task})
+        .environment(ENV_NAME, env_config={"route": route, "task": task, "critic": critic})
         .multi_agent(policies=set(module_ids), policy_mapping_fn=mapping)
         .env_runners(
             num_env_runners=num_env_runners,
@@ -252,12 +333,16 @@ def build_config(
 # ---- training ----------------------------------------------------------------------------
 
 
-def _act_fn(modules: dict[str, Any], order: list[str]) -> Any:
+def _act_fn(modules: dict[str, Any], order: list[str], pad: int = 0) -> Any:
     """Deterministic actions (n, A) for observations (n, D), row i acted by ``order[i]``'s
-    module (every row by one module when ``order`` has one entry)."""
+    module (every row by one module when ``order`` has one entry). ``pad``: the width of the
+    global state a centralised-critic module's input carries after the observation (zeros here:
+    its policy reads the observation only)."""
     import torch
 
     def one(module: Any, obs: NDArray[np.float32]) -> NDArray[np.float32]:
+        if pad:
+            obs = np.concatenate([obs, np.zeros((len(obs), pad), np.float32)], axis=1)
         with torch.no_grad():
             out = module.forward_inference({"obs": torch.as_tensor(obs, dtype=torch.float32)})
             dist = module.get_inference_action_dist_cls().from_logits(out["action_dist_inputs"])
@@ -277,10 +362,13 @@ def _act_fn(modules: dict[str, Any], order: list[str]) -> Any:
 
 
 def _record(task: dict[str, Any], policies: str, agents: list[str], route: str, seed: int,
-            env_steps: int, agent_steps: int) -> dict[str, Any]:  # fmt: skip
+            env_steps: int, agent_steps: int, critic: str = "local",
+            state_dim: int = 0) -> dict[str, Any]:  # fmt: skip
     return {
         "format": RECORD_FORMAT,
-        "algo": "rllib-ppo",
+        "algo": "rllib-mappo" if critic == "centralised" else "rllib-ppo",
+        "critic": critic,
+        "state_dim": state_dim,
         "task": task,
         "policies": policies,
         "agents": agents,
@@ -357,10 +445,11 @@ def train_rllib(
     address: str | None = None, num_env_runners: int = 2, num_envs_per_env_runner: int = 8,
     policies: str = "shared", env_route: str = "native", resume: bool = False,
     checkpoint_every: int | None = None, progress: bool = False,
-    stop_score: float | None = None,
+    stop_score: float | None = None, critic: str = "local",
 ) -> dict[str, Any]:  # fmt: skip
-    """Train RLlib PPO for ``timesteps`` env steps (one env step = every learned follower
-    acting once; RLlib trains whole iterations, so the count reached is reported); returns the
+    """Train RLlib PPO (``critic="centralised"``: MAPPO) for ``timesteps`` env steps (one env
+    step = every learned follower acting once; RLlib trains whole iterations, so the count
+    reached is reported); returns the
     ``config.json`` dict. See the module docs for what is written. ``stop_score``: stop at the
     first evaluation (``eval_every``) whose formation score reaches it."""
     if stop_score is not None and not eval_every:
@@ -383,17 +472,21 @@ def train_rllib(
         raise ValueError(f"--resume: {out} holds no checkpoint of a shoal-agents RLlib run")
     if start_from is not None:
         rec = read_record(start_from) or {}
-        if rec.get("task") != task or rec.get("policies") != policies:
+        if (rec.get("task") != task or rec.get("policies") != policies
+                or rec.get("critic", "local") != critic):  # fmt: skip
             raise ValueError(f"--resume: {start_from} was trained on task {rec.get('task')} "
-                             f"with {rec.get('policies')} policies, not {task} with "
-                             f"{policies}")  # fmt: skip
+                             f"with {rec.get('policies')} policies and a "
+                             f"{rec.get('critic', 'local')} critic, not {task} with "
+                             f"{policies} and {critic}")  # fmt: skip
     elif (out / "checkpoint").exists():
         raise ValueError(f"{out} already holds a trained run: --resume to continue it, or "
                          "another --out")  # fmt: skip
     config = build_config(task, hyper, seed=seed, num_env_runners=num_env_runners,
                           num_envs_per_env_runner=num_envs_per_env_runner,
-                          policies=policies, route=env_route)  # fmt: skip
-    agents = list(FormationTask(num_envs=1, **{"learned": "all", **task}).learned)
+                          policies=policies, route=env_route, critic=critic)  # fmt: skip
+    probe = FormationTask(num_envs=1, **{"learned": "all", **task})
+    agents = list(probe.learned)
+    state_dim = len(probe.state_low) if critic == "centralised" else 0
     with connect(address) as cluster:
         out.mkdir(parents=True, exist_ok=True)
         register_rllib_env()
@@ -408,7 +501,8 @@ def train_rllib(
                                start_from=start_from, checkpoint_every=checkpoint_every,
                                progress=progress, num_env_runners=num_env_runners,
                                num_envs_per_env_runner=num_envs_per_env_runner,
-                               config_path=config_path, stop_score=stop_score)  # fmt: skip
+                               config_path=config_path, stop_score=stop_score,
+                               critic=critic, state_dim=state_dim)  # fmt: skip
         finally:
             algo.stop()
 
@@ -418,7 +512,8 @@ def _train_loop(algo: Any, cluster: Any, task: dict[str, Any], hyper: dict[str, 
                 route: str, eval_every: int, eval_episodes: int, start_from: Path | None,
                 checkpoint_every: int | None, progress: bool, num_env_runners: int,
                 num_envs_per_env_runner: int, config_path: str | Path | None,
-                stop_score: float | None = None) -> dict[str, Any]:  # fmt: skip
+                stop_score: float | None = None, critic: str = "local",
+                state_dim: int = 0) -> dict[str, Any]:  # fmt: skip
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
 
@@ -448,11 +543,12 @@ def _train_loop(algo: Any, cluster: Any, task: dict[str, Any], hyper: dict[str, 
     node_ids = _runner_nodes(algo)
 
     def record() -> dict[str, Any]:
-        return _record(task, policies, agents, route, seed, env_steps, agent_steps)
+        return _record(task, policies, agents, route, seed, env_steps, agent_steps, critic,
+                       state_dim)  # fmt: skip
 
     def evaluate_now() -> dict[str, Any]:
         act = _act_fn({m: algo.get_module(m) for m in modules},
-                      [SHARED] if policies == "shared" else agents)  # fmt: skip
+                      [SHARED] if policies == "shared" else agents, state_dim)  # fmt: skip
         policy = Policy(f"rllib@{env_steps}", act=act, task=task)
         r = evaluate(policy, scenario=task["scenario"], episodes=eval_episodes, seed=EVAL_SEED)
         entry = {"env_steps": env_steps, "agent_steps": agent_steps,
@@ -551,6 +647,7 @@ def _train_loop(algo: Any, cluster: Any, task: dict[str, Any], hyper: dict[str, 
         "scenario": task["scenario"],
         "task": task,
         "policies": policies,
+        "critic": critic,
         "modules": modules,
         "env_route": route,
         "env_steps": env_steps,
@@ -623,9 +720,10 @@ def load_rllib_policy(path: str | os.PathLike[str]) -> Policy:
         quiet.setLevel(level)
     order = [SHARED] if rec["policies"] == "shared" else list(rec["agents"])
     some = modules[rec["modules"][0]]
-    obs_dim = int(some.observation_space.shape[0])
+    pad = int(rec.get("state_dim", 0)) if rec.get("critic") == "centralised" else 0
+    obs_dim = int(some.observation_space.shape[0]) - pad
     action_dim = int(some.action_space.shape[0])
     name = p.name if p.name not in ("checkpoint", "best_checkpoint") else str(p)
-    return Policy(name, act=_act_fn(modules, order), task=dict(rec.get("task", {})),
+    return Policy(name, act=_act_fn(modules, order, pad), task=dict(rec.get("task", {})),
                   obs_dim=obs_dim, action_dim=action_dim,
                   task_source=str(p / RECORD))  # fmt: skip

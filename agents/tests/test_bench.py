@@ -174,7 +174,14 @@ def test_a_learned_policy_per_task_by_its_placeholder(tiny_ppo, tmp_path) -> Non
     r = bench(["paper-v1"], ["smc=adaptive_smc", f"ppo={tmp_path}/{{task}}/model.zip"],
               tmp_path / "out", episodes=2, reps=200)  # fmt: skip
     cell = r["results"]["paper-v1"]["ppo"]
-    assert cell["spec"] == f"{tmp_path}/paper-v1/model.zip"
+    assert cell["specs"] == [f"{tmp_path}/paper-v1/model.zip"]
     assert r["results"]["paper-v1"]["smc"]["slot_rmse"]["iqm"] < cell["slot_rmse"]["iqm"]
+    # Two models (training seeds) pooled into one row: both fly the same test episodes.
+    r = bench(["paper-v1"], [f"two={tiny_ppo},{folder / 'model.zip'}"], tmp_path / "p",
+              episodes=2, reps=200)  # fmt: skip
+    eps = r["results"]["paper-v1"]["two"]["episodes"]
+    assert [(e["model"], e["seed"]) for e in eps] == [(0, 1_000_000), (0, 1_000_001),
+                                                       (1, 1_000_000), (1, 1_000_001)]  # fmt: skip
+    assert eps[0]["slot_rmse"] == eps[2]["slot_rmse"]  # the same model bytes
     with pytest.raises(ValueError, match="acts in 3 dimensions"):  # a paper model on the ocean
         bench(["ocean-v1"], [str(tiny_ppo)], tmp_path / "o", episodes=1, reps=200)

@@ -372,6 +372,51 @@ def test_one_policy_per_follower_trains_and_evaluates(tmp_path) -> None:
         policy.act(np.zeros((1, policy.obs_dim), np.float32))
 
 
+def test_mappo_critic_reads_the_global_state_and_the_policy_only_its_observation(
+    tmp_path,
+) -> None:
+    import torch
+    from ray.rllib.core.rl_module.rl_module import RLModule
+    from shoal_agents import evaluate, load_policy
+    from shoal_agents.rllib import make_env, train_rllib
+
+    # The env hands each agent its observation, then the global state (formation_v1's).
+    env = make_env({"route": "native", "task": {"scenario": "paper"}, "critic": "centralised"})
+    obs, _ = env.reset(seed=2)
+    state = env.task.global_state()[0]
+    d = env.task.obs_dim
+    for i, agent in enumerate(env.agents):
+        np.testing.assert_array_equal(obs[agent][:d], env.task.observations()[0, i])
+        np.testing.assert_array_equal(obs[agent][d:], state)
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY_RLLIB.replace("800", "200").replace("minibatch_size = 200",
+                                                            "minibatch_size = 100"))  # fmt: skip
+    out = tmp_path / "mappo"
+    r = train_rllib(scenario="paper", timesteps=200, seed=1, out=out, max_episode_steps=50,
+                    config_path=cfg, num_env_runners=0, num_envs_per_env_runner=1,
+                    critic="centralised")  # fmt: skip
+    assert r["critic"] == "centralised"
+    module = RLModule.from_checkpoint(
+        str(out / "checkpoint" / "learner_group" / "learner" / "rl_module" / "shared")
+    )
+    assert type(module).__name__ == "CentralisedCriticModule"
+    x = torch.as_tensor(np.stack([obs[a] for a in env.agents]), dtype=torch.float32)
+    y = x.clone()
+    y[:, d:] += 1.0  # another global state, the same observations
+    with torch.no_grad():
+        assert not torch.allclose(
+            module.compute_values({"obs": x}), module.compute_values({"obs": y})
+        )
+        a = module.forward_inference({"obs": x})["action_dist_inputs"]
+        b = module.forward_inference({"obs": y})["action_dist_inputs"]
+    torch.testing.assert_close(a, b)  # the policy reads its own observation only
+    policy = load_policy(str(out / "checkpoint"))
+    assert (policy.obs_dim, policy.action_dim) == (d, 3)
+    assert 0.0 < evaluate(policy, episodes=1, seed=3, steps=30).formation_score <= 1.0
+    with pytest.raises(ValueError, match="native env route"):
+        make_env({"route": "pettingzoo", "task": {"scenario": "paper"}, "critic": "centralised"})
+
+
 def test_iterations_without_a_finished_episode_count_zero() -> None:
     from shoal_agents.rllib import _count
 

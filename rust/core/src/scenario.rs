@@ -1112,9 +1112,12 @@ mod tests {
     #[test]
     fn presets_load() {
         // The gridded presets need a field reader: rust/core/tests/grid.rs registers one and
-        // loads `gridded`; the Python tests load both.
+        // loads `gridded`; the Python tests load all three.
         let gridded = ["gridded", "ocean_gridded", "ocean_gridded_test"];
-        for (name, _) in SCENARIO_PRESETS.iter().filter(|(n, _)| !gridded.contains(n)) {
+        for (name, _) in SCENARIO_PRESETS
+            .iter()
+            .filter(|(n, _)| !gridded.contains(n))
+        {
             Scenario::load(name).unwrap_or_else(|e| panic!("{name}: {e}"));
         }
         for name in gridded {

@@ -1,0 +1,134 @@
+"""Train Shoal-Bench's learned baselines on every task's training scenario and seeds.
+
+``python benchmarks/train_suite.py [--timesteps N] [--out runs/suite]`` runs, one after the
+other, for every task of ``shoal.tasks``:
+
+- PPO (SB3, 500 000 timesteps, the packaged ``ppo.toml``: one policy shared by the task's
+  followers, absolute actions), training seeds 0, 1, 2 (``shoal-agents train --algo ppo
+  --scenario <preset>``);
+- BC: an expert dataset of the adaptive SMC (10 episodes, environment seeds 100-109: training
+  seeds), then ``shoal-agents bc`` with seeds 0, 1, 2 and 2 DAgger rounds;
+- MAPPO (RLlib, ``--critic centralised``: the value function reads the agent's observation and
+  PettingZoo's global state, the shared policy its own observation), 150 000 env steps (every
+  follower acts in each), training seeds 0, 1, 2, one env runner of 8 envs.
+
+``--baselines ppo bc mappo`` picks which (all by default; they may run as separate processes
+side by side, each writing its own ``training-<baseline>.json``).
+
+Each run's wall-clock (training, and the whole command) and throughput (timesteps per second
+of training: follower steps for SB3, env steps for RLlib) go to
+``benchmarks/results/suite/training-<baseline>.json``; ``bench_suite_command()`` is the
+``bench`` command that scores them beside the analytic controllers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import shoal.tasks
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "benchmarks" / "results" / "suite"
+CLI = [str(Path(sys.executable).with_name("shoal-agents"))]
+SEEDS = (0, 1, 2)
+ANALYTIC = ("adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid")
+
+
+def _run(argv: list[str]) -> float:
+    t0 = time.perf_counter()
+    subprocess.run([*CLI, *argv], check=True)
+    return time.perf_counter() - t0
+
+
+def bench_suite_command(out: Path, episodes: int = 20) -> list[str]:
+    """The ``shoal-agents bench`` arguments scoring the analytic and the learned baselines."""
+    ppo = ",".join(f"{out}/ppo-{{task}}-s{s}/model.zip" for s in SEEDS)
+    mappo = ",".join(f"{out}/mappo-{{task}}-s{s}/checkpoint" for s in SEEDS)
+    bc = ",".join(f"{out}/bc-{{task}}-s{s}.pt" for s in SEEDS)
+    return ["bench", "--policies", *ANALYTIC, f"ppo={ppo}", f"mappo={mappo}",
+            f"bc+dagger={bc}", "--episodes", str(episodes), "--out", str(RESULTS)]  # fmt: skip
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--timesteps", type=int, default=500_000)
+    p.add_argument("--out", type=Path, default=ROOT / "runs" / "suite")
+    p.add_argument("--mappo-timesteps", type=int, default=150_000)
+    p.add_argument("--tasks", nargs="+", default=shoal.tasks.names())
+    p.add_argument("--baselines", nargs="+", default=["ppo", "bc", "mappo"],
+                   choices=["ppo", "bc", "mappo"])  # fmt: skip
+    args = p.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    for baseline in args.baselines:
+        record_path = RESULTS / f"training-{baseline}.json"
+        record = {"runs": [], "timesteps": args.mappo_timesteps if baseline == "mappo"
+                  else args.timesteps if baseline == "ppo" else None}  # fmt: skip
+        for name in args.tasks:
+            record["runs"] += TRAIN[baseline](shoal.tasks.get(name), args)
+            record_path.write_text(json.dumps(record, indent=1) + "\n")
+    print(" ".join(["shoal-agents", *bench_suite_command(args.out)]))
+
+
+def _ppo(task: shoal.tasks.Task, args: argparse.Namespace) -> list[dict[str, object]]:
+    runs: list[dict[str, object]] = []
+    name = task.name
+    for seed in SEEDS:
+        out = args.out / f"ppo-{name}-s{seed}"
+        wall = _run(["train", "--algo", "ppo", "--scenario", task.scenario, "--timesteps",
+                     str(args.timesteps), "--seed", str(seed), "--out", str(out)])  # fmt: skip
+        cfg = json.loads((out / "config.json").read_text())
+        trained, train_s = int(cfg["timesteps"]), float(cfg["training_wall_time_s"])
+        runs.append({"task": name, "baseline": "ppo", "seed": seed, "timesteps": trained,
+                     "training_s": train_s, "command_s": wall,
+                     "timesteps_per_s": trained / train_s})  # fmt: skip
+        print(f"{name} ppo seed {seed}: {trained} steps in {wall:.0f} s", flush=True)
+    return runs
+
+
+def _bc(task: shoal.tasks.Task, args: argparse.Namespace) -> list[dict[str, object]]:
+    runs: list[dict[str, object]] = []
+    name = task.name
+    data = args.out / f"data-{name}"
+    if not data.exists():
+        _run(["dataset", "--controller", "adaptive_smc", "--scenario", task.scenario,
+              "--episodes", "10", "--seed", "100", "--out", str(data)])  # fmt: skip
+    for seed in SEEDS:
+        out = args.out / f"bc-{name}-s{seed}.pt"
+        wall = _run(["bc", "--dataset", str(data), "--seed", str(seed), "--dagger", "2",
+                     "--out", str(out)])  # fmt: skip
+        runs.append({"task": name, "baseline": "bc+dagger", "seed": seed, "command_s": wall})
+        print(f"{name} bc seed {seed}: {wall:.0f} s", flush=True)
+    return runs
+
+
+def _mappo(task: shoal.tasks.Task, args: argparse.Namespace) -> list[dict[str, object]]:
+    runs: list[dict[str, object]] = []
+    for seed in SEEDS:
+        out = args.out / f"mappo-{task.name}-s{seed}"
+        if out.exists():
+            shutil.rmtree(out)
+        wall = _run(["train", "--backend", "rllib", "--critic", "centralised", "--scenario",
+                     task.scenario, "--timesteps", str(args.mappo_timesteps), "--seed", str(seed),
+                     "--num-env-runners", "1", "--num-envs-per-env-runner", "8",
+                     "--out", str(out)])  # fmt: skip
+        cfg = json.loads((out / "config.json").read_text())
+        steps, train_s = int(cfg["env_steps"]), float(cfg["training_wall_time_s"])
+        runs.append({"task": task.name, "baseline": "mappo", "seed": seed, "env_steps": steps,
+                     "agent_steps": int(cfg["agent_steps"]), "training_s": train_s,
+                     "command_s": wall, "env_steps_per_s": steps / train_s})  # fmt: skip
+        print(f"{task.name} mappo seed {seed}: {steps} env steps in {wall:.0f} s", flush=True)
+    return runs
+
+
+TRAIN = {"ppo": _ppo, "bc": _bc, "mappo": _mappo}
+
+
+if __name__ == "__main__":
+    main()
