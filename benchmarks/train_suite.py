@@ -9,7 +9,7 @@ other, for every task of ``shoal.tasks``:
 - BC: an expert dataset of the adaptive SMC (10 episodes, environment seeds 100-109: training
   seeds), then ``shoal-agents bc`` with seeds 0, 1, 2 and 2 DAgger rounds;
 - MAPPO (RLlib, ``--critic centralised``: the value function reads the agent's observation and
-  PettingZoo's global state, the shared policy its own observation), 150 000 env steps (every
+  PettingZoo's global state, the shared policy its own observation), 60 000 env steps (every
   follower acts in each), training seeds 0, 1, 2, one env runner of 8 envs.
 
 ``--baselines ppo bc mappo`` picks which (all by default; they may run as separate processes
@@ -59,7 +59,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--timesteps", type=int, default=500_000)
     p.add_argument("--out", type=Path, default=ROOT / "runs" / "suite")
-    p.add_argument("--mappo-timesteps", type=int, default=150_000)
+    p.add_argument("--mappo-timesteps", type=int, default=60_000)
     p.add_argument("--tasks", nargs="+", default=shoal.tasks.names())
     p.add_argument("--baselines", nargs="+", default=["ppo", "bc", "mappo"],
                    choices=["ppo", "bc", "mappo"])  # fmt: skip

@@ -17,13 +17,14 @@ holds these floors):
    task);
 2. ``evaluation``;
 3. the dataset's modules, in this order along the floor: ``dataset.episodes``,
-   ``dataset.store``; ``dataset.workers``, ``dataset.minari_view``; ``dataset.local``;
-   ``dataset.ray_backend``;
+   ``dataset.store``, ``dataset.signals``; ``dataset.workers``, ``dataset.minari_view``;
+   ``dataset.local``; ``dataset.ray_backend``;
 4. ``dataset`` (the package: re-exports its modules' public names);
-5. ``bc``, ``rllib``, ``train`` (SB3);
+5. ``bc``, ``rllib``, ``train`` (SB3), ``deploy`` (ONNX export and onnxruntime policies);
 6. ``loading`` (``load_policy``: the analytic controllers, the baselines and SB3 models itself,
-   BC and RLlib policies through ``bc`` and ``rllib``);
-7. ``leaderboard``, ``sweep``;
+   BC, RLlib and ONNX policies through ``bc``, ``rllib`` and ``deploy``; policies shipped to
+   other nodes);
+7. ``leaderboard``, ``sweep``, ``bench`` (Shoal-Bench);
 8. ``cli``, and this package's lazy names;
 9. ``__main__``."""
 

@@ -37,7 +37,7 @@ from shoal.tasks import LOWER_IS_BETTER, METRICS, Task, get, world_seed
 from tqdm import tqdm
 
 from shoal_agents.evaluation import json_safe, make_task, run_episode
-from shoal_agents.loading import load_policy
+from shoal_agents.loading import load_policy, policy_on_node, policy_ref
 from shoal_agents.policies import Policy
 from shoal_agents.version import versions
 
@@ -173,11 +173,18 @@ def improvement(
 
 def bench(
     tasks: list[str], policies: list[str], out: Path, *, episodes: int = 10, reps: int = REPS,
-    progress: bool | None = None,
+    progress: bool | None = None, backend: str = "local", address: str | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """Fly ``policies`` on ``tasks`` and write ``out/bench.json``, ``bench.md``, ``bench.png``.
     Every task and policy is loaded and checked before anything is flown or written: a
-    ``ValueError`` (an unknown task, a policy that cannot act in a task) leaves ``out`` alone."""
+    ``ValueError`` (an unknown task, a policy that cannot act in a task) leaves ``out`` alone.
+
+    ``backend="ray"``: every (task, policy, seed) episode is a Ray task on the cluster
+    ``address`` (or ``RAY_ADDRESS``, or a local Ray) reaches; model files are shipped by
+    value. An episode's numbers depend on the policy, the task and the seed only, so
+    ``bench.json`` is the local backend's, byte for byte, but for the nodes recorded."""
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     if not tasks:
         raise ValueError("no tasks to run")
     if not policies:
@@ -207,23 +214,91 @@ def bench(
                     formation = make_task(policy, t.test_scenario)
                 plan.append((t, e, k, policy, formation))
     show = sys.stderr.isatty() if progress is None else progress
-    bar = tqdm(total=len(plan) * episodes, unit="episode", desc="bench", disable=not show)
     rows: dict[str, dict[str, list[dict[str, Any]]]] = {t.name: {} for t in chosen}
-    try:
-        for t, e, k, policy, formation in plan:
-            bar.set_postfix_str(f"{t.name} · {e.label}")
-            eps = rows[t.name].setdefault(e.label, [])
-            for seed in list(t.test_seeds)[:episodes]:
-                eps.append({**episode_metrics(policy, t, seed, formation), "model": k})
-                bar.update(1)
-    finally:
-        bar.close()
+    nodes: list[str] = []
+    if backend == "ray":
+        nodes = _ray_rows(plan, episodes, rows, address, show)
+    else:
+        bar = tqdm(total=len(plan) * episodes, unit="episode", desc="bench", disable=not show)
+        try:
+            for t, e, k, policy, formation in plan:
+                bar.set_postfix_str(f"{t.name} · {e.label}")
+                eps = rows[t.name].setdefault(e.label, [])
+                for seed in list(t.test_seeds)[:episodes]:
+                    eps.append({**episode_metrics(policy, t, seed, formation), "model": k})
+                    bar.update(1)
+        finally:
+            bar.close()
     result = summarize(chosen, entries, rows, episodes, reps)
+    if backend == "ray":
+        result["episode_nodes"] = sorted(set(nodes))
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench.json").write_text(json.dumps(json_safe(result), indent=1) + "\n")
     (out / "bench.md").write_text(markdown(result))
     plot(result, out / "bench.png")
     return result
+
+
+_formations: dict[tuple[str, str], Any] = {}
+
+
+def _ray_episode(ref: tuple[str, Any], task_name: str, seed: int) -> tuple[dict[str, Any], str]:
+    """A Ray task: one test episode's metrics (and the node that flew it)."""
+    from shoal_agents.cluster import node_id
+
+    key, policy = policy_on_node(ref)
+    task = get(task_name)
+    formation = None
+    if not policy.is_analytic:
+        formation = _formations.get((key, task_name))
+        if formation is None:
+            formation = _formations[key, task_name] = make_task(policy, task.test_scenario)
+    return episode_metrics(policy, task, seed, formation), node_id()
+
+
+def _ray_rows(
+    plan: list[tuple[Task, Entry, int, Policy, Any]], episodes: int,
+    rows: dict[str, dict[str, list[dict[str, Any]]]], address: str | None, show: bool,
+) -> list[str]:  # fmt: skip
+    """Every episode of ``plan`` as a Ray task; fills ``rows`` in the local backend's order."""
+    from shoal_agents.cluster import connect, require_ray
+
+    ray = require_ray()
+    slots: dict[tuple[str, str], list[Any]] = {}
+    nodes: list[str] = []
+    with connect(address) as cluster:
+        task = ray.remote(num_cpus=1, max_retries=2, scheduling_strategy="SPREAD")(_ray_episode)
+        jobs = {}
+        refs: dict[str, Any] = {}
+        for t, e, k, _policy, _formation in plan:
+            spec = e.specs_for(t.name)[k]
+            if spec not in refs:
+                refs[spec] = ray.put(policy_ref(spec))
+            cell = slots.setdefault((t.name, e.label), [])
+            for seed in list(t.test_seeds)[:episodes]:
+                jobs[task.remote(refs[spec], t.name, seed)] = (t.name, e.label, len(cell), k)
+                cell.append(None)
+        bar = tqdm(total=len(jobs), unit="episode", desc=f"bench on {cluster.describe()}",
+                   disable=not show)  # fmt: skip
+        pending = list(jobs)
+        try:
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                for obj in ready:
+                    name, label, i, k = jobs[obj]
+                    row, node = ray.get(obj)
+                    slots[name, label][i] = {**row, "model": k}
+                    nodes.append(node)
+                    bar.update(1)
+        except BaseException:
+            for obj in pending:
+                ray.cancel(obj, force=True)
+            raise
+        finally:
+            bar.close()
+    for (name, label), cell in slots.items():
+        rows[name][label] = cell
+    return nodes
 
 
 def summarize(

@@ -306,8 +306,11 @@ def _bench(args: argparse.Namespace) -> int:
         raise ValueError("--json is for --list")
     if args.out is None:
         raise ValueError("bench needs --out (or --list)")
+    if args.backend != "ray" and args.address is not None:
+        raise ValueError("--address is for --backend ray")
     r = bench.bench(args.tasks or bench_task_names(), args.policies, args.out,
-                    episodes=args.episodes, reps=args.reps)  # fmt: skip
+                    episodes=args.episodes, reps=args.reps, backend=args.backend,
+                    address=args.address)  # fmt: skip
     print(bench.markdown(r), end="")
     print(f"wrote {args.out}/bench.json, bench.md and bench.png")
     return 0
@@ -646,6 +649,14 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--reps", type=positive_int, default=2000,
                     help="bootstrap resamples per confidence interval")  # fmt: skip
     bn.add_argument("--out", type=Path, default=None, help="folder for bench.json, .md, .png")
+    bn.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="ray: every (task, policy, seed) episode as a Ray task over a cluster (the same "
+        "numbers as local)",
+    )
+    bn.add_argument("--address", default=None, help=ADDRESS_HELP + " (--backend ray)")
     bn.set_defaults(run=_bench)
 
     ex = sub.add_parser(
@@ -741,6 +752,11 @@ def main(argv: list[str] | None = None) -> int:
                 hook = _AfterImport("torch", lambda torch: torch.set_num_threads(n))
                 sys.meta_path.insert(0, hook)
         return int(args.run(args))
+    except BrokenPipeError:  # `shoal-agents bench --list | head`: the reader has gone
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no error at exit
+        return 0
     except (ValueError, ScenarioError, OSError) as err:
         if args.verbose:
             log.exception("error")

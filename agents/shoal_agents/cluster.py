@@ -147,12 +147,15 @@ class PackedFile:
 
 
 def pack_file(path: str | os.PathLike[str]) -> PackedFile:
-    """The bytes of ``path`` (a folder as an uncompressed tar)."""
+    """The bytes of ``path`` (a folder as an uncompressed tar; an exported ``.onnx`` as a tar
+    of it and its contract ``.json``, which unpack side by side)."""
     p = Path(path)
-    if p.is_dir():
+    if p.is_dir() or (p.suffix == ".onnx" and p.with_suffix(".json").is_file()):
         buf = io.BytesIO()
         with tarfile.open(fileobj=buf, mode="w") as tar:
             tar.add(p, arcname=p.name)
+            if not p.is_dir():
+                tar.add(p.with_suffix(".json"), arcname=p.with_suffix(".json").name)
         return PackedFile(p.name, buf.getvalue(), True)
     return PackedFile(p.name, p.read_bytes(), False)
 

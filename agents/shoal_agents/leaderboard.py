@@ -27,8 +27,8 @@ from shoal_agents.evaluation import (
     metrics_config,
     summarize,
 )
-from shoal_agents.loading import load_policy
-from shoal_agents.policies import ANALYTIC, BASELINES, Policy
+from shoal_agents.loading import load_policy, policy_on_node, policy_ref
+from shoal_agents.policies import Policy
 
 # Conditions: the scenario as trained on, and an unseen set (per-episode randomisation of the
 # current speed, disturbance and the analytic controllers' model error, and a shifted path),
@@ -167,37 +167,17 @@ def leaderboard(
 
 # ---- the Ray backend ---------------------------------------------------------------------
 
-_policies: dict[str, Policy] = {}
 _tasks: dict[tuple[str, str], Any] = {}
 
 
-def _policy_ref(spec: str) -> tuple[str, Any]:
-    """A policy as a task on another node gets it: a name, or the model's bytes."""
-    from shoal_agents.cluster import pack_file
-
-    if spec not in ANALYTIC + BASELINES and Path(spec).exists():
-        return ("file", pack_file(spec))
-    return ("name", spec)
-
-
-def _policy_on_node(ref: tuple[str, Any]) -> tuple[str, Policy]:
-    from shoal_agents.cluster import unpack_file
-
-    kind, value = ref
-    key = value if kind == "name" else value.digest
-    if key not in _policies:
-        _policies[key] = load_policy(value if kind == "name" else str(unpack_file(value)))
-    return key, _policies[key]
-
-
-def _episode_task(policy_ref: tuple[str, Any], scenario_ref: tuple[str, str], seed: int,
+def _episode_task(ref: tuple[str, Any], scenario_ref: tuple[str, str], seed: int,
                   steps: int | None) -> tuple[dict[str, Any], str]:  # fmt: skip
     """A Ray task: one evaluation episode's row (and the node that flew it)."""
     from shoal_agents.cluster import node_id
     from shoal_agents.dataset import scenario_on_node
     from shoal_agents.evaluation import make_task
 
-    key, policy = _policy_on_node(policy_ref)
+    key, policy = policy_on_node(ref)
     scen = scenario_on_node(scenario_ref)
     task = None
     if not policy.is_analytic:
@@ -230,7 +210,7 @@ def _ray_results(
         task = ray.remote(num_cpus=1, max_retries=2, scheduling_strategy="SPREAD")(_episode_task)
         jobs = {}
         for k, (spec, _) in enumerate(loaded):
-            ref = ray.put(_policy_ref(spec))
+            ref = ray.put(policy_ref(spec))
             for cond, _scen in conditions:
                 rows[k, cond] = [None] * episodes
                 for i, s in enumerate(seeds):

@@ -279,3 +279,29 @@ def _sb3_module(model: Any) -> Any:
             return torch.clamp(mean, low, high)
 
     return Deterministic().eval()
+
+
+# ---- policies on other nodes (the Ray backends of leaderboard and bench) ----------------
+
+_on_node: dict[str, Policy] = {}
+
+
+def policy_ref(spec: str) -> tuple[str, Any]:
+    """A policy as a task on another node gets it: its name, or its model's bytes (a file, an
+    RLlib checkpoint folder, an ``.onnx`` with its contract)."""
+    from shoal_agents.cluster import pack_file
+
+    if spec not in ANALYTIC + BASELINES and Path(spec).exists():
+        return ("file", pack_file(spec))
+    return ("name", spec)
+
+
+def policy_on_node(ref: tuple[str, Any]) -> tuple[str, Policy]:
+    """(a key, the policy) for a ``policy_ref``, loaded once per process."""
+    from shoal_agents.cluster import unpack_file
+
+    kind, value = ref
+    key = value if kind == "name" else value.digest
+    if key not in _on_node:
+        _on_node[key] = load_policy(value if kind == "name" else str(unpack_file(value)))
+    return key, _on_node[key]

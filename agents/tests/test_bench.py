@@ -185,3 +185,19 @@ def test_a_learned_policy_per_task_by_its_placeholder(tiny_ppo, tmp_path) -> Non
     assert eps[0]["slot_rmse"] == eps[2]["slot_rmse"]  # the same model bytes
     with pytest.raises(ValueError, match="acts in 3 dimensions"):  # a paper model on the ocean
         bench(["ocean-v1"], [str(tiny_ppo)], tmp_path / "o", episodes=1, reps=200)
+
+
+def test_a_reader_that_goes_away_is_not_an_error() -> None:
+    import subprocess
+    import sys
+
+    script = Path(sys.executable).with_name("shoal-agents")
+    cli = [str(script)] if script.exists() else [sys.executable, "-m", "shoal_agents.cli"]
+    with subprocess.Popen([*cli, "bench", "--list", "--json"], stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE) as proc:  # fmt: skip
+        assert proc.stdout is not None and proc.stderr is not None
+        proc.stdout.close()  # `| head -c 0`: nothing is read
+        err = proc.stderr.read().decode()
+        rc = proc.wait(timeout=120)
+    assert rc == 0, err
+    assert "Broken pipe" not in err and "Traceback" not in err

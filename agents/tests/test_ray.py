@@ -265,6 +265,20 @@ def test_leaderboard_on_the_cluster_equals_the_local_one(cluster, rllib_run, tmp
     assert len(remote["episode_nodes"]) == 8
 
 
+def test_bench_on_the_cluster_equals_the_local_one(cluster, rllib_run, tmp_path) -> None:
+    from shoal_agents.bench import bench
+
+    policies = ["adaptive_smc", f"rllib={rllib_run / 'checkpoint'}"]
+    kw = {"episodes": 2, "reps": 200}
+    local = bench(["current-step-v1"], policies, tmp_path / "local", **kw)
+    remote = bench(["current-step-v1"], policies, tmp_path / "ray", backend="ray", **kw)
+    assert remote["results"] == local["results"]
+    assert set(remote["episode_nodes"]) == cluster.nodes  # 2 policies × 2 seeds, spread
+    assert (tmp_path / "ray" / "bench.md").read_text() == (
+        tmp_path / "local" / "bench.md"
+    ).read_text()
+
+
 SWEEPS = {
     "sb3": ('[sweep]\nbackend = "sb3"\naction_mode = "residual"\ntimesteps = 256\n'
             "episode_steps = 60\nnum_samples = 2\nmax_concurrent = 2\neval_episodes = 1\n"
