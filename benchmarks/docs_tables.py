@@ -736,6 +736,33 @@ def suite_p(r: Results, task: str, policy: str) -> str:
     return f"{r['suite/bench']['results'][task][policy]['improvement_over_reference']['p']:.2f}"
 
 
+def suite_training(r: Results) -> str:
+    """The learned baselines' training runs (benchmarks/results/suite/training-*.json): per
+    task and baseline, the three seeds' training wall-clock and throughput."""
+    rows = []
+    for baseline, unit in (("ppo", "timesteps_per_s"), ("mappo", "env_steps_per_s"),
+                           ("bc", None)):  # fmt: skip
+        runs = r[f"suite/training-{baseline}"]["runs"]
+        for task in dict.fromkeys(run["task"] for run in runs):
+            mine = [run for run in runs if run["task"] == task]
+            if unit is None:
+                wall = ", ".join(f"{run['command_s']:.0f}" for run in mine)
+                rows.append([f"`{task}`", mine[0]["baseline"], "10 SMC episodes + 2 DAgger "
+                             "rounds", f"{wall} (whole command)", "–"])  # fmt: skip
+                continue
+            steps = mine[0].get("timesteps", mine[0].get("env_steps"))
+            what = "timesteps" if baseline == "ppo" else "env steps"
+            wall = ", ".join(f"{run['training_s']:.0f}" for run in mine)
+            rate = ", ".join(rate_str(run[unit]) for run in mine)
+            rows.append([f"`{task}`", baseline, f"{spaced(int(steps))} {what}", wall, rate])
+    return table(["task", "baseline", "per run", "training wall-clock, seeds 0/1/2 (s)",
+                  "steps/s of training"], rows)  # fmt: skip
+
+
+def rate_str(x: float) -> str:
+    return spaced(round(x))
+
+
 def suite_episodes(r: Results) -> str:
     suite = r["suite/bench"]
     return f"{suite['episodes']} test episodes per task and policy ({suite['reps']} resamples)"
@@ -745,6 +772,7 @@ RENDERERS: dict[str, Callable[..., str]] = {
     "suite-table": suite_table,
     "suite-detail": suite_detail,
     "suite-episodes": suite_episodes,
+    "suite-training": suite_training,
     "suite-value": suite_value,
     "suite-ratio": suite_ratio,
     "suite-p": suite_p,

@@ -77,3 +77,13 @@ def test_the_swarm_observation_does_not_depend_on_the_team_size() -> None:
     par = pettingzoo.make("parallel", "shoal/bench-swarm-v1")
     par.reset(seed=0)
     assert {par.observation_space(a).shape for a in par.agents} == {(trio.obs_dim,)}
+
+
+@pytest.mark.parametrize("preset", ["paper_noisy", "paper_lauv", "ocean_gridded_test", "swarm"])
+def test_shoal_run_flies_each_task_preset(preset, tmp_path, capsys) -> None:
+    from shoal.cli import main
+
+    # paper_lauv hears its leader exactly: the exact-information row must not add a link.
+    assert main(["run", preset, "--seeds", "1", "--steps", "40", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "results.json").is_file()
+    assert "adaptive_smc" in capsys.readouterr().out

@@ -124,13 +124,27 @@ def load_onnx(path: Path) -> Policy:
     except Exception as err:  # onnxruntime raises its own exception types
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise ValueError(f"{path} is not an ONNX model onnxruntime can run: {first}") from None
-    obs_dim = int(contract["input"]["shape"][1])
-    action_dim = int(contract["output"]["shape"][1])
+    try:
+        obs_dim = int(contract["input"]["shape"][1])
+        action_dim = int(contract["output"]["shape"][1])
+        task = dict(contract.get("task") or {})
+    except (KeyError, IndexError, TypeError, ValueError) as err:
+        raise ValueError(f"{side}: unreadable input/output shapes or task ({err!r})") from None
+    inputs, outputs = session.get_inputs(), session.get_outputs()
+    names = ([i.name for i in inputs], [o.name for o in outputs])
+    if (
+        names != (["observation"], ["action"])
+        or inputs[0].shape[-1] != obs_dim
+        or (outputs[0].shape[-1] != action_dim)
+    ):
+        raise ValueError(f"{path} does not match its contract: the model takes "
+                         f"{[(i.name, i.shape) for i in inputs]} and gives "
+                         f"{[(o.name, o.shape) for o in outputs]}; the contract says observation "
+                         f"[batch, {obs_dim}] → action [batch, {action_dim}]")  # fmt: skip
 
     def act(obs: NDArray[np.float32]) -> NDArray[np.float32]:
         x = np.ascontiguousarray(obs, dtype=np.float32).reshape(-1, obs_dim)
         return np.asarray(session.run(["action"], {"observation": x})[0], dtype=np.float32)
 
-    task = contract.get("task") or {}
-    return Policy(f"onnx:{path.name}", act=act, task=dict(task), task_source=str(side),
+    return Policy(f"onnx:{path.name}", act=act, task=task, task_source=str(side),
                   obs_dim=obs_dim, action_dim=action_dim)  # fmt: skip

@@ -153,7 +153,7 @@ def test_onnx_export_acts_as_the_source_policy(tiny_ppo, tmp_path, capsys) -> No
     assert b.position_rmse_ss == pytest.approx(a.position_rmse_ss, abs=1e-4)
 
 
-def test_export_refuses_what_it_cannot_export(tmp_path, capsys) -> None:
+def test_export_refuses_what_it_cannot_export(tiny_ppo, tmp_path, capsys) -> None:
     rc = main(["export", "--policy", "adaptive_smc", "--out", str(tmp_path / "p.onnx")])
     err = capsys.readouterr().err
     assert rc == 2 and "cannot be exported" in err
@@ -161,6 +161,18 @@ def test_export_refuses_what_it_cannot_export(tmp_path, capsys) -> None:
     (tmp_path / "bad.json").write_text('{"format": "shoal-agents.onnx-contract/1"}')
     with pytest.raises(ValueError, match="not an ONNX model"):
         load_policy(str(tmp_path / "bad.onnx"))
+    # A real model under another contract: refused at load, not at its first action.
+    good = tmp_path / "good.onnx"
+    assert main(["export", "--policy", str(tiny_ppo), "--out", str(good)]) == 0
+    contract = json.loads(good.with_suffix(".json").read_text())
+    contract["input"]["shape"] = ["batch", 30]
+    good.with_suffix(".json").write_text(json.dumps(contract))
+    with pytest.raises(ValueError, match="does not match its contract"):
+        load_policy(str(good))
+    contract["input"]["shape"] = None
+    good.with_suffix(".json").write_text(json.dumps(contract))
+    with pytest.raises(ValueError, match="unreadable input/output shapes"):
+        load_policy(str(good))
     (tmp_path / "lone.onnx").write_bytes(b"x")
     with pytest.raises(ValueError, match="contract"):
         load_policy(str(tmp_path / "lone.onnx"))

@@ -40,11 +40,12 @@ PERFECT_LINK = (
 def oracle_toml(scenario_toml: str, link: bool = True, navigation: bool = True) -> str:
     """The same scenario with exact information: the leader's true state over a perfect link
     (the same course-framed anchor, so the rows compare) and navigation on the true state (no
-    ``[navigation]``); ``link`` / ``navigation`` False keep that part as it is."""
+    ``[navigation]``); ``link`` / ``navigation`` False keep that part as it is. A scenario that
+    hears its leader exactly already (no ``[acoustic]``: ``paper_lauv``) keeps its anchor."""
     text = scenario_toml
     if navigation:
         text = _drop_section(text, "navigation")
-    if link:
+    if link and re.search(r"(?m)^\[acoustic\]$", text):  # a scenario without a link keeps none
         text = _drop_section(text, "acoustic") + "\n" + PERFECT_LINK
     return text
 
