@@ -705,8 +705,11 @@ def suite_detail(r: Results) -> str:
         rows = []
         for label, cell in per.items():
             imp = cell.get("improvement_over_reference")
-            p = "–" if imp is None else (
-                f"{imp['p']:.2f} [{imp['ci95'][0]:.2f}, {imp['ci95'][1]:.2f}]")
+            p = (
+                "–"
+                if imp is None
+                else (f"{imp['p']:.2f} [{imp['ci95'][0]:.2f}, {imp['ci95'][1]:.2f}]")
+            )
             rows.append([label, *(_suite_cell(cell[k]) for k, _ in cols), p])
         out.append(f"**{task}**\n\n" + table(["policy", *(h for _, h in cols),
                                                 "P(better than SMC)"], rows))  # fmt: skip
@@ -734,6 +737,20 @@ def suite_vs(r: Results, task: str, a: str, b: str, metric: str = "slot_rmse") -
 def suite_p(r: Results, task: str, policy: str) -> str:
     """A policy's probability of improvement on the adaptive SMC on a task."""
     return f"{r['suite/bench']['results'][task][policy]['improvement_over_reference']['p']:.2f}"
+
+
+def suite_poi(r: Results) -> str:
+    """The probability that each policy improves on the adaptive SMC (slot RMSE), per task."""
+    suite = r["suite/bench"]
+    tasks = list(suite["results"])
+    rows = []
+    for p in suite["policies"]:
+        cells = []
+        for t in tasks:
+            imp = suite["results"][t][p["label"]]["improvement_over_reference"]
+            cells.append(f"{imp['p']:.2f} [{imp['ci95'][0]:.2f}, {imp['ci95'][1]:.2f}]")
+        rows.append([p["label"], *cells])
+    return table(["policy", *(f"`{t}`" for t in tasks)], rows)
 
 
 def suite_training(r: Results) -> str:
@@ -773,6 +790,7 @@ RENDERERS: dict[str, Callable[..., str]] = {
     "suite-detail": suite_detail,
     "suite-episodes": suite_episodes,
     "suite-training": suite_training,
+    "suite-poi": suite_poi,
     "suite-value": suite_value,
     "suite-ratio": suite_ratio,
     "suite-p": suite_p,

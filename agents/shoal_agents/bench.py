@@ -385,7 +385,26 @@ def markdown(result: dict[str, Any]) -> str:
             cols = " | ".join(_cell(cell[k]) for k, _ in COLUMNS)
             lines.append(f"| {label}{ended} | {cols} | {p} |")
         lines.append("")
+    lines += poi_matrix(result)
     return "\n".join(lines)
+
+
+def poi_matrix(result: dict[str, Any]) -> list[str]:
+    """The probability-of-improvement matrix: a row per policy, a column per task."""
+    tasks = [t for t, per in result["results"].items()
+             if any("improvement_over_reference" in c for c in per.values())]  # fmt: skip
+    if not tasks:
+        return []
+    lines = [f"### P(better than {result['reference']}), slot RMSE", "",
+             "| policy | " + " | ".join(tasks) + " |", "|" + "---|" * (len(tasks) + 1)]  # fmt: skip
+    for entry in result["policies"]:
+        label = entry["label"]
+        cells = []
+        for t in tasks:
+            imp = result["results"][t][label].get("improvement_over_reference")
+            cells.append("–" if imp is None else f"{imp['p']:.2f}")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
 
 
 def plot(result: dict[str, Any], path: Path) -> None:

@@ -46,9 +46,9 @@ def export_onnx(policy: Policy, out: Path, *, check: int = 256) -> dict[str, Any
     from shoal.formation import FormationTask
 
     if policy.module is None or policy.obs_dim is None or policy.action_dim is None:
-        raise ValueError(f"{policy.name} cannot be exported: only SB3 PPO/SAC models and "
-                         "behaviour-cloned .pt policies are (the analytic controllers run in "
-                         "Shoal's core, RLlib checkpoints through RLlib)")  # fmt: skip
+        raise ValueError(f"{policy.name} cannot be exported: SB3 PPO/SAC models, "
+                         "behaviour-cloned .pt policies and RLlib checkpoints with one shared "
+                         "module are (the analytic controllers run in Shoal's core)")  # fmt: skip
     out = Path(out)
     if out.suffix != ".onnx":
         raise ValueError(f"--out must end in .onnx, got {out}")

@@ -361,6 +361,25 @@ def _act_fn(modules: dict[str, Any], order: list[str], pad: int = 0) -> Any:
     return act
 
 
+def _torch_policy(rl_module: Any, pad: int, action_dim: int) -> Any:
+    """``_act_fn`` of one shared module as a plain torch module (obs → action), for export: the
+    Gaussian's mean (the first half of the distribution inputs), clipped to [−1, 1]."""
+    import torch
+
+    class Deterministic(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.rl_module = rl_module
+
+        def forward(self, obs: Any) -> Any:
+            if pad:
+                obs = torch.cat([obs, obs.new_zeros((obs.shape[0], pad))], dim=1)
+            out = self.rl_module.forward_inference({"obs": obs})["action_dist_inputs"]
+            return torch.clamp(out[..., :action_dim], -1.0, 1.0)
+
+    return Deterministic().eval()
+
+
 def _record(task: dict[str, Any], policies: str, agents: list[str], route: str, seed: int,
             env_steps: int, agent_steps: int, critic: str = "local",
             state_dim: int = 0) -> dict[str, Any]:  # fmt: skip
@@ -724,6 +743,8 @@ def load_rllib_policy(path: str | os.PathLike[str]) -> Policy:
     obs_dim = int(some.observation_space.shape[0]) - pad
     action_dim = int(some.action_space.shape[0])
     name = p.name if p.name not in ("checkpoint", "best_checkpoint") else str(p)
+    module = _torch_policy(some, pad, action_dim) if len(order) == 1 else None
     return Policy(name, act=_act_fn(modules, order, pad), task=dict(rec.get("task", {})),
+                  module=module,
                   obs_dim=obs_dim, action_dim=action_dim,
                   task_source=str(p / RECORD))  # fmt: skip

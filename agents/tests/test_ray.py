@@ -429,6 +429,14 @@ def test_mappo_critic_reads_the_global_state_and_the_policy_only_its_observation
     assert 0.0 < evaluate(policy, episodes=1, seed=3, steps=30).formation_score <= 1.0
     with pytest.raises(ValueError, match="native env route"):
         make_env({"route": "pettingzoo", "task": {"scenario": "paper"}, "critic": "centralised"})
+    # Exported to ONNX it acts as the checkpoint does, from the observation alone.
+    from shoal_agents.deploy import export_onnx
+
+    contract = export_onnx(policy, tmp_path / "mappo.onnx")
+    assert contract["input"]["shape"] == ["batch", d] and contract["max_abs_difference"] <= 1e-5
+    onnx_policy = load_policy(str(tmp_path / "mappo.onnx"))
+    local = np.stack([obs[a][:d] for a in env.agents])
+    np.testing.assert_allclose(onnx_policy.act(local), policy.act(local), atol=1e-5, rtol=0)
 
 
 def test_iterations_without_a_finished_episode_count_zero() -> None:
