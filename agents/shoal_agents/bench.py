@@ -409,8 +409,10 @@ def poi_matrix(result: dict[str, Any]) -> list[str]:
 
 def plot(result: dict[str, Any], path: Path) -> None:
     """``bench.png``: per task, each policy's slot RMSE and p95 distance (IQM, 95 % CI), log
-    scale."""
+    scale; an infinite IQM (more than a quarter of the episodes ended early) is marked ∞ at the
+    panel's right edge."""
     import matplotlib
+    import matplotlib.ticker
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -424,22 +426,29 @@ def plot(result: dict[str, Any], path: Path) -> None:
     for ax in axes.flat[len(names) :]:
         ax.axis("off")
     y = np.arange(len(labels))
+    series = (("slot_rmse", "tab:blue", -0.15), ("p95_distance", "tab:orange", 0.15))
     for ax, name in zip(axes.flat, names, strict=False):
         per = result["results"][name]
-        for key, color, off in (
-            ("slot_rmse", "tab:blue", -0.15),
-            ("p95_distance", "tab:orange", 0.15),
-        ):
+        finite = [v for label in labels for key, _, _ in series
+                  for v in (per[label][key]["iqm"], *per[label][key]["ci95"])
+                  if v is not None and math.isfinite(v) and v > 0]  # fmt: skip
+        lo_lim, hi_lim = (min(finite) / 1.5, max(finite) * 2.5) if finite else (1e-3, 1.0)
+        for key, color, off in series:
             for i, label in enumerate(labels):
                 c = per[label][key]
                 m, (lo, hi) = c["iqm"], c["ci95"]
-                if m is None or not math.isfinite(m):
+                if m is None or not math.isfinite(m):  # more than a quarter ended early
+                    ax.plot([hi_lim], [i + off], ">", color=color, clip_on=False)
+                    ax.annotate("∞", (hi_lim, i + off), xytext=(-16, -4),
+                                textcoords="offset points", color=color)  # fmt: skip
                     continue
-                hi = hi if hi is not None and math.isfinite(hi) else m * 10
+                hi = hi if hi is not None and math.isfinite(hi) else hi_lim
                 name_ = key.replace("_", " ") if i == 0 else None
                 ax.errorbar([m], [i + off], xerr=[[m - lo], [hi - m]], fmt="o", ms=4,
                             capsize=2, color=color, label=name_)  # fmt: skip
         ax.set_xscale("log")
+        ax.set_xlim(lo_lim, hi_lim)
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_title(name, fontsize=10)
         ax.grid(axis="x", which="both", alpha=0.3)
         ax.set_xlabel("m")
@@ -448,7 +457,7 @@ def plot(result: dict[str, Any], path: Path) -> None:
     handles, hl = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, hl, loc="lower center", ncol=2, frameon=False)
     fig.suptitle(f"Shoal-Bench: IQM and 95 % CI over {result['episodes']} test episodes "
-                 "(lower is better)", fontsize=10)  # fmt: skip
+                 "(lower is better; ∞: more than a quarter ended early)", fontsize=10)  # fmt: skip
     fig.tight_layout(rect=(0, 0.05, 1, 0.97))
     fig.savefig(path, dpi=110)
     plt.close(fig)
