@@ -109,11 +109,12 @@ def _rliable(seed: int) -> Iterator[None]:
     restored afterwards. rliable 1.2 draws its resamples from ``np.random.choice`` (the global
     generator), whatever ``random_state`` it is given; seeded here, the same scores give the same
     CIs bit for bit. arch (under rliable) warns that the ``random_state`` rliable passes is
-    deprecated: not Shoal's to fix, silenced."""
+    deprecated: not Shoal's to fix, silenced; so are NumPy's ∞ − ∞ warnings of percentiles over
+    resamples whose IQM is ∞ (those bounds are set to ∞ by ``iqm_ci``)."""
     saved = np.random.get_state()  # noqa: NPY002 (rliable's generator)
     np.random.seed(seed)  # noqa: NPY002
     try:
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), np.errstate(invalid="ignore"):
             warnings.simplefilter("ignore", FutureWarning)
             yield
     finally:
@@ -151,7 +152,14 @@ def iqm_ci(
     scores = {"x": np.asarray(values, dtype=np.float64).reshape(-1, 1)}
     with _rliable(seed):
         point, ci = rly.get_interval_estimates(scores, lambda s: np.array([iqm(s)]), reps=reps)
-    return float(point["x"][0]), float(ci["x"][0, 0]), float(ci["x"][1, 0])
+    mid, lo, hi = float(point["x"][0]), float(ci["x"][0, 0]), float(ci["x"][1, 0])
+    # Resamples whose IQM is ∞ (episodes that ended early) make the percentile NaN where it
+    # interpolates between ∞s: that bound is ∞.
+    if math.isnan(hi) and not math.isnan(mid):
+        hi = math.inf
+    if math.isnan(lo) and mid == math.inf:
+        lo = math.inf
+    return mid, lo, hi
 
 
 def improvement(
@@ -341,8 +349,12 @@ def summarize(
 
 
 def _num(x: float | None) -> str:
-    if x is None or not math.isfinite(x):
-        return "∞" if x == math.inf else "n/a"
+    """A number of the tables; ∞ (None once written to JSON) for the errors of episodes that
+    ended early."""
+    if x is None or x == math.inf:
+        return "∞"
+    if not math.isfinite(x):
+        return "n/a"
     if x == 0:
         return "0"
     digits = max(0, min(4, 2 - math.floor(math.log10(abs(x)))))

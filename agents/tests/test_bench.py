@@ -4,6 +4,7 @@ ONNX export round trips (the real CLI, rliable, torch.onnx and onnxruntime)."""
 from __future__ import annotations
 
 import json
+import math
 import warnings
 from pathlib import Path
 
@@ -213,3 +214,12 @@ def test_a_reader_that_goes_away_is_not_an_error() -> None:
         rc = proc.wait(timeout=120)
     assert rc == 0, err
     assert "Broken pipe" not in err and "Traceback" not in err
+
+
+def test_episodes_that_ended_early_make_infinite_not_missing_bounds() -> None:
+    inf = float("inf")
+    point, lo, hi = iqm_ci([1.0, 2.0, 3.0, inf, 5.0, 6.0, 7.0, 8.0], reps=300)
+    assert point == pytest.approx(np.mean([3.0, 5.0, 6.0, 7.0])) and hi == inf and lo < point
+    assert iqm_ci([inf] * 6, reps=300) == (inf, inf, inf)
+    point, lo, hi = iqm_ci([1.0, inf, inf, inf, 2.0, 3.0, inf, 4.0], reps=300)
+    assert point == inf and hi == inf and math.isfinite(lo)
