@@ -4,9 +4,10 @@
 which the ``gridded`` preset flies, and three more of the same kind with other eddies, drifts and
 tides — ``eddies_b.nc`` and ``eddies_c.nc`` (with ``eddies.nc``, the training fields of the
 ``ocean_gridded`` preset and the ``ocean-gridded-v1`` task) and ``eddies_holdout.nc`` (its
-held-out test field). ``eddies.nc``: three Gaussian eddies drifting with a south-westward background current and a
-semi-diurnal-like oscillation sped up to a 10-minute period (so one episode sees it change),
-every speed decaying with depth as exp(−z / 12 m), and a weak upwelling ring around each eddy.
+held-out test field). ``eddies.nc``: three Gaussian eddies drifting with a south-westward
+background current and a semi-diurnal-like oscillation sped up to a 10-minute period (so one
+episode sees it change), every speed decaying with depth as exp(−z / 12 m), and a weak
+upwelling ring around each eddy.
 
 Grid: latitude/longitude about the origin (41.185° N, 8.705° W, off the Portuguese coast) at
 10 m spacing over −50 … 130 m in both directions (the 80 m workspace with ±40 m random offsets
