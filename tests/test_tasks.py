@@ -48,6 +48,7 @@ def test_a_task_never_changes_under_its_name(monkeypatch) -> None:
     changed = shoal.tasks.Task(**{**task.__dict__, "scenario_sha256": ("0" * 64, "0" * 64)})
     with pytest.raises(shoal.tasks.TaskChangedError, match="never changes under its name"):
         changed.check_frozen()
+    assert issubclass(shoal.tasks.TaskChangedError, ValueError)  # one line from the CLIs
     with pytest.raises(ValueError, match="unknown task 'ocean-v2'"):
         shoal.tasks.get("ocean-v2")
     # The digest does not depend on where Shoal is installed: data paths are written relative.

@@ -44,8 +44,9 @@ METRICS = {
 LOWER_IS_BETTER = tuple(METRICS)
 
 
-class TaskChangedError(RuntimeError):
-    """A frozen task's scenario no longer resolves to the text it was frozen with."""
+class TaskChangedError(ValueError):
+    """A frozen task's scenario no longer resolves to the text it was frozen with (a
+    ``ValueError``: the CLIs report it in one line, exit 2)."""
 
 
 @dataclass(frozen=True)
