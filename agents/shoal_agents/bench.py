@@ -269,7 +269,7 @@ def _ray_rows(
     rows: dict[str, dict[str, list[dict[str, Any]]]], address: str | None, show: bool,
 ) -> list[str]:  # fmt: skip
     """Every episode of ``plan`` as a Ray task; fills ``rows`` in the local backend's order."""
-    from shoal_agents.cluster import connect, require_ray
+    from shoal_agents.cluster import connect, gather, require_ray
 
     ray = require_ray()
     slots: dict[tuple[str, str], list[Any]] = {}
@@ -288,22 +288,14 @@ def _ray_rows(
                 cell.append(None)
         bar = tqdm(total=len(jobs), unit="episode", desc=f"bench on {cluster.describe()}",
                    disable=not show)  # fmt: skip
-        pending = list(jobs)
-        try:
-            while pending:
-                ready, pending = ray.wait(pending, num_returns=1)
-                for obj in ready:
-                    name, label, i, k = jobs[obj]
-                    row, node = ray.get(obj)
-                    slots[name, label][i] = {**row, "model": k}
-                    nodes.append(node)
-                    bar.update(1)
-        except BaseException:
-            for obj in pending:
-                ray.cancel(obj, force=True)
-            raise
-        finally:
-            bar.close()
+
+        def land(key: tuple[str, str, int, int], result: tuple[dict[str, Any], str]) -> None:
+            name, label, i, k = key
+            row, node = result
+            slots[name, label][i] = {**row, "model": k}
+            nodes.append(node)
+
+        gather(jobs, land, bar)
     for (name, label), cell in slots.items():
         rows[name][label] = cell
     return nodes

@@ -619,14 +619,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     lb.add_argument("--out", type=Path, default=Path("out/leaderboard"),
                     help="folder for leaderboard.md, .json and .png")  # fmt: skip
-    lb.add_argument(
-        "--backend",
-        choices=("local", "ray"),
-        default="local",
-        help="ray: every (policy, flow set, seed) episode as a Ray task over a cluster "
-        "(the same numbers as local)",
-    )
-    lb.add_argument("--address", default=None, help=ADDRESS_HELP + " (--backend ray)")
+    _episode_backends(lb, "(policy, flow set, seed)")
     lb.set_defaults(run=_leaderboard)
 
     bn = sub.add_parser(
@@ -649,14 +642,7 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--reps", type=positive_int, default=2000,
                     help="bootstrap resamples per confidence interval")  # fmt: skip
     bn.add_argument("--out", type=Path, default=None, help="folder for bench.json, .md, .png")
-    bn.add_argument(
-        "--backend",
-        choices=("local", "ray"),
-        default="local",
-        help="ray: every (task, policy, seed) episode as a Ray task over a cluster (the same "
-        "numbers as local)",
-    )
-    bn.add_argument("--address", default=None, help=ADDRESS_HELP + " (--backend ray)")
+    _episode_backends(bn, "(task, policy, seed)")
     bn.set_defaults(run=_bench)
 
     ex = sub.add_parser(
@@ -686,6 +672,19 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--example", action="store_true", help="print the example sweep config")
     sw.set_defaults(run=_sweep)
     return parser
+
+
+def _episode_backends(parser: argparse.ArgumentParser, episode: str) -> None:
+    """``--backend local|ray`` and ``--address`` of a command that flies evaluation episodes,
+    each ``episode`` tuple a Ray task with the ray backend."""
+    parser.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help=f"ray: every {episode} episode as a Ray task over a cluster (the same numbers "
+        "as local)",
+    )
+    parser.add_argument("--address", default=None, help=ADDRESS_HELP + " (--backend ray)")
 
 
 def _configure_logging(verbose: bool, quiet: bool) -> None:

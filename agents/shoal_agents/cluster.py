@@ -28,7 +28,7 @@ import os
 import shutil
 import tarfile
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
@@ -187,3 +187,23 @@ def node_id() -> str:
     """The Ray node this code runs on (inside a task or actor)."""
     ray = require_ray()
     return str(ray.get_runtime_context().get_node_id())
+
+
+def gather(jobs: dict[Any, Any], on_result: Callable[[Any, Any], None], bar: Any) -> None:
+    """Wait for every Ray task of ``jobs`` (object ref → key), calling ``on_result(key,
+    result)`` as each lands and ticking ``bar``; if anything interrupts, the tasks still
+    pending are cancelled, and the bar is closed either way."""
+    ray = require_ray()
+    pending = list(jobs)
+    try:
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            for obj in ready:
+                on_result(jobs[obj], ray.get(obj))
+                bar.update(1)
+    except BaseException:
+        for obj in pending:
+            ray.cancel(obj, force=True)
+        raise
+    finally:
+        bar.close()

@@ -197,7 +197,7 @@ def _ray_results(
     from shoal import World
     from tqdm import tqdm
 
-    from shoal_agents.cluster import connect, require_ray
+    from shoal_agents.cluster import connect, gather, require_ray
     from shoal_agents.dataset import scenario_ref
 
     ray = require_ray()
@@ -217,21 +217,13 @@ def _ray_results(
                     jobs[task.remote(ref, scen_refs[cond], s, steps)] = (k, cond, i)
         bar = tqdm(total=len(jobs), unit="episode", desc=f"leaderboard on {cluster.describe()}",
                    disable=not sys.stderr.isatty())  # fmt: skip
-        pending = list(jobs)
-        try:
-            while pending:
-                ready, pending = ray.wait(pending, num_returns=1)
-                for obj in ready:
-                    k, cond, i = jobs[obj]
-                    rows[k, cond][i], node = ray.get(obj)
-                    nodes.append(node)
-                    bar.update(1)
-        except BaseException:
-            for obj in pending:
-                ray.cancel(obj, force=True)
-            raise
-        finally:
-            bar.close()
+
+        def land(key: tuple[int, str, int], result: tuple[dict[str, Any], str]) -> None:
+            k, cond, i = key
+            rows[k, cond][i], node = result
+            nodes.append(node)
+
+        gather(jobs, land, bar)
     results = {}
     for k, (_, policy) in enumerate(loaded):
         for cond, scen in conditions:
