@@ -229,8 +229,10 @@ def test_an_interrupted_dataset_run_keeps_its_shards_and_resumes(cluster, tmp_pa
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
     assert "Traceback" not in err
-    lines = err.strip().splitlines()  # the cluster it connected to (an info line), the reason
-    assert "2 nodes, 2 CPUs" in lines[0] and len(lines) == 2, err
+    # Its own lines: the cluster it connected to (an info line), the reason. Ray's processes may
+    # add theirs ("(raylet) … over 95% full" on a full disk): the cluster's news, not ours.
+    lines = [x for x in err.splitlines() if x.startswith("shoal-agents:")]
+    assert len(lines) == 2 and "2 nodes, 2 CPUs" in lines[0], err
     assert "interrupted by SIGINT; the finished shards are kept" in lines[1], err
     kept = len(journal.read_text().splitlines()) - 1
     assert 2 <= kept < 40
