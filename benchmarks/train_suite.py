@@ -9,8 +9,10 @@ other, for every task of ``shoal.tasks``:
 - BC: an expert dataset of the adaptive SMC (10 episodes, environment seeds 100-109: training
   seeds), then ``shoal-agents bc`` with seeds 0, 1, 2 and 2 DAgger rounds;
 - MAPPO (RLlib, ``--critic centralised``: the value function reads the agent's observation and
-  PettingZoo's global state, the shared policy its own observation), 60 000 env steps (every
-  follower acts in each), training seeds 0, 1, 2, one env runner of 8 envs.
+  PettingZoo's global state, the shared policy its own observation), PPO's data: 500 000
+  follower steps (``--mappo-agent-steps``), i.e. 250 000 env steps with two followers, 62 500
+  with the swarm's eight (every follower acts in each env step); training seeds 0, 1, 2, one
+  env runner of 8 envs. ``--mappo-timesteps N`` gives every task N env steps instead.
 
 ``--baselines ppo bc mappo`` picks which (all by default; they may run as separate processes
 side by side, each writing its own ``training-<baseline>.json``).
@@ -59,7 +61,18 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--timesteps", type=int, default=500_000)
     p.add_argument("--out", type=Path, default=ROOT / "runs" / "suite")
-    p.add_argument("--mappo-timesteps", type=int, default=60_000)
+    p.add_argument(
+        "--mappo-agent-steps",
+        type=int,
+        default=500_000,
+        help="MAPPO's budget in follower steps (env steps x followers)",
+    )
+    p.add_argument(
+        "--mappo-timesteps",
+        type=int,
+        default=None,
+        help="MAPPO's budget in env steps, the same on every task",
+    )
     p.add_argument("--tasks", nargs="+", default=shoal.tasks.names())
     p.add_argument("--baselines", nargs="+", default=["ppo", "bc", "mappo"],
                    choices=["ppo", "bc", "mappo"])  # fmt: skip
@@ -68,8 +81,11 @@ def main() -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     for baseline in args.baselines:
         record_path = RESULTS / f"training-{baseline}.json"
-        record = {"runs": [], "timesteps": args.mappo_timesteps if baseline == "mappo"
-                  else args.timesteps if baseline == "ppo" else None}  # fmt: skip
+        record: dict[str, object] = {"runs": [], "timesteps": args.timesteps
+                                     if baseline == "ppo" else None}  # fmt: skip
+        if baseline == "mappo":
+            record["timesteps"] = args.mappo_timesteps
+            record["agent_steps"] = None if args.mappo_timesteps else args.mappo_agent_steps
         for name in args.tasks:
             record["runs"] += TRAIN[baseline](shoal.tasks.get(name), args)
             record_path.write_text(json.dumps(record, indent=1) + "\n")
@@ -108,6 +124,13 @@ def _bc(task: shoal.tasks.Task, args: argparse.Namespace) -> list[dict[str, obje
     return runs
 
 
+def _mappo_env_steps(task: shoal.tasks.Task, args: argparse.Namespace) -> int:
+    if args.mappo_timesteps:
+        return int(args.mappo_timesteps)
+    followers = shoal.World(task.scenario, 1).num_vehicles - 1
+    return -(-int(args.mappo_agent_steps) // followers)
+
+
 def _mappo(task: shoal.tasks.Task, args: argparse.Namespace) -> list[dict[str, object]]:
     runs: list[dict[str, object]] = []
     for seed in SEEDS:
@@ -115,7 +138,8 @@ def _mappo(task: shoal.tasks.Task, args: argparse.Namespace) -> list[dict[str, o
         if out.exists():
             shutil.rmtree(out)
         wall = _run(["train", "--backend", "rllib", "--critic", "centralised", "--scenario",
-                     task.scenario, "--timesteps", str(args.mappo_timesteps), "--seed", str(seed),
+                     task.scenario, "--timesteps", str(_mappo_env_steps(task, args)), "--seed",
+                     str(seed),
                      "--num-env-runners", "1", "--num-envs-per-env-runner", "8",
                      "--out", str(out)])  # fmt: skip
         cfg = json.loads((out / "config.json").read_text())
