@@ -21,6 +21,12 @@ Each run's wall-clock (training, and the whole command) and throughput (timestep
 of training: follower steps for SB3, env steps for RLlib) go to
 ``benchmarks/results/suite/training-<baseline>.json``; ``bench_suite_command()`` is the
 ``bench`` command that scores them beside the analytic controllers.
+
+``--rebench LABEL …`` (after retraining one baseline) re-flies only those rows of
+``benchmarks/results/suite/bench.json`` and keeps the others: it first re-flies the reference
+(adaptive SMC) row and refuses unless its episodes equal the stored ones exactly (the kept rows
+are then what this code flies), and writes what the whole ``bench`` command would write (every
+interval is bootstrapped from its own seed; ``episode_nodes`` stays the stored run's).
 """
 
 from __future__ import annotations
@@ -57,6 +63,55 @@ def bench_suite_command(out: Path, episodes: int = 20) -> list[str]:
             f"bc+dagger={bc}", "--episodes", str(episodes), "--out", str(RESULTS)]  # fmt: skip
 
 
+def rebench(labels: list[str]) -> None:
+    """Re-fly the rows ``labels`` of the suite's results (module docstring)."""
+    import math
+    import tempfile
+
+    from shoal_agents.bench import (
+        METRICS,
+        REFERENCE,
+        bench,
+        markdown,
+        parse_entries,
+        plot,
+        summarize,
+    )
+    from shoal_agents.evaluation import json_safe
+
+    stored = json.loads((RESULTS / "bench.json").read_text())
+    entries = parse_entries([f"{x['label']}={x['spec']}" for x in stored["policies"]])
+    unknown = set(labels) - {e.label for e in entries}
+    if unknown:
+        raise SystemExit(f"no rows {sorted(unknown)} in {RESULTS / 'bench.json'}")
+    fly = [f"{e.label}={e.spec}" for e in entries if e.label in labels or e.label == REFERENCE]
+    tasks = list(stored["tasks"])
+    with tempfile.TemporaryDirectory() as tmp:
+        fresh = json_safe(bench(tasks, fly, Path(tmp), episodes=stored["episodes"],
+                                reps=stored["reps"]))  # fmt: skip
+    rows: dict[str, dict[str, list[dict[str, object]]]] = {}
+    for t in tasks:
+        ref = stored["results"][t][REFERENCE]["episodes"]
+        if fresh["results"][t][REFERENCE]["episodes"] != ref:
+            raise SystemExit(f"{t}: the reference's episodes differ from the stored ones: the "
+                             "stored suite is stale, run the whole bench command")  # fmt: skip
+        rows[t] = {}
+        for e in entries:
+            src = fresh if e.label in labels else stored
+            eps = src["results"][t][e.label]["episodes"]
+            # JSON's None is an ended episode's ∞ (json_safe); summarize wants the ∞ back.
+            rows[t][e.label] = [{k: (math.inf if k in METRICS and v is None else v)
+                                 for k, v in x.items()} for x in eps]  # fmt: skip
+    result = summarize([shoal.tasks.get(t) for t in tasks], entries, rows, stored["episodes"],
+                       stored["reps"])  # fmt: skip
+    if "episode_nodes" in stored:
+        result["episode_nodes"] = stored["episode_nodes"]
+    (RESULTS / "bench.json").write_text(json.dumps(json_safe(result), indent=1) + "\n")
+    (RESULTS / "bench.md").write_text(markdown(result))
+    plot(result, RESULTS / "bench.png")
+    print(f"re-flew {labels} on {len(tasks)} tasks into {RESULTS}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--timesteps", type=int, default=500_000)
@@ -76,7 +131,12 @@ def main() -> None:
     p.add_argument("--tasks", nargs="+", default=shoal.tasks.names())
     p.add_argument("--baselines", nargs="+", default=["ppo", "bc", "mappo"],
                    choices=["ppo", "bc", "mappo"])  # fmt: skip
+    p.add_argument("--rebench", nargs="+", metavar="LABEL",
+                   help="re-fly these rows of the stored results (no training)")  # fmt: skip
     args = p.parse_args()
+    if args.rebench:
+        rebench(args.rebench)
+        return
     args.out.mkdir(parents=True, exist_ok=True)
     RESULTS.mkdir(parents=True, exist_ok=True)
     for baseline in args.baselines:
