@@ -739,6 +739,12 @@ def suite_p(r: Results, task: str, policy: str) -> str:
     return f"{r['suite/bench']['results'][task][policy]['improvement_over_reference']['p']:.2f}"
 
 
+def suite_ended(r: Results, task: str, policy: str) -> str:
+    """How many of a policy's test episodes on a task ended early: "K of N"."""
+    cell = r["suite/bench"]["results"][task][policy]
+    return f"{cell['ended_early']} of {len(cell['episodes'])}"
+
+
 def suite_poi(r: Results) -> str:
     """The probability that each policy improves on the adaptive SMC (slot RMSE), per task."""
     suite = r["suite/bench"]
@@ -794,6 +800,7 @@ RENDERERS: dict[str, Callable[..., str]] = {
     "suite-value": suite_value,
     "suite-ratio": suite_ratio,
     "suite-p": suite_p,
+    "suite-ended": suite_ended,
     "suite-vs": suite_vs,
     "control-table": control_table,
     "still-water": still_water,
