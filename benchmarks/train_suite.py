@@ -72,10 +72,9 @@ def rebench(labels: list[str]) -> None:
         METRICS,
         REFERENCE,
         bench,
-        markdown,
         parse_entries,
-        plot,
         summarize,
+        write_results,
     )
     from shoal_agents.evaluation import json_safe
 
@@ -106,9 +105,7 @@ def rebench(labels: list[str]) -> None:
                        stored["reps"])  # fmt: skip
     if "episode_nodes" in stored:
         result["episode_nodes"] = stored["episode_nodes"]
-    (RESULTS / "bench.json").write_text(json.dumps(json_safe(result), indent=1) + "\n")
-    (RESULTS / "bench.md").write_text(markdown(result))
-    plot(result, RESULTS / "bench.png")
+    write_results(result, RESULTS)
     print(f"re-flew {labels} on {len(tasks)} tasks into {RESULTS}")
 
 

@@ -240,11 +240,16 @@ def bench(
     result = summarize(chosen, entries, rows, episodes, reps)
     if backend == "ray":
         result["episode_nodes"] = sorted(set(nodes))
+    write_results(result, out)
+    return result
+
+
+def write_results(result: dict[str, Any], out: Path) -> None:
+    """``out/bench.json`` (∞ written as null), ``bench.md`` and ``bench.png`` of a result."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench.json").write_text(json.dumps(json_safe(result), indent=1) + "\n")
     (out / "bench.md").write_text(markdown(result))
     plot(result, out / "bench.png")
-    return result
 
 
 _formations: dict[tuple[str, str], Any] = {}
