@@ -791,7 +791,24 @@ def suite_episodes(r: Results) -> str:
     return f"{suite['episodes']} test episodes per task and policy ({suite['reps']} resamples)"
 
 
+def observation_table(_r: Results, scenario: str = "ocean", *options: str) -> str:
+    """The observation's layout (the core's ``observation_layout``: index, name, meaning, unit,
+    frame, bounds) for ``scenario`` and version 2; option ``controller_state`` appends that
+    block. Not a measurement: the docs' copy of the core's list, checked like one."""
+    from shoal.formation import FormationTask
+
+    task = FormationTask(scenario=scenario, learned="all",
+                         controller_state="controller_state" in options)  # fmt: skip
+    lines = ["| index | name | meaning | unit | frame | bounds |", "|---|---|---|---|---|---|"]
+    for e in task.observation_layout():
+        lo, hi = (f"{x:g}" for x in (e["low"], e["high"]))
+        lines.append(f"| {e['index']} | `{e['name']}` | {e['meaning']} | {e['unit']} | "
+                     f"{e['frame']} | [{lo}, {hi}] |")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
 RENDERERS: dict[str, Callable[..., str]] = {
+    "observation-table": observation_table,
     "suite-table": suite_table,
     "suite-detail": suite_detail,
     "suite-episodes": suite_episodes,

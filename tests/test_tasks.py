@@ -49,8 +49,8 @@ def test_a_task_never_changes_under_its_name(monkeypatch) -> None:
     with pytest.raises(shoal.tasks.TaskChangedError, match="never changes under its name"):
         changed.check_frozen()
     assert issubclass(shoal.tasks.TaskChangedError, ValueError)  # one line from the CLIs
-    with pytest.raises(ValueError, match="unknown task 'ocean-v2'"):
-        shoal.tasks.get("ocean-v2")
+    with pytest.raises(ValueError, match="unknown task 'ocean-v3'"):
+        shoal.tasks.get("ocean-v3")
     # The digest does not depend on where Shoal is installed: data paths are written relative.
     assert "shoal/data/fields/eddies" in shoal.World("ocean_gridded", 1).scenario_toml.replace(
         str(shoal.currents.data_dir()) + "/", "shoal/data/"
@@ -88,3 +88,29 @@ def test_shoal_run_flies_each_task_preset(preset, tmp_path, capsys) -> None:
     assert main(["run", preset, "--seeds", "1", "--steps", "40", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "results.json").is_file()
     assert "adaptive_smc" in capsys.readouterr().out
+
+
+def test_the_v2_tasks_fly_the_v1_scenarios_with_the_honest_observation() -> None:
+    for name in ("paper-noisy", "ocean", "ocean-gridded", "swarm"):
+        v1, v2 = shoal.tasks.get(f"{name}-v1"), shoal.tasks.get(f"{name}-v2")
+        assert (v1.scenario, v1.test_scenario, v1.scenario_sha256) == (
+            v2.scenario, v2.test_scenario, v2.scenario_sha256)  # fmt: skip
+        assert v1.kwargs["observation_version"] == 1 and v2.kwargs["observation_version"] == 2
+        env = gym.make(v2.gym_id)
+        assert env.unwrapped.task.observation_version == 2
+        env.close()
+    # Gymnasium points a user of a superseded id at its successor.
+    with pytest.warns(DeprecationWarning, match="upgrading to version `v2`"):
+        gym.make("shoal/bench-ocean-v1").close()
+    for name in ("paper", "current-step", "torpedo"):  # exact information: v1 stays current
+        assert shoal.tasks.get(f"{name}-v1").kwargs == {"observation_version": 1}
+        assert f"{name}-v2" not in shoal.tasks.TASKS
+
+
+def test_the_v2_reward_has_no_terms_the_metric_does_not_score() -> None:
+    env = gym.make("shoal/bench-ocean-v2")
+    env.reset(seed=3)
+    _, reward, *_, info = env.step(env.action_space.sample())
+    assert info["reward_effort"] == 0.0 and info["reward_smoothness"] == 0.0
+    assert reward == pytest.approx(np.exp(-((info["slot_distance"] / 0.25) ** 2)))
+    env.close()

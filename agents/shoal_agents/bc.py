@@ -1,12 +1,19 @@
-"""Behaviour cloning: an MLP policy (torch) fitted to an expert dataset, optionally refined with
-DAgger — the learner flies, the adaptive SMC's ``expert_action`` (available for every state the
-learner visits) labels what it sees, and the aggregate is refitted.
+"""Behaviour cloning: an MLP policy (torch, ``shoal_agents.mlp``) fitted to an expert dataset,
+optionally refined with DAgger — the learner flies, the adaptive SMC's ``expert_action``
+(defined in every state the learner visits) labels what it sees, and the aggregate is refitted.
+
+What makes the expert imitable (docs/agents.md, "Behaviour cloning", measured there): the
+labels are the expert's *clean* actions in states its noisy flights visited (the dataset's
+``Recipe.noise``, DART), the observation holds the follower's own controller state when the
+expert's command depends on it (``controller_state``: the adaptive SMC's ∫ε and f̃), and the
+standardisation floors every standard deviation (a feature constant in the data does not blow
+up off it).
 
 The dataset is either view that ``shoal-agents dataset`` writes: the multi-agent format (every
 follower of every episode, numpy only) or the Minari view (follower_0). A saved policy is a
 ``torch.save`` of tensors, numbers, strings, lists and dicts only — loaded back with
 ``torch.load(weights_only=True)``, which unpickles nothing else — and records its task (the
-scenario, absolute actions).
+scenario, absolute actions, the observation's version and controller state).
 """
 
 from __future__ import annotations
@@ -20,32 +27,52 @@ import numpy as np
 from numpy.typing import NDArray
 
 from shoal_agents.dataset import load, load_minari
-from shoal_agents.policies import ActFn, Policy
+from shoal_agents.mlp import (
+    STD_FLOOR,
+    MemoryAct,
+    act_function,
+    follower_module,
+    mlp,
+    stack_frames,
+    stacked_module,
+    standardisation,
+)
+from shoal_agents.policies import LEGACY_OBSERVATION_VERSION, ActFn, Policy
 
 log = logging.getLogger(__name__)
 
-FORMAT = "shoal-agents.bc/1"
+FORMAT = "shoal-agents.bc/2"
+#: Policies saved before the observation had versions (format 1) read as version 1.
+LEGACY_FORMATS = ("shoal-agents.bc/1",)
 VIEWS = ("auto", "multiagent", "minari")
+#: DAgger's learner episodes: environment seeds from here on, in the training range (0–999 999)
+#: and away from the datasets' usual seeds and the validation seeds.
+DAGGER_SEEDS = 500_000
 
 
-def _mlp(obs_dim: int, act_dim: int, hidden: list[int]) -> Any:
-    import torch
+def dataset_task(meta: dict[str, Any]) -> dict[str, Any]:
+    """The observation arguments a dataset was recorded with (its recipe); a dataset that
+    records none was written before recipes, with the observation of version 1."""
+    recipe = meta.get("recipe") or {}
+    return {
+        "observation_version": int(recipe.get("observation_version",
+                                              LEGACY_OBSERVATION_VERSION)),
+        "controller_state": bool(recipe.get("controller_state", False)),
+    }  # fmt: skip
 
-    layers: list[Any] = []
-    last = obs_dim
-    for h in hidden:
-        layers += [torch.nn.Linear(last, h), torch.nn.Tanh()]
-        last = h
-    layers += [torch.nn.Linear(last, act_dim), torch.nn.Tanh()]
-    return torch.nn.Sequential(*layers)
 
-
-def _rollout_labels(act: ActFn, scenario: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Fly every follower with `act` for one episode; return (observations, expert actions)."""
+def _rollout_labels(
+    act: ActFn, scenario: str, seed: int, task_kwargs: dict[str, Any]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fly every follower with ``act`` for one episode (environment seed ``seed``); return
+    (observations (T, L, D), the expert's actions in them (T, L, A))."""
     from shoal.formation import FormationTask
+    from shoal.tasks import world_seed
 
-    task = FormationTask(scenario=scenario, num_envs=1, learned="all")
-    task.reset([seed])
+    task = FormationTask(scenario=scenario, num_envs=1, learned="all", **task_kwargs)
+    task.reset([world_seed(seed)])
+    if hasattr(act, "reset"):
+        act.reset()
     xs, ys = [], []
     for _ in range(task.max_episode_steps):
         obs = task.observations()[0]
@@ -55,7 +82,7 @@ def _rollout_labels(act: ActFn, scenario: str, seed: int) -> tuple[np.ndarray, n
         task.step(a)
         if task.outcome()["terminated"][0]:
             break
-    return np.concatenate(xs), np.concatenate(ys)
+    return np.stack(xs), np.stack(ys)
 
 
 def load_dataset(path: Path, view: str = "auto") -> tuple[dict[str, Any], list[dict[str, Any]]]:
@@ -82,33 +109,43 @@ def _check_finite(dataset: Path, meta: dict[str, Any], episodes: list[dict[str, 
     seeds: list[Any] = meta["seeds"] if isinstance(meta.get("seeds"), list) else []
     for i, ep in enumerate(episodes):
         which = f"episode {i}" + (f" (seed {seeds[i]})" if i < len(seeds) else "")
-        for key, ndim in (("observations", 3), ("actions", 3)):
+        for key, ndim in (("observations", 3), ("actions", 3), ("expert_actions", 3)):
             a = ep.get(key)
+            if a is None and key == "expert_actions":
+                continue  # a dataset written before labels were recorded: its actions are
             if not (isinstance(a, np.ndarray) and a.dtype.kind in "fiu" and a.ndim == ndim):
                 raise ValueError(f"dataset {dataset}: {which} has no {ndim}-d numeric {key}")
             if not np.isfinite(a).all():
                 raise ValueError(f"dataset {dataset}: {which} has non-finite {key} (NaN or "
                                  "inf): nothing trained")  # fmt: skip
-        if len(ep["observations"]) != len(ep["actions"]) + 1:
+        labels = ep.get("expert_actions", ep["actions"])
+        if len(ep["observations"]) != len(ep["actions"]) + 1 or len(labels) != len(ep["actions"]):
             raise ValueError(f"dataset {dataset}: {which} has {len(ep['observations'])} "
-                             f"observations for {len(ep['actions'])} actions (expected one "
-                             "more)")  # fmt: skip
+                             f"observations for {len(ep['actions'])} actions and "
+                             f"{len(labels)} labels (expected one observation more)")  # fmt: skip
 
 
 def train_bc(
     dataset: Path, out: Path, *, epochs: int = 30, hidden: tuple[int, ...] = (256, 256),
     lr: float = 1e-3, batch_size: int = 1024, seed: int = 0, dagger: int = 0,
     dagger_episodes: int = 4, dagger_epochs: int = 15, view: str = "auto",
+    std_floor: float = STD_FLOOR, frames: int = 1,
 ) -> dict[str, Any]:  # fmt: skip
-    """Fit (observation → expert action) over every follower of every episode of ``dataset``
-    (``view``: see ``load_dataset``), then run ``dagger`` DAgger rounds of
-    ``dagger_episodes`` learner episodes each; save ``out``. Raises ``ValueError`` for bad
-    arguments or an unreadable dataset."""
+    """Fit (observation → the expert's clean action) over every follower of every episode of
+    ``dataset`` (``view``: see ``load_dataset``), then run ``dagger`` DAgger rounds of
+    ``dagger_episodes`` learner episodes each (the learner flies every follower on training
+    seeds, the adaptive SMC labels each state, the aggregate is refitted for
+    ``dagger_epochs``); save ``out``. Raises ``ValueError`` for bad arguments or an unreadable
+    dataset. ``frames`` > 1: a policy with memory, acting on its last ``frames`` observations
+    (``shoal_agents.mlp.stacked_module``)."""
     for name, value, low in (("epochs", epochs, 1), ("batch_size", batch_size, 1),
+                             ("frames", frames, 1),
                              ("dagger", dagger, 0), ("dagger_episodes", dagger_episodes, 1),
                              ("dagger_epochs", dagger_epochs, 1)):  # fmt: skip
         if not (isinstance(value, int) and value >= low):
             raise ValueError(f"{name} must be an int ≥ {low}, got {value!r}")
+    if not (isinstance(std_floor, int | float) and std_floor > 0):
+        raise ValueError(f"std_floor must be a number > 0, got {std_floor!r}")
     meta, episodes = load_dataset(dataset, view)
     if not episodes:
         raise ValueError(f"dataset {dataset} has no episodes")
@@ -117,43 +154,50 @@ def train_bc(
     _check_finite(dataset, meta, episodes)
     import torch
 
-    x = np.concatenate([ep["observations"][:-1].reshape(-1, ep["observations"].shape[-1])
+    obs_task = dataset_task(meta)
+    obs_dim = int(episodes[0]["observations"].shape[-1])
+    x = np.concatenate([stack_frames(ep["observations"][:-1], frames).reshape(-1, frames * obs_dim)
                         for ep in episodes])  # fmt: skip
-    y = np.concatenate([ep["actions"].reshape(-1, ep["actions"].shape[-1]) for ep in episodes])
-    mean, std = x.mean(0), x.std(0) + 1e-6
+    y = np.concatenate([ep.get("expert_actions", ep["actions"]).reshape(-1, ep["actions"].shape[-1])
+                        for ep in episodes])  # fmt: skip
+    mean, std = standardisation(x, std_floor)
     torch.manual_seed(seed)
-    net = _mlp(x.shape[1], y.shape[1], list(hidden))
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    net = mlp(x.shape[1], y.shape[1], list(hidden), out_tanh=True)
     gen = torch.Generator().manual_seed(seed)
     losses: list[float] = []
 
     def fit(x: np.ndarray, y: np.ndarray, n_epochs: int) -> None:
-        xt = torch.tensor((x - mean) / std, dtype=torch.float32)
+        # Adam with a cosine-annealed learning rate, restarted for each fit (DAgger refits
+        # the aggregate from the current weights).
+        opt = torch.optim.Adam(net.parameters(), lr=lr)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, n_epochs)
+        module = follower_module(net, mean, std)  # a stacked policy's net on stacked rows
+        xt = torch.tensor(x, dtype=torch.float32)
         yt = torch.tensor(y, dtype=torch.float32)
         for _ in range(n_epochs):
             perm = torch.randperm(len(xt), generator=gen)
             total = 0.0
             for i in range(0, len(xt), batch_size):
                 idx = perm[i : i + batch_size]
-                loss = torch.nn.functional.mse_loss(net(xt[idx]), yt[idx])
+                loss = torch.nn.functional.mse_loss(module(xt[idx]), yt[idx])
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
                 total += loss.detach().item() * len(idx)
+            sched.step()
             losses.append(total / len(xt))
 
-    def act(obs: NDArray[np.float32]) -> NDArray[np.float32]:
-        with torch.no_grad():
-            return net(torch.tensor((obs - mean) / std, dtype=torch.float32)).numpy()
-
+    act: Any = (act_function(follower_module(net, mean, std)) if frames == 1 else
+                MemoryAct(stacked_module(net, mean, std, frames), obs_dim, frames))  # fmt: skip
     fit(x, y, epochs)
     bc_epochs = len(losses)
     log.info("behaviour cloning: %d samples, loss %.4g → %.4g", len(x), losses[0], losses[-1])
     for round_ in range(dagger):
         for k in range(dagger_episodes):
-            # Learner episodes on seeds of their own, away from the dataset's and evaluation's.
-            nx, ny = _rollout_labels(act, meta["scenario"], 1_000_000 + 1000 * round_ + k)
-            x, y = np.concatenate([x, nx]), np.concatenate([y, ny])
+            s = DAGGER_SEEDS + 1000 * round_ + k
+            nx, ny = _rollout_labels(act, meta["scenario"], s, obs_task)
+            nx = stack_frames(nx, frames).reshape(-1, frames * obs_dim)
+            x, y = np.concatenate([x, nx]), np.concatenate([y, ny.reshape(-1, y.shape[1])])
         fit(x, y, dagger_epochs)
         log.info("DAgger round %d: %d samples, loss %.4g", round_ + 1, len(x), losses[-1])
     out = Path(out)
@@ -161,24 +205,27 @@ def train_bc(
     blob = {
         "format": FORMAT,
         "state_dict": net.state_dict(),
-        "obs_dim": int(x.shape[1]),
+        "obs_dim": obs_dim,
+        "frames": int(frames),
         "act_dim": int(y.shape[1]),
         "hidden": [int(h) for h in hidden],
         "obs_mean": torch.tensor(mean, dtype=torch.float64),
         "obs_std": torch.tensor(std, dtype=torch.float64),
         "dataset": str(meta.get("controller")),
         "view": str(meta.get("format")),
-        "task": {"scenario": str(meta["scenario"]), "action_mode": "absolute"},
+        "recipe": {k: v for k, v in (meta.get("recipe") or {}).items()},
+        "task": {"scenario": str(meta["scenario"]), "action_mode": "absolute", **obs_task},
         "losses": [float(v) for v in losses],
         "dagger": int(dagger),
+        "samples": len(x),
     }
     torch.save(blob, out)
     return {"samples": len(x), "losses": losses, "bc_epochs": bc_epochs, "out": str(out)}
 
 
 def load_bc(path: Path) -> Policy:
-    """A saved BC policy, loaded with ``torch.load(weights_only=True)``; ``ValueError`` (one
-    line) if the file is not one."""
+    """A saved torch policy — behaviour-cloned, or trained by the native PPO — loaded with
+    ``torch.load(weights_only=True)``; ``ValueError`` (one line) if the file is not one."""
     import torch
 
     path = Path(path)
@@ -186,25 +233,43 @@ def load_bc(path: Path) -> Policy:
         blob = torch.load(path, weights_only=True, map_location="cpu")
     except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError) as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise ValueError(f"{path} is not a behaviour-cloned policy saved by shoal-agents bc "
+        raise ValueError(f"{path} is not a policy saved by shoal-agents bc or train "
                          f"(torch.load with weights_only=True: {first})") from None  # fmt: skip
-    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
-        raise ValueError(f"{path} is not a behaviour-cloned policy saved by shoal-agents bc "
-                         f"(no {FORMAT!r} record)")  # fmt: skip
-    net = _mlp(blob["obs_dim"], blob["act_dim"], blob["hidden"])
+    from shoal_agents import native_ppo
+
+    fmt = blob.get("format") if isinstance(blob, dict) else None
+    if fmt == native_ppo.FORMAT:
+        return native_ppo.load_native(blob, path)
+    if fmt != FORMAT and fmt not in LEGACY_FORMATS:
+        raise ValueError(f"{path} is not a policy saved by shoal-agents bc or train "
+                         f"(no {FORMAT!r} or {native_ppo.FORMAT!r} record)")  # fmt: skip
+    frames = int(blob.get("frames", 1))
+    obs_dim = int(blob["obs_dim"])
+    net = mlp(frames * obs_dim, blob["act_dim"], blob["hidden"], out_tanh=True)
     net.load_state_dict(blob["state_dict"])
     net.eval()
-    mean = blob["obs_mean"].numpy()
-    std = blob["obs_std"].numpy()
+    task = dict(blob.get("task", {}))
+    mean, std = blob["obs_mean"].numpy(), blob["obs_std"].numpy()
+    if fmt in LEGACY_FORMATS:
+        task.setdefault("observation_version", LEGACY_OBSERVATION_VERSION)
+        module = _legacy_module(net, mean, std)
+    elif frames > 1:
+        module = stacked_module(net, mean, std, frames)
+        act = MemoryAct(module, obs_dim, frames)
+        return Policy(f"bc:{path.name}", act=act, task=task, task_source="model",
+                      obs_dim=obs_dim, action_dim=int(blob["act_dim"]), module=module,
+                      reset=act.reset, memory_dim=(frames - 1) * obs_dim)  # fmt: skip
+    else:
+        module = follower_module(net, mean, std)
+    return Policy(f"bc:{path.name}", act=act_function(module), task=task, task_source="model",
+                  obs_dim=obs_dim, action_dim=int(blob["act_dim"]), module=module)  # fmt: skip
 
-    def act(obs: NDArray[np.float32]) -> NDArray[np.float32]:
-        with torch.no_grad():
-            z = torch.tensor((obs - mean) / std, dtype=torch.float32)
-            return net(z).numpy().astype(np.float32)
 
-    class Normalised(torch.nn.Module):
-        """``act`` as one module: the observation standardised, then the network."""
+def _legacy_module(net: Any, mean: NDArray[Any], std: NDArray[Any]) -> Any:
+    """A format-1 policy as it was evaluated: standardised without a floor or a clip."""
+    import torch
 
+    class Legacy(torch.nn.Module):
         def __init__(self) -> None:
             super().__init__()
             self.net = net
@@ -214,6 +279,4 @@ def load_bc(path: Path) -> Policy:
         def forward(self, obs: Any) -> Any:
             return self.net((obs - self.mean) / self.std)
 
-    return Policy(f"bc:{path.name}", act=act, task=dict(blob.get("task", {})),
-                  task_source="model", obs_dim=int(blob["obs_dim"]),
-                  action_dim=int(blob["act_dim"]), module=Normalised().eval())  # fmt: skip
+    return Legacy().eval()

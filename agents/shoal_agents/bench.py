@@ -36,7 +36,13 @@ import numpy as np
 from shoal.tasks import LOWER_IS_BETTER, METRICS, Task, get, world_seed
 from tqdm import tqdm
 
-from shoal_agents.evaluation import json_safe, make_task, run_episode
+from shoal_agents.evaluation import (
+    EPISODE_BATCH,
+    json_safe,
+    make_task,
+    run_episode,
+    run_episodes,
+)
 from shoal_agents.loading import load_policy, policy_on_node, policy_ref
 from shoal_agents.policies import Policy
 from shoal_agents.version import versions
@@ -52,21 +58,52 @@ BENCH_FORMAT = "shoal-bench.results/1"
 
 @dataclass
 class Entry:
-    """One ``--policies`` item: its label and the spec (``{task}`` unexpanded)."""
+    """One ``--policies`` item: its label and the spec (``{task}`` unexpanded), or a Python
+    policy (``bench(…, policies=[("name", callable_or_Policy)])``)."""
 
     label: str
     spec: str
+    policy: Policy | None = None
 
     def specs_for(self, task: str) -> list[str]:
         """The policies of this entry on ``task``: several (``A,B,C``, e.g. one per training
         seed) are pooled into one row, their episodes together."""
+        if self.policy is not None:
+            return [self.spec]
         return [s.replace("{task}", task) for s in self.spec.split(",")]
 
+    def load(self, spec: str) -> Policy:
+        return self.policy if self.policy is not None else load_policy(spec)
 
-def parse_entries(items: list[str]) -> list[Entry]:
-    """``LABEL=SPEC`` or ``SPEC`` items (the label of a bare SPEC is SPEC)."""
+
+PolicyItem = str | tuple[str, Any]
+
+
+def as_policy(label: str, obj: Any) -> Policy:
+    """A Python policy of ``bench``: a ``Policy``, or a callable (observations (n, obs_dim)
+    float32 → normalised actions (n, A)) — with memory if it has a ``reset(seed)`` method,
+    called before each batch of episodes — on the task's observation (a ``controller_state``
+    attribute, if it has one, chooses that option)."""
+    if isinstance(obj, Policy):
+        return obj
+    if not callable(obj):
+        raise TypeError(f"policy {label!r}: a Python policy is a shoal_agents Policy or a "
+                        f"callable, got {type(obj).__name__}")  # fmt: skip
+    task = {k: getattr(obj, k) for k in ("controller_state",) if hasattr(obj, k)}
+    reset = getattr(obj, "reset", None)
+    return Policy(label, act=obj, task=task, reset=reset if callable(reset) else None)
+
+
+def parse_entries(items: list[PolicyItem]) -> list[Entry]:
+    """``LABEL=SPEC`` or ``SPEC`` items (the label of a bare SPEC is SPEC), or
+    ``(LABEL, python policy)`` pairs."""
     out: list[Entry] = []
     for item in items:
+        if isinstance(item, tuple):
+            if len(item) != 2 or not isinstance(item[0], str) or not item[0]:
+                raise ValueError(f"policy {item!r}: expected (LABEL, a Python policy)")
+            out.append(Entry(item[0], "<python>", as_policy(item[0], item[1])))
+            continue
         label, sep, spec = item.partition("=")
         if not sep:
             label, spec = item, item
@@ -79,19 +116,16 @@ def parse_entries(items: list[str]) -> list[Entry]:
     return out
 
 
-def episode_metrics(policy: Policy, task: Task, seed: int, formation: Any = None) -> dict[str, Any]:
-    """The metrics of one test episode (environment seed ``seed``) of ``task``."""
-    ws = world_seed(seed)
-    if policy.reset is not None:
-        policy.reset(ws)
-    r = run_episode(policy, task.test_scenario, ws, task=formation)
+def episode_row(seed: int, r: dict[str, Any]) -> dict[str, Any]:
+    """The metrics of one test episode (environment seed ``seed``) from its run
+    (``run_episode``'s result)."""
     err, m = r["errors"], r["metrics"]
     ended = bool(r["ended_early"])
     inf = math.inf
     followers = m["followers"].values()
     return {
         "seed": seed,
-        "world_seed": ws,
+        "world_seed": world_seed(seed),
         "slot_rmse": inf if ended else err["position_rmse_ss"],
         "p95_distance": inf if ended else err["p95_error_after"],
         "max_distance": inf if ended else err["max_error_after"],
@@ -101,6 +135,26 @@ def episode_metrics(policy: Policy, task: Task, seed: int, formation: Any = None
         "packets": r["packets"],
         "ended_early": ended,
     }
+
+
+def episode_metrics(policy: Policy, task: Task, seed: int) -> dict[str, Any]:
+    """The metrics of one test episode (environment seed ``seed``) of ``task``, flown alone."""
+    r = run_episode(policy, task.test_scenario, world_seed(seed), task_kwargs=task.kwargs)
+    return episode_row(seed, r)
+
+
+def batch_metrics(policy: Policy, task: Task, seeds: list[int]) -> list[dict[str, Any]]:
+    """The metrics of test episodes ``seeds`` of ``task``, flown as one batch
+    (``run_episodes``): what bench records."""
+    runs = run_episodes(policy, task.test_scenario, [world_seed(s) for s in seeds],
+                        task_kwargs=task.kwargs)  # fmt: skip
+    return [episode_row(s, r) for s, r in zip(seeds, runs, strict=True)]
+
+
+def chunks(seeds: list[int]) -> list[list[int]]:
+    """The test seeds of one (task, model) in batches of ``EPISODE_BATCH``: the unit both
+    backends fly (a learned policy acts on the same batches, so the numbers are the same)."""
+    return [seeds[i : i + EPISODE_BATCH] for i in range(0, len(seeds), EPISODE_BATCH)]
 
 
 @contextlib.contextmanager
@@ -179,9 +233,70 @@ def improvement(
     return float(np.ravel(point["p"])[0]), float(lo), float(hi)
 
 
+def _groups(values: list[float], models: list[int]) -> list[np.ndarray]:
+    """The episodes' values of each model (training seed) of a row, in model order."""
+    x = np.asarray(values, dtype=np.float64)
+    m = np.asarray(models)
+    return [x[m == k] for k in sorted(set(models))]
+
+
+def _percentile_ci(stats: np.ndarray, point: float) -> tuple[float, float]:
+    """The 95 % percentile interval of bootstrap statistics; ∞ where resamples are ∞ (as
+    ``iqm_ci`` reads rliable's NaNs)."""
+    with np.errstate(invalid="ignore"):
+        lo, hi = (float(v) for v in np.percentile(stats, [2.5, 97.5]))
+    if math.isnan(hi) and not math.isnan(point):
+        hi = math.inf
+    if math.isnan(lo) and point == math.inf:
+        lo = math.inf
+    return lo, hi
+
+
+def _resample(groups: list[np.ndarray], rng: np.random.Generator) -> np.ndarray:
+    """One two-level resample: the models (training seeds) with replacement, then each drawn
+    model's episodes with replacement."""
+    picks = rng.integers(0, len(groups), len(groups))
+    return np.concatenate([groups[i][rng.integers(0, len(groups[i]), len(groups[i]))]
+                           for i in picks])  # fmt: skip
+
+
+def iqm_ci_seeds(
+    groups: list[np.ndarray], reps: int = REPS, seed: int = CI_SEED
+) -> tuple[float, float, float]:
+    """(IQM, CI low, CI high) of a row pooling several models (one per training seed): the IQM
+    of every episode, with the 95 % percentile interval of a bootstrap stratified over the
+    training seeds, then the episodes (each resample draws the models with replacement, then
+    each drawn model's episodes), seeded."""
+    point = iqm(np.concatenate(groups))
+    rng = np.random.default_rng([seed, 1])
+    with np.errstate(invalid="ignore"):
+        stats = np.array([iqm(_resample(groups, rng)) for _ in range(reps)])
+    lo, hi = _percentile_ci(stats, point)
+    return point, lo, hi
+
+
+def improvement_seeds(
+    groups: list[np.ndarray], reference: np.ndarray, reps: int = REPS, seed: int = CI_SEED
+) -> tuple[float, float, float]:
+    """P(an episode of the row has a lower value than one of the reference), the row
+    resampled by training seed then episode, the reference's episodes independently."""
+    clean = [np.nan_to_num(g, posinf=1e300) for g in groups]
+    ref = np.nan_to_num(reference, posinf=1e300)
+    point = improvement_probability(-np.concatenate(clean).reshape(-1, 1), -ref.reshape(-1, 1))
+    rng = np.random.default_rng([seed, 2])
+    stats = np.array([
+        improvement_probability(-_resample(clean, rng).reshape(-1, 1),
+                                -ref[rng.integers(0, len(ref), len(ref))].reshape(-1, 1))
+        for _ in range(reps)
+    ])  # fmt: skip
+    lo, hi = (float(v) for v in np.percentile(stats, [2.5, 97.5]))
+    return point, lo, hi
+
+
 def bench(
-    tasks: list[str], policies: list[str], out: Path, *, episodes: int = 10, reps: int = REPS,
-    progress: bool | None = None, backend: str = "local", address: str | None = None,
+    tasks: list[str], policies: list[PolicyItem], out: Path, *, episodes: int = 10,
+    reps: int = REPS, progress: bool | None = None, backend: str = "local",
+    address: str | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """Fly ``policies`` on ``tasks`` and write ``out/bench.json``, ``bench.md``, ``bench.png``.
     Every task and policy is loaded and checked before anything is flown or written: a
@@ -211,16 +326,14 @@ def bench(
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"{out} exists and is not a folder")
-    plan: list[tuple[Task, Entry, int, Policy, Any]] = []
+    plan: list[tuple[Task, Entry, int, Policy]] = []
     for t in chosen:
         t.check_frozen()
         for e in entries:
             for k, spec in enumerate(e.specs_for(t.name)):
-                policy = load_policy(spec)
-                formation = None
-                if not policy.is_analytic:  # ValueError if it cannot act in the task
-                    formation = make_task(policy, t.test_scenario)
-                plan.append((t, e, k, policy, formation))
+                policy = e.load(spec)
+                make_task(policy, t.test_scenario, t.kwargs)  # ValueError if it cannot act
+                plan.append((t, e, k, policy))
     show = sys.stderr.isatty() if progress is None else progress
     rows: dict[str, dict[str, list[dict[str, Any]]]] = {t.name: {} for t in chosen}
     nodes: list[str] = []
@@ -229,12 +342,12 @@ def bench(
     else:
         bar = tqdm(total=len(plan) * episodes, unit="episode", desc="bench", disable=not show)
         try:
-            for t, e, k, policy, formation in plan:
+            for t, e, k, policy in plan:
                 bar.set_postfix_str(f"{t.name} · {e.label}")
                 eps = rows[t.name].setdefault(e.label, [])
-                for seed in list(t.test_seeds)[:episodes]:
-                    eps.append({**episode_metrics(policy, t, seed, formation), "model": k})
-                    bar.update(1)
+                for part in chunks(list(t.test_seeds)[:episodes]):
+                    eps += [{**row, "model": k} for row in batch_metrics(policy, t, part)]
+                    bar.update(len(part))
         finally:
             bar.close()
     result = summarize(chosen, entries, rows, episodes, reps)
@@ -252,57 +365,49 @@ def write_results(result: dict[str, Any], out: Path) -> None:
     plot(result, out / "bench.png")
 
 
-_formations: dict[tuple[str, str], Any] = {}
-
-
-def _ray_episode(ref: tuple[str, Any], task_name: str, seed: int) -> tuple[dict[str, Any], str]:
-    """A Ray task: one test episode's metrics (and the node that flew it)."""
+def _ray_batch(ref: tuple[str, Any], task_name: str, seeds: list[int]) -> tuple[list[Any], str]:
+    """A Ray task: one batch of test episodes' metrics (and the node that flew them)."""
     from shoal_agents.cluster import node_id
 
-    key, policy = policy_on_node(ref)
-    task = get(task_name)
-    formation = None
-    if not policy.is_analytic:
-        formation = _formations.get((key, task_name))
-        if formation is None:
-            formation = _formations[key, task_name] = make_task(policy, task.test_scenario)
-    return episode_metrics(policy, task, seed, formation), node_id()
+    _key, policy = policy_on_node(ref)
+    return batch_metrics(policy, get(task_name), seeds), node_id()
 
 
 def _ray_rows(
-    plan: list[tuple[Task, Entry, int, Policy, Any]], episodes: int,
+    plan: list[tuple[Task, Entry, int, Policy]], episodes: int,
     rows: dict[str, dict[str, list[dict[str, Any]]]], address: str | None, show: bool,
 ) -> list[str]:  # fmt: skip
-    """Every episode of ``plan`` as a Ray task; fills ``rows`` in the local backend's order."""
+    """Every batch of ``plan`` as a Ray task; fills ``rows`` in the local backend's order."""
     from shoal_agents.cluster import connect, gather, require_ray
 
     ray = require_ray()
     slots: dict[tuple[str, str], list[Any]] = {}
     nodes: list[str] = []
     with connect(address) as cluster:
-        task = ray.remote(num_cpus=1, max_retries=2, scheduling_strategy="SPREAD")(_ray_episode)
+        task = ray.remote(num_cpus=1, max_retries=2, scheduling_strategy="SPREAD")(_ray_batch)
         jobs = {}
         refs: dict[str, Any] = {}
-        for t, e, k, _policy, _formation in plan:
+        for t, e, k, policy in plan:
             spec = e.specs_for(t.name)[k]
-            if spec not in refs:
-                refs[spec] = ray.put(policy_ref(spec))
+            key = f"{e.label}={spec}" if e.policy is not None else spec
+            if key not in refs:
+                refs[key] = ray.put(policy_ref(policy if e.policy is not None else spec))
             cell = slots.setdefault((t.name, e.label), [])
-            for seed in list(t.test_seeds)[:episodes]:
-                jobs[task.remote(refs[spec], t.name, seed)] = (t.name, e.label, len(cell), k)
+            for part in chunks(list(t.test_seeds)[:episodes]):
+                jobs[task.remote(refs[key], t.name, part)] = (t.name, e.label, len(cell), k)
                 cell.append(None)
-        bar = tqdm(total=len(jobs), unit="episode", desc=f"bench on {cluster.describe()}",
+        bar = tqdm(total=len(jobs), unit="batch", desc=f"bench on {cluster.describe()}",
                    disable=not show)  # fmt: skip
 
-        def land(key: tuple[str, str, int, int], result: tuple[dict[str, Any], str]) -> None:
+        def land(key: tuple[str, str, int, int], result: tuple[list[Any], str]) -> None:
             name, label, i, k = key
-            row, node = result
-            slots[name, label][i] = {**row, "model": k}
+            batch, node = result
+            slots[name, label][i] = [{**row, "model": k} for row in batch]
             nodes.append(node)
 
         gather(jobs, land, bar)
     for (name, label), cell in slots.items():
-        rows[name][label] = cell
+        rows[name][label] = [row for part in cell for row in part]
     return nodes
 
 
@@ -316,18 +421,29 @@ def summarize(
         per: dict[str, Any] = {}
         for e in entries:
             eps = rows[t.name][e.label]
-            cell: dict[str, Any] = {"specs": e.specs_for(t.name), "episodes": eps}
+            models = [int(x.get("model", 0)) for x in eps]
+            seeds = len(set(models))
+            cell: dict[str, Any] = {"specs": e.specs_for(t.name), "episodes": eps,
+                                    "models": seeds}  # fmt: skip
             for k in METRICS:
-                iqm, lo, hi = iqm_ci([float(x[k]) for x in eps], reps)
-                cell[k] = {"iqm": iqm, "ci95": [lo, hi]}
+                values = [float(x[k]) for x in eps]
+                if seeds > 1:  # several training seeds: resampled by seed, then episode
+                    mid, lo, hi = iqm_ci_seeds(_groups(values, models), reps)
+                else:
+                    mid, lo, hi = iqm_ci(values, reps)
+                cell[k] = {"iqm": mid, "ci95": [lo, hi]}
             cell["ended_early"] = int(sum(x["ended_early"] for x in eps))
             per[e.label] = cell
         ref = per.get(REFERENCE)
         if ref is not None:
-            theirs = [x["slot_rmse"] for x in ref["episodes"]]
+            theirs = np.asarray([x["slot_rmse"] for x in ref["episodes"]], dtype=np.float64)
             for cell in per.values():
                 ours = [x["slot_rmse"] for x in cell["episodes"]]
-                p, lo, hi = improvement(ours, theirs, reps)
+                if cell["models"] > 1:
+                    models = [int(x.get("model", 0)) for x in cell["episodes"]]
+                    p, lo, hi = improvement_seeds(_groups(ours, models), theirs, reps)
+                else:
+                    p, lo, hi = improvement(ours, theirs.tolist(), reps)
                 cell["improvement_over_reference"] = {"p": p, "ci95": [lo, hi]}
         results[t.name] = per
     return {

@@ -74,6 +74,13 @@ def non_negative_float(text: str) -> float:
     return value
 
 
+def unit_float(text: str) -> float:
+    value = non_negative_float(text)
+    if value > 1:
+        raise argparse.ArgumentTypeError(f"must be within [0, 1], got {text}")
+    return value
+
+
 def existing_file(text: str) -> Path:
     path = Path(text)
     if not path.is_file():
@@ -92,19 +99,56 @@ def existing_path(text: str) -> Path:
 # ---- commands ----------------------------------------------------------------------------------
 
 
+def _task_args(args: argparse.Namespace) -> dict[str, Any]:
+    """``--task``: the bench task's training scenario and environment settings (and a check
+    that the command's seeds are the task's training seeds); else ``--scenario``. The result
+    has ``scenario`` and the ``FormationTask`` keyword arguments."""
+    kwargs: dict[str, Any] = {}
+    if getattr(args, "controller_state", False):
+        kwargs["controller_state"] = True
+    if getattr(args, "task", None) is None:
+        version = getattr(args, "observation_version", None)
+        if version is not None:
+            kwargs["observation_version"] = version
+        return {"scenario": args.scenario, **kwargs}
+    from shoal.tasks import get
+
+    task = get(args.task)
+    if args.scenario_given:
+        raise ValueError("--task sets the scenario: give --task or --scenario, not both")
+    if getattr(args, "observation_version", None) is not None:
+        raise ValueError("--task sets the observation version: drop --observation-version")
+    seed = getattr(args, "seed", None)
+    count = getattr(args, "episodes", None) or 1
+    if (
+        args.command == "dataset"
+        and seed is not None
+        and not (task.train_seeds.start <= seed and seed + count <= task.train_seeds.stop)
+    ):
+        raise ValueError(f"task {task.name} trains on environment seeds {task.train_seeds.start}"
+                         f"–{task.train_seeds.stop - 1}: --seed {seed} --episodes {count} "
+                         "reaches outside them")  # fmt: skip
+    return {"scenario": task.scenario, **task.kwargs, **kwargs}
+
+
 def _train(args: argparse.Namespace) -> int:
     if args.backend == "rllib":
         return _train_rllib(args)
+    if args.backend == "native":
+        return _train_native(args)
     from shoal_agents.train import train
 
-    cfg = train(algo=args.algo, scenario=args.scenario, timesteps=args.timesteps,
+    kwargs = _task_args(args)
+    scenario = kwargs.pop("scenario")
+    cfg = train(algo=args.algo, scenario=scenario, timesteps=args.timesteps,
                 seed=args.seed, out=args.out, action_mode=args.action_mode,
                 residual_scale=args.residual_scale, max_episode_steps=args.episode_steps,
                 config_path=args.config, eval_every=args.eval_every,
-                eval_episodes=args.eval_episodes, progress=sys.stderr.isatty())  # fmt: skip
+                eval_episodes=args.eval_episodes, progress=sys.stderr.isatty(),
+                task_kwargs=kwargs)  # fmt: skip
     asked = cfg["timesteps_requested"]
     note = f" (asked {asked}: rounded up to whole rollouts)" if cfg["timesteps"] != asked else ""
-    print(f"trained {args.algo} ({args.action_mode} actions, {args.scenario}) for "
+    print(f"trained {args.algo} ({args.action_mode} actions, {scenario}) for "
           f"{cfg['timesteps']} timesteps{note} in {cfg['training_wall_time_s']:.1f} s → "
           f"{args.out / 'model.zip'}")  # fmt: skip
     best = cfg.get("best_model")
@@ -114,11 +158,42 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_native(args: argparse.Namespace) -> int:
+    from shoal_agents.native_ppo import load_native_config, train_native
+
+    if args.algo != "ppo":
+        raise ValueError(f"--backend native trains PPO (MAPPO with --critic centralised); "
+                         f"--algo {args.algo} is SB3's only")  # fmt: skip
+    kwargs = _task_args(args)
+    scenario = kwargs.pop("scenario")
+    kwargs["action_mode"] = args.action_mode
+    if args.residual_scale is not None:
+        kwargs["residual_scale"] = args.residual_scale
+    if args.episode_steps is not None:
+        kwargs["max_episode_steps"] = args.episode_steps
+    cfg = load_native_config(args.config, args.critic)
+    r = train_native(scenario=scenario, timesteps=args.timesteps, seed=args.seed, out=args.out,
+                     config=cfg, task_kwargs=kwargs, eval_every=args.eval_every,
+                     eval_episodes=args.eval_episodes, progress=sys.stderr.isatty())  # fmt: skip
+    algo = "MAPPO" if cfg.critic == "centralised" else "PPO"
+    print(f"trained native {algo} ({args.action_mode} actions, {scenario}) for "
+          f"{r['timesteps']} follower steps ({r['env_steps']} env steps) in "
+          f"{r['training_wall_time_s']:.1f} s, {r['timesteps_per_s']:.0f} steps/s → "
+          f"{args.out / 'model.pt'}")  # fmt: skip
+    if r["curve"]:
+        last = r["curve"][-1]
+        print(f"last validation: slot RMSE {last['slot_rmse']:.4g} m (the adaptive SMC's "
+              f"{r['smc_slot_rmse']:.4g} m on the same seeds)")  # fmt: skip
+    return 0
+
+
 def _train_rllib(args: argparse.Namespace) -> int:
     if args.algo != "ppo":
         raise ValueError(f"--backend rllib trains PPO; --algo {args.algo} is SB3's only")
     from shoal_agents.rllib import train_rllib
 
+    if args.task is not None or args.controller_state:
+        raise ValueError("--task and --controller-state are for --backend sb3 and native")
     cfg = train_rllib(scenario=args.scenario, timesteps=args.timesteps, seed=args.seed,
                       out=args.out, action_mode=args.action_mode,
                       residual_scale=args.residual_scale,
@@ -215,9 +290,10 @@ def _dataset(args: argparse.Namespace) -> int:
         return _dataset_ray(args, generate_ray)
     if args.address is not None or args.episodes_per_shard is not None:
         raise ValueError("--address and --episodes-per-shard are for --backend ray")
+    scenario, recipe = _recipe(args)
     try:
         r = generate(args.controller, args.episodes, args.seed, args.out,
-                     scenario=args.scenario, workers=args.workers or 2)  # fmt: skip
+                     scenario=scenario, workers=args.workers or 2, recipe=recipe)  # fmt: skip
     except KeyboardInterrupt as err:
         signum = getattr(err, "signum", signal.SIGINT)
         print(f"{PROG}: interrupted by {signal.Signals(signum).name}; nothing written to "
@@ -238,13 +314,26 @@ def _dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def _recipe(args: argparse.Namespace) -> tuple[str, Any]:
+    """The dataset's scenario and ``Recipe`` from ``--task``/``--scenario``, ``--noise``,
+    ``--observation-version`` and ``--controller-state``."""
+    from shoal_agents.dataset import Recipe
+
+    kwargs = _task_args(args)
+    recipe = Recipe(noise=args.noise,
+                    observation_version=int(kwargs.get("observation_version", 2)),
+                    controller_state=bool(kwargs.get("controller_state", False)))  # fmt: skip
+    return kwargs["scenario"], recipe
+
+
 def _dataset_ray(args: argparse.Namespace, generate_ray: Callable[..., dict[str, Any]]) -> int:
     """``dataset --backend ray``: interrupted runs keep their finished shards (the same
     command resumes them)."""
+    scenario, recipe = _recipe(args)
     try:
         r = generate_ray(args.controller, args.episodes, args.seed, args.out,
-                         scenario=args.scenario, address=args.address, workers=args.workers,
-                         episodes_per_shard=args.episodes_per_shard)  # fmt: skip
+                         scenario=scenario, address=args.address, workers=args.workers,
+                         episodes_per_shard=args.episodes_per_shard, recipe=recipe)  # fmt: skip
     except KeyboardInterrupt as err:
         signum = getattr(err, "signum", signal.SIGINT)
         name = signal.Signals(signum).name
@@ -269,7 +358,8 @@ def _bc(args: argparse.Namespace) -> int:
     from shoal_agents.bc import train_bc
 
     r = train_bc(args.dataset, args.out, epochs=args.epochs, seed=args.seed,
-                 dagger=args.dagger, view=args.view)  # fmt: skip
+                 dagger=args.dagger, dagger_episodes=args.dagger_episodes,
+                 view=args.view)  # fmt: skip
     bc_loss = r["losses"][r["bc_epochs"] - 1]
     print(f"behaviour cloning: loss {r['losses'][0]:.4g} → {bc_loss:.4g}; {args.dagger} DAgger "
           f"rounds, {r['samples']} samples; saved {r['out']}")  # fmt: skip
@@ -406,12 +496,14 @@ def build_parser() -> argparse.ArgumentParser:
         "once per env step).",
         formatter_class=fmt,
     )
-    p.add_argument("--backend", choices=("sb3", "rllib"), default="sb3",
-                   help="sb3: Stable-Baselines3 in this process; rllib: RLlib on Ray")  # fmt: skip
+    p.add_argument("--backend", choices=("sb3", "native", "rllib"), default="sb3",
+                   help="sb3: Stable-Baselines3 in this process; native: Shoal's own PPO/MAPPO "
+                   "on the batched task (the fast route; --critic centralised: MAPPO), "
+                   "writing model.pt; rllib: RLlib on Ray")  # fmt: skip
     p.add_argument(
         "--algo", choices=("ppo", "sac"), default="ppo", help="sb3: ppo or sac; rllib: ppo"
     )
-    p.add_argument("--scenario", default="paper", help="preset name or scenario TOML path")
+    _scenario_or_task(p)
     p.add_argument(
         "--timesteps",
         type=timesteps_int,
@@ -443,7 +535,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--config",
         type=existing_file,
         default=None,
-        help="hyperparameter TOML (default: the packaged one: ppo.toml, sac.toml, rllib_ppo.toml)",
+        help="hyperparameter TOML (default: the packaged one: ppo.toml, sac.toml, "
+        "native_ppo.toml, native_mappo.toml, rllib_ppo.toml)",
     )
     p.add_argument(
         "--eval-every",
@@ -453,7 +546,7 @@ def build_parser() -> argparse.ArgumentParser:
         "model is saved as best_model.zip",
     )
     p.add_argument("--eval-episodes", type=positive_int, default=2, help="episodes per evaluation")
-    r = p.add_argument_group("rllib backend")
+    r = p.add_argument_group("rllib and native backends")
     r.add_argument("--address", default=None, help=ADDRESS_HELP)
     r.add_argument(
         "--num-env-runners",
@@ -535,8 +628,16 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid"),
         help="the expert that flies the episodes",
     )
-    d.add_argument("--scenario", default="paper", help="preset name or scenario TOML path")
+    _scenario_or_task(d)
     d.add_argument("--episodes", type=episodes_int, default=10, help="episodes to write")
+    d.add_argument(
+        "--noise",
+        type=unit_float,
+        default=0.0,
+        help="exploration noise while recording (DART): the standard deviation of Gaussian "
+        "noise on the expert's normalised action; the label stays its clean action "
+        "(adaptive_smc only)",
+    )
     d.add_argument("--seed", type=seed_int, default=0, help="environment seed of the first episode")
     d.add_argument(
         "--out",
@@ -595,6 +696,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=non_negative_int,
         default=0,
         help="DAgger rounds after cloning (labels from the adaptive SMC)",
+    )
+    b.add_argument(
+        "--dagger-episodes",
+        type=positive_int,
+        default=4,
+        help="learner episodes per DAgger round (every follower, training seeds)",
     )
     b.set_defaults(run=_bc)
 
@@ -672,6 +779,32 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--example", action="store_true", help="print the example sweep config")
     sw.set_defaults(run=_sweep)
     return parser
+
+
+class _Given(argparse.Action):
+    """Store the value and note that it was given (``<dest>_given``)."""
+
+    def __call__(self, parser: Any, namespace: Any, values: Any, option: Any = None) -> None:
+        setattr(namespace, self.dest, values)
+        setattr(namespace, f"{self.dest}_given", True)
+
+
+def _scenario_or_task(parser: argparse.ArgumentParser) -> None:
+    """``--scenario``, or ``--task`` (a bench task: its training scenario and environment
+    settings), and the observation's options."""
+    parser.add_argument("--scenario", default="paper", action=_Given,
+                        help="preset name or scenario TOML path")  # fmt: skip
+    parser.set_defaults(scenario_given=False)
+    parser.add_argument("--task", default=None,
+                        help="a Shoal-Bench task (bench --list): its training scenario and "
+                        "environment (observation version, reward); seeds stay its training "
+                        "seeds")  # fmt: skip
+    parser.add_argument("--observation-version", type=int, choices=(1, 2), default=None,
+                        help="the observation's layout (docs/envs.md; default: 2, or the "
+                        "task's)")  # fmt: skip
+    parser.add_argument("--controller-state", action="store_true",
+                        help="append the follower's own adaptive SMC memory (∫ε, f̃) to the "
+                        "observation")  # fmt: skip
 
 
 def _episode_backends(parser: argparse.ArgumentParser, episode: str) -> None:

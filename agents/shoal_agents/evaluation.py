@@ -119,9 +119,12 @@ class SlotErrors:
         #: the first, τ the applied actuator wrench, ν the body velocity, times control_dt.
         self.work = np.zeros(len(self.followers))
 
-    def record(self, state: dict[str, Any]) -> None:
+    def record(self, state: dict[str, Any], refs: NDArray[np.float64] | None = None) -> None:
+        """Sample the state (``refs``: ``World.references()["eta"]`` now, when the caller
+        has it for every env)."""
         pos = state["position"][self.env]
-        slots = self.world.references()["eta"][self.env][:, :3]
+        eta = self.world.references()["eta"] if refs is None else refs
+        slots = eta[self.env][:, :3]
         if self.times:  # the first record is the reset's: no step's work yet
             power = np.abs(np.einsum("vi,vi->v", state["applied_wrench"][self.env, 1:],
                                      state["body_velocity"][self.env, 1:]))  # fmt: skip
@@ -161,48 +164,59 @@ class SlotErrors:
         }
 
 
-def make_task(policy: Policy, scenario: str | os.PathLike[str]) -> FormationTask:
-    """The ``FormationTask`` (one world, every follower learned) a learned policy flies
-    ``scenario`` in; ``ValueError`` if it cannot act there."""
-    task = FormationTask(scenario=scenario, num_envs=1, learned="all", **policy.task_kwargs())
-    policy.check_task(task.obs_dim, task.action_dim, str(scenario))
+def make_task(
+    policy: Policy,
+    scenario: str | os.PathLike[str],
+    task_kwargs: dict[str, Any] | None = None,
+    num_envs: int = 1,
+) -> FormationTask:
+    """The ``FormationTask`` (``num_envs`` envs, every follower learned) ``policy`` flies
+    ``scenario`` in: a learned policy's own task arguments (what its observation and action
+    mean), with ``task_kwargs`` (a bench task's environment) beneath them; an analytic
+    controller flies every follower from inside the core. ``ValueError`` if the policy cannot
+    act there, or if it learned another observation version than ``task_kwargs`` asks for."""
+    given = dict(task_kwargs or {})
+    own = policy.task_kwargs()
+    for key in ("observation_version",):
+        if key in given and key in own and given[key] != own[key]:
+            recorded = "" if key in policy.task else " (it records none: saved before versions)"
+            raise ValueError(f"{policy.name} learned the observation of version {own[key]}"
+                             f"{recorded}; this task's is version {given[key]}")  # fmt: skip
+    kwargs = {**given, **own}
+    task = FormationTask(scenario=scenario, num_envs=num_envs, learned="all", expert=False,
+                         **kwargs)  # fmt: skip
+    if policy.controller is not None:
+        for name in task.learned:
+            task.world.set_controller(name, policy.controller)
+    else:
+        policy.check_task(task.obs_dim, task.action_dim, str(scenario))
     return task
 
 
 def run_episode(
     policy: Policy, scenario: str | os.PathLike[str], seed: int, steps: int | None = None,
-    *, task: FormationTask | None = None,
+    *, task: FormationTask | None = None, task_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:  # fmt: skip
-    """One episode; returns ``{"metrics": World.metrics(0), "errors": SlotErrors.summary(),
-    "ended_early": bool, "packets": packets received per follower}``. ``task`` reuses a
-    learned policy's FormationTask."""
-    if policy.controller is not None:
-        world = World(scenario, 1)
-        for name in world.vehicle_names[1:]:
-            world.set_controller(name, policy.controller)
-        trace = SlotErrors(world)
-        trace.record(world.reset(seed=seed))
-        n = round(world.duration / world.control_dt) if steps is None else steps
-        zeros = np.zeros((1, world.num_vehicles, world.action_dim))
-        ended = False
-        for _ in range(n):
-            state = world.step(zeros)
-            if state["status"][0] != 0:
-                ended = True
-                break
-            trace.record(state)
-        return {"metrics": world.metrics(0), "errors": trace.summary(), "ended_early": ended,
-                "packets": _packets(world)}  # fmt: skip
-    task = task if task is not None else make_task(policy, scenario)
-    act = policy.act_in(task.action_dim)
+    """One episode (world seed ``seed``) of every follower flown by ``policy``; returns
+    ``{"metrics": World.metrics(0), "errors": SlotErrors.summary(), "ended_early": bool,
+    "packets": packets received per follower}``. ``task`` reuses the policy's FormationTask
+    (``make_task``). Analytic and learned followers end by one rule: a collision, a vehicle
+    out of the workspace or divergence ends the episode (``ended_early``)."""
+    task = task if task is not None else make_task(policy, scenario, task_kwargs)
+    act = None if policy.is_analytic else policy.act_in(task.action_dim)
+    if policy.reset is not None:  # a stateful policy (memory, a seeded random one) restarts
+        policy.reset(seed)
+    zeros = np.zeros((1, task.num_learned, task.action_dim))
     trace = SlotErrors(task.world)
     task.reset([seed])
     trace.record(task.state)
     n = task.max_episode_steps if steps is None else steps
     ended = False
     for _ in range(n):
-        action = np.asarray(act(task.observations()[0]), dtype=np.float64)[None]
-        task.step(action)
+        if act is None:
+            task.step(zeros)
+        else:
+            task.step(np.asarray(act(task.observations()[0]), dtype=np.float64)[None])
         trace.record(task.state)
         if task.outcome()["terminated"][0]:
             ended = True
@@ -211,10 +225,67 @@ def run_episode(
             "packets": _packets(task.world)}  # fmt: skip
 
 
-def _packets(world: World) -> float:
-    """Acoustic packets received per follower in env 0 so far (0 without a link)."""
+#: Episodes flown in one batched world by ``run_episodes`` (and by each of bench's Ray tasks):
+#: a fixed unit, so a learned policy acts on the same batches whichever backend flies them.
+EPISODE_BATCH = 10
+
+
+def run_episodes(
+    policy: Policy, scenario: str | os.PathLike[str], seeds: list[int],
+    steps: int | None = None, *, task_kwargs: dict[str, Any] | None = None,
+) -> list[dict[str, Any]]:  # fmt: skip
+    """``run_episode`` for each world seed of ``seeds``, flown together in one batched world
+    (one core call and one policy call per control step for every episode): the same result
+    per episode — each env's trajectory is its own, bit for bit, whatever the batch (an
+    analytic controller's results equal ``run_episode``'s exactly; a learned policy's actions
+    are computed on the batch, which a float32 network may round differently in the last
+    bit). An episode that ends early keeps the metrics it had then."""
+    if not seeds:
+        return []
+    task = make_task(policy, scenario, task_kwargs, num_envs=len(seeds))
+    act = None if policy.is_analytic else policy.act_in(task.action_dim)
+    if policy.reset is not None:
+        policy.reset(seeds[0])
+    e_, l_ = len(seeds), task.num_learned
+    zeros = np.zeros((e_, l_, task.action_dim))
+    traces = [SlotErrors(task.world, env=e) for e in range(e_)]
+    task.reset(list(seeds))
+    refs = task.world.references()["eta"]
+    for tr in traces:
+        tr.record(task.state, refs)
+    n = task.max_episode_steps if steps is None else steps
+    results: list[dict[str, Any] | None] = [None] * e_
+    live = np.ones(e_, bool)
+
+    def close(e: int, ended: bool) -> None:
+        results[e] = {"metrics": task.world.metrics(e), "errors": traces[e].summary(),
+                      "ended_early": ended, "packets": _packets(task.world, e)}  # fmt: skip
+
+    for _ in range(n):
+        if act is None:
+            task.step(zeros)
+        else:
+            obs = task.observations()
+            a = np.asarray(act(obs.reshape(e_ * l_, -1)), dtype=np.float64)
+            task.step(a.reshape(e_, l_, -1))
+        refs = task.world.references()["eta"]
+        terminated = task.outcome()["terminated"]
+        for e in np.flatnonzero(live):
+            traces[e].record(task.state, refs)
+            if terminated[e]:
+                close(e, True)
+                live[e] = False
+        if not live.any():
+            break
+    for e in np.flatnonzero(live):
+        close(e, False)
+    return [r for r in results if r is not None]
+
+
+def _packets(world: World, env: int = 0) -> float:
+    """Acoustic packets received per follower in env ``env`` so far (0 without a link)."""
     received = world.control_info().get("packets_received")
-    return 0.0 if received is None else float(np.mean(received[0, 1:]))
+    return 0.0 if received is None else float(np.mean(received[env, 1:]))
 
 
 def _mean_ci(values: list[float]) -> tuple[float, float]:
@@ -238,12 +309,11 @@ def evaluate(
         raise ValueError(f"steps must be an int ≥ 1, got {steps!r}")
     if scenario is None:
         scenario = policy.scenario or "paper"
-    task = None if policy.is_analytic else make_task(policy, scenario)
+    task = make_task(policy, scenario)
     if policy.scenario and str(scenario) != policy.scenario:
         log.debug("%s was trained on %r; evaluating it on %r", policy.name, policy.scenario,
                  str(scenario))  # fmt: skip
-    world = task.world if task is not None else World(scenario, 1)
-    cfg = metrics_config(world)
+    cfg = metrics_config(task.world)
     seeds = [seed + i for i in range(episodes)]
     rows = [
         episode_row(policy, scenario, s, steps, task=task)
@@ -259,8 +329,6 @@ def episode_row(
     """One episode's row of an evaluation (world seed ``seed``): what ``summarize`` pools.
     A row depends on the policy, the scenario, the seed and the steps only, so rows computed
     anywhere (another process, another node) pool into the same result."""
-    if policy.reset is not None:
-        policy.reset(seed)
     r = run_episode(policy, scenario, seed, steps, task=task)
     m, err = r["metrics"], r["errors"]
     followers = m["followers"]

@@ -286,11 +286,14 @@ def _sb3_module(model: Any) -> Any:
 _on_node: dict[str, Policy] = {}
 
 
-def policy_ref(spec: str) -> tuple[str, Any]:
-    """A policy as a task on another node gets it: its name, or its model's bytes (a file, an
-    RLlib checkpoint folder, an ``.onnx`` with its contract)."""
+def policy_ref(spec: str | Policy) -> tuple[str, Any]:
+    """A policy as a task on another node gets it: its name, its model's bytes (a file, an
+    RLlib checkpoint folder, an ``.onnx`` with its contract), or a Python policy object itself
+    (pickled by Ray with cloudpickle)."""
     from shoal_agents.cluster import pack_file
 
+    if isinstance(spec, Policy):
+        return ("object", spec)
     if spec not in ANALYTIC + BASELINES and Path(spec).exists():
         return ("file", pack_file(spec))
     return ("name", spec)
@@ -301,6 +304,8 @@ def policy_on_node(ref: tuple[str, Any]) -> tuple[str, Policy]:
     from shoal_agents.cluster import unpack_file
 
     kind, value = ref
+    if kind == "object":
+        return f"object:{value.name}:{id(value)}", value
     key = value if kind == "name" else value.digest
     if key not in _on_node:
         _on_node[key] = load_policy(value if kind == "name" else str(unpack_file(value)))

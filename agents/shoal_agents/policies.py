@@ -26,10 +26,14 @@ BASELINES = ("zero", "random")
 # The FormationTask arguments saved with a learned policy (what it was trained on) ...
 TASK_KEYS = ("scenario", "action_mode", "residual_scale", "observation_noise", "leader_delay",
              "max_episode_steps", "start_offset", "path_shift", "flow_speed",
-             "disturbance_scale", "model_error")  # fmt: skip
+             "disturbance_scale", "model_error", "observation_version", "controller_state",
+             "reward_weights")  # fmt: skip
 # ... and those that evaluation reuses: what an observation or an action means. The
-# randomisation and the episode length are the evaluation's own conditions.
-EVAL_TASK_KEYS = ("action_mode", "residual_scale", "observation_noise", "leader_delay")
+# randomisation, the episode length and the reward are the evaluation's own conditions.
+EVAL_TASK_KEYS = ("action_mode", "residual_scale", "observation_noise", "leader_delay",
+                  "observation_version", "controller_state")  # fmt: skip
+#: The observation version of a saved policy that records none (trained before versions).
+LEGACY_OBSERVATION_VERSION = 1
 # The key under which `train` stores the task in SB3's model data (model.zip's "data" file).
 MODEL_KEY = "shoal_agents"
 MODEL_FORMAT = "shoal-agents.model/1"
@@ -59,8 +63,13 @@ class Policy:
     #: of that size (an observation's length does not tell it: extras such as the packet's
     #: age follow the action part).
     act_for: Callable[[int], ActFn] | None = None
-    #: A torch module computing ``act`` (obs (n, obs_dim) float32 → actions (n, A)), for export.
+    #: A torch module computing ``act`` (obs (n, obs_dim) float32 → actions (n, A)), for export;
+    #: with memory, (obs, memory (n, memory_dim)) → (actions, the next memory).
     module: Any = None
+    #: The size of a policy's memory per follower (0: stateless). A policy with memory keeps it
+    #: between calls of ``act`` (one row per follower, in the order it is given them) and
+    #: starts each episode from zeros at ``reset``.
+    memory_dim: int = 0
 
     def act_in(self, action_dim: int) -> ActFn:
         """The act function in a task of ``action_dim`` actions."""
@@ -80,8 +89,13 @@ class Policy:
         return None if scenario is None else str(scenario)
 
     def task_kwargs(self) -> dict[str, Any]:
-        """The ``FormationTask`` arguments evaluation must use for this policy."""
-        return {k: self.task[k] for k in EVAL_TASK_KEYS if self.task.get(k) is not None}
+        """The ``FormationTask`` arguments evaluation must use for this policy. A learned
+        policy that records no observation version learned version 1 (it was saved before
+        there were versions)."""
+        kwargs = {k: self.task[k] for k in EVAL_TASK_KEYS if self.task.get(k) is not None}
+        if self.act is not None and self.act_for is None and self.task_source != "none":
+            kwargs.setdefault("observation_version", LEGACY_OBSERVATION_VERSION)
+        return kwargs
 
     def check_task(self, obs_dim: int, action_dim: int, scenario: str) -> None:
         """A ``ValueError`` if the policy cannot act in a task of these dimensions."""

@@ -84,9 +84,11 @@ def train(
     action_mode: str = "absolute", residual_scale: float | None = None,
     max_episode_steps: int | None = None, config_path: str | Path | None = None,
     eval_every: int = 0, eval_episodes: int = 2, progress: bool = False,
+    task_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """Train and write ``model.zip``, ``config.json``, TensorBoard logs, checkpoints and (with
-    ``eval_every`` > 0) ``best_model.zip``; returns the config.json dict."""
+    ``eval_every`` > 0) ``best_model.zip``; returns the config.json dict. ``task_kwargs``: more
+    ``FormationTask`` arguments (a bench task's environment, the controller state)."""
     if not (isinstance(timesteps, int) and timesteps >= 1):
         raise ValueError(f"timesteps must be an int ≥ 1, got {timesteps!r}")
     if not (isinstance(eval_every, int) and eval_every >= 0):
@@ -100,7 +102,8 @@ def train(
     num_envs = int(cfg.get("num_envs", 4))
     hyper = {k: v for k, v in cfg.items() if k not in CONFIG_KEYS}
     policy_kwargs = {"net_arch": list(cfg.get("net_arch", [64, 64]))}
-    task: dict[str, Any] = {"scenario": scenario, "action_mode": action_mode}
+    task: dict[str, Any] = {"scenario": scenario, "action_mode": action_mode,
+                            **(task_kwargs or {})}  # fmt: skip
     if residual_scale is not None:
         task["residual_scale"] = residual_scale
     if max_episode_steps is not None:

@@ -76,22 +76,25 @@ def _preset_steps(name: str) -> int:
     return round(duration / control_dt)
 
 
-#: The Gymnasium ids and their keyword arguments.
-_GYM_VARIANTS: dict[str, dict[str, str]] = {
+#: The Gymnasium ids and their keyword arguments. ``FormationOcean-v1`` keeps the observation
+#: of version 1 it was registered with (the others are the same under either version).
+_GYM_VARIANTS: dict[str, dict[str, object]] = {
     "shoal/Formation-v1": {},
     "shoal/FormationResidual-v1": {"action_mode": "residual"},
     "shoal/FormationWrench-v1": {"scenario": "paper_wrench"},
     "shoal/FormationTorpedo-v1": {"scenario": "paper_torpedo"},
     "shoal/FormationCurrentStep-v1": {"scenario": "current_step"},
-    "shoal/FormationOcean-v1": {"scenario": "ocean"},
+    "shoal/FormationOcean-v1": {"scenario": "ocean", "observation_version": 1},
+    "shoal/FormationOcean-v2": {"scenario": "ocean", "observation_version": 2},
 }
 
 
-def _bench_variants() -> dict[str, dict[str, str]]:
-    """The frozen tasks' Gymnasium ids (``shoal.tasks``): each flies its training scenario."""
+def _bench_variants() -> dict[str, dict[str, object]]:
+    """The frozen tasks' Gymnasium ids (``shoal.tasks``): each flies its training scenario
+    with the task's environment settings."""
     from shoal.tasks import TASKS
 
-    return {t.gym_id: {"scenario": t.scenario} for t in TASKS.values()}
+    return {t.gym_id: {"scenario": t.scenario, **t.kwargs} for t in TASKS.values()}
 
 
 _GYM_VARIANTS.update(_bench_variants())
@@ -112,7 +115,7 @@ def _register() -> None:
                 env_id,
                 entry_point="shoal.gym_env:FormationEnv",
                 vector_entry_point="shoal.gym_env:FormationVectorEnv",
-                max_episode_steps=_preset_steps(kwargs.get("scenario", "paper")),
+                max_episode_steps=_preset_steps(str(kwargs.get("scenario", "paper"))),
                 kwargs=kwargs,
             )
     for env_id, kwargs in _bench_variants().items():  # the tasks' PettingZoo ids

@@ -23,9 +23,11 @@ from numpy.typing import NDArray
 from shoal._core import (
     OBS_BASE,
     OBS_PREVIOUS_ACTION,
+    OBSERVATION_VERSIONS,
     REWARD_WEIGHTS,
     World,
     observation_bounds,
+    observation_layout,
     scenario_presets,
 )
 
@@ -113,6 +115,10 @@ class FormationTask:
         disturbance_scale: tuple[float, float] | None = None,
         model_error: tuple[float, float] | None = None,
         reward_weights: RewardWeights | dict[str, float] | None = None,
+        observation_version: int = 2,
+        controller_state: bool = False,
+        reward_length: float | None = None,
+        expert: bool = True,
         threads: int | None = None,
     ) -> None:
         if action_mode not in ("absolute", "residual"):
@@ -129,6 +135,19 @@ class FormationTask:
                 raise ValueError(f"{name} must be a finite number ≥ 0, got {value!r}")
         if not (isinstance(leader_delay, int) and leader_delay >= 0):
             raise ValueError(f"leader_delay must be an int ≥ 0, got {leader_delay!r}")
+        if isinstance(observation_version, bool) or observation_version not in OBSERVATION_VERSIONS:
+            raise ValueError(f"observation_version must be one of {OBSERVATION_VERSIONS}, got "
+                             f"{observation_version!r}")  # fmt: skip
+        if not isinstance(controller_state, bool):
+            raise TypeError(f"controller_state must be a bool, got {controller_state!r}")
+        if reward_length is not None and not (
+            isinstance(reward_length, int | float) and not isinstance(reward_length, bool)
+            and math.isfinite(reward_length) and reward_length > 0
+        ):  # fmt: skip
+            raise ValueError(f"reward_length must be a finite number > 0 (m), got "
+                             f"{reward_length!r}")  # fmt: skip
+        if not isinstance(expert, bool):
+            raise TypeError(f"expert must be a bool, got {expert!r}")
         randomize = {
             "start_offset": float(start_offset),
             "path_shift": float(path_shift),
@@ -197,15 +216,21 @@ class FormationTask:
         self.score_length = float(metrics.get("score_length", 1.0))
         self.collision_distance = float(metrics.get("collision_distance", 1.0))
         extras = self.world.observation_extras  # the acoustic packet's age, when heard
-        self.obs_dim = OBS_DIM_WITHOUT_ACTION + self.action_dim + extras
-        self.obs_low, self.obs_high = observation_bounds(self.action_dim, extras)
+        self.observation_version = int(observation_version)
+        self.controller_state = controller_state
+        self.obs_low, self.obs_high = observation_bounds(self.action_dim, extras,
+                                                         controller_state)  # fmt: skip
+        self.obs_dim = len(self.obs_low)
         w = self.weights
         self._task_config: dict[str, Any] = {
             "residual_scale": self.residual_scale if action_mode == "residual" else None,
             "observation_noise": self.observation_noise,
             "leader_delay": leader_delay,
             "weights": (w.formation, w.effort, w.smoothness, w.collision),
-            "expert": True,
+            "expert": expert,
+            "observation_version": self.observation_version,
+            "controller_state": controller_state,
+            "reward_length": None if reward_length is None else float(reward_length),
         }
         # The task runs in the core: one call per step gives every output below.
         self.world.configure_task(
@@ -225,6 +250,12 @@ class FormationTask:
         ).astype(F32)
         self._out: dict[str, Any] = {}
         self.state: dict[str, NDArray[Any]] = {}
+
+    def observation_layout(self) -> list[dict[str, Any]]:
+        """Every observation value in order (index, name, meaning, unit, frame, low, high):
+        the core's layout for this task (docs/envs.md's table is generated from it)."""
+        return observation_layout(self.action_dim, self.world.observation_extras,
+                                  self.observation_version, self.controller_state)  # fmt: skip
 
     def set_max_episode_steps(self, steps: int | None) -> None:
         """Change the episode length (``None``: no limit of the core's own, for when a

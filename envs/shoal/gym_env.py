@@ -90,7 +90,8 @@ def _check_make_steps(steps: Any) -> None:
 TASK_ARGS = {
     "scenario", "learned", "others", "action_mode", "residual_scale", "max_episode_steps",
     "observation_noise", "leader_delay", "start_offset", "path_shift", "flow_speed",
-    "disturbance_scale", "model_error", "reward_weights", "threads",
+    "disturbance_scale", "model_error", "reward_weights", "observation_version",
+    "controller_state", "reward_length", "threads",
 }  # fmt: skip
 
 

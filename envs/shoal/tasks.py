@@ -1,11 +1,21 @@
 """Shoal-Bench: frozen tasks, from the paper's idealisation to the ocean (docs/bench.md).
 
-A task is a scenario preset (the water, the vehicles, what a follower knows), the split of
-environment seeds into training and test seeds (disjoint), the scenario its test episodes fly
+A task is a scenario preset (the water, the vehicles, what a follower knows), the environment's
+settings (``Task.kwargs``: the observation's version, the reward), the split of environment
+seeds into training and test seeds (disjoint), the scenario its test episodes fly
 (``ocean-gridded-v1`` tests on a held-out current field) and the definition of its metrics (the
 window after convergence they are measured in). A task never changes under its name: the
 scenario each split resolves to is pinned by its SHA-256 (``Task.scenario_sha256``, checked by
-the tests and by ``Task.check_frozen``); a change makes a new version, ``-v2``.
+the tests and by ``Task.check_frozen``); a change makes a new version.
+
+The v1 tasks keep the observation they were frozen with (``observation_version = 1``): where
+the followers hear the leader over a link it reads the leader's velocity and the nearest
+vehicle from the other vehicles' own navigation (what no follower could know). Their v2
+successors (``paper-noisy-v2``, ``ocean-v2``, ``ocean-gridded-v2``, ``swarm-v2``) fly the same
+scenarios with the observation of version 2 — everything a follower sees is what it could know
+— and a reward whose optimum is the metric's to first order (no effort or smoothness terms;
+docs/bench.md). The exact-information tasks (the leader's path known) have the same
+observation under either version, bit for bit, and stay v1.
 
 Seeds are environment seeds, as ``reset(seed=…)`` takes them: test episode i is what
 ``gymnasium.make(task.gym_id).reset(seed=task.test_seeds[i])`` flies (its follower_0; every
@@ -61,7 +71,7 @@ class Task:
     test_seeds: range
     #: SHA-256 of the resolved scenario TOML of (training, test), shipped paths made relative.
     scenario_sha256: tuple[str, str]
-    #: Extra keyword arguments of the environments (``FormationTask``'s).
+    #: Keyword arguments of the task's environments (``FormationTask``'s): part of the task.
     kwargs: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -114,6 +124,7 @@ class Task:
             "train_seeds": [self.train_seeds.start, self.train_seeds.stop],
             "test_seeds": [self.test_seeds.start, self.test_seeds.stop],
             "scenario_sha256": list(self.scenario_sha256),
+            "kwargs": dict(self.kwargs),
             "window_start": self.window_start(),
             "metrics": METRICS,
             "lower_is_better": list(LOWER_IS_BETTER),
@@ -139,6 +150,30 @@ def world_seed(seed: int) -> int:
 
 TRAIN = range(0, 1_000_000)
 TEST = range(1_000_000, 1_000_100)
+#: The v1 tasks' environment: the observation they were frozen with.
+V1 = {"observation_version": 1}
+#: The v2 tasks' environment: the honest observation (docs/envs.md) and a reward whose optimum
+#: is the slot RMSE's to first order: the formation term alone (ℓ = 0.25 m), the collision
+#: penalty kept.
+V2 = {
+    "observation_version": 2,
+    "reward_weights": {"formation": 1.0, "effort": 0.0, "smoothness": 0.0, "collision": 10.0},
+    "reward_length": 0.25,
+}
+_PAPER = "59b9202e6e62fe7c6612a27d907e5a3c842a2ecc41f04bdeb141cb1b2e6c9a87"
+_NOISY = "7fb3c44795b00b6c99eb9ab23d09299ffe63c007051395ede8c74f55da00e34c"
+_STEP = "106f7b8cc981d7d7341b82e9a9a160b1c70f7e3197c63ffda861f27511db654b"
+_LAUV = "0021c0948f47d8b0fd2cba6f51640e56daee8a68aa71188a186e3651d4ef6cae"
+_OCEAN = "6ee896210bdb8552b91fadaa0e47004a9df7d1d866cbfee3c59eec624b41f292"
+_GRIDDED = (
+    "a9766eb50e0a9ec0ec8736961764e60f25ff5c567d8af2105b89fb6d64f5e53c",
+    "7124a1f81be43cb0357e4498a2046e42f89ec79626261355a551cceb6e21bc97",
+)
+_SWARM = "9b3352cc76e57ef7f6e9b49390f982f06b658f045c3bae24a2a4610c25ec841d"
+_HONEST = (
+    " Every observation value is what the follower could know (the leader as it reckons "
+    "it from its packets, its teammates at their slots on that belief)"
+)
 
 TASKS: dict[str, Task] = {
     t.name: t
@@ -147,56 +182,63 @@ TASKS: dict[str, Task] = {
             "paper-v1",
             "The paper's scenario as Table 2 reproduces it: eq. 24 thrusters, the layered jet, "
             "the ±20 N disturbance, the leader's desired path known exactly",
-            "paper", "paper", TRAIN, TEST,
-            ("59b9202e6e62fe7c6612a27d907e5a3c842a2ecc41f04bdeb141cb1b2e6c9a87",
-             "59b9202e6e62fe7c6612a27d907e5a3c842a2ecc41f04bdeb141cb1b2e6c9a87"),
+            "paper", "paper", TRAIN, TEST, (_PAPER, _PAPER), V1,
         ),
         Task(
             "paper-noisy-v1",
             "The paper's water with realistic information: the leader heard over the acoustic "
             "link, DVL/USBL navigation, noisy attitude sensors",
-            "paper_noisy", "paper_noisy", TRAIN, TEST,
-            ("7fb3c44795b00b6c99eb9ab23d09299ffe63c007051395ede8c74f55da00e34c",
-             "7fb3c44795b00b6c99eb9ab23d09299ffe63c007051395ede8c74f55da00e34c"),
+            "paper_noisy", "paper_noisy", TRAIN, TEST, (_NOISY, _NOISY), V1,
         ),
         Task(
             "current-step-v1",
             "A straight run through a uniform current that switches abruptly at t = 30 s",
-            "current_step", "current_step", TRAIN, TEST,
-            ("106f7b8cc981d7d7341b82e9a9a160b1c70f7e3197c63ffda861f27511db654b",
-             "106f7b8cc981d7d7341b82e9a9a160b1c70f7e3197c63ffda861f27511db654b"),
+            "current_step", "current_step", TRAIN, TEST, (_STEP, _STEP), V1,
         ),
         Task(
             "torpedo-v1",
             "The real LAUV (one propeller, four tail fins) in the paper's water, exact "
             "information",
-            "paper_lauv", "paper_lauv", TRAIN, TEST,
-            ("0021c0948f47d8b0fd2cba6f51640e56daee8a68aa71188a186e3651d4ef6cae",
-             "0021c0948f47d8b0fd2cba6f51640e56daee8a68aa71188a186e3651d4ef6cae"),
+            "paper_lauv", "paper_lauv", TRAIN, TEST, (_LAUV, _LAUV), V1,
         ),
         Task(
             "ocean-v1",
             "The ocean tier: the real LAUV, the acoustic link, DVL/USBL navigation, a harder "
             "sea, two helix turns through both layer boundaries",
-            "ocean", "ocean", TRAIN, TEST,
-            ("6ee896210bdb8552b91fadaa0e47004a9df7d1d866cbfee3c59eec624b41f292",
-             "6ee896210bdb8552b91fadaa0e47004a9df7d1d866cbfee3c59eec624b41f292"),
+            "ocean", "ocean", TRAIN, TEST, (_OCEAN, _OCEAN), V1,
         ),
         Task(
             "ocean-gridded-v1",
             "The ocean tier in gridded eddy fields: three for training, test episodes on a "
             "held-out field",
-            "ocean_gridded", "ocean_gridded_test", TRAIN, TEST,
-            ("a9766eb50e0a9ec0ec8736961764e60f25ff5c567d8af2105b89fb6d64f5e53c",
-             "7124a1f81be43cb0357e4498a2046e42f89ec79626261355a551cceb6e21bc97"),
+            "ocean_gridded", "ocean_gridded_test", TRAIN, TEST, _GRIDDED, V1,
         ),
         Task(
             "swarm-v1",
             "Eight followers in ocean conditions; a follower's observation does not depend on "
             "the team size",
-            "swarm", "swarm", TRAIN, TEST,
-            ("9b3352cc76e57ef7f6e9b49390f982f06b658f045c3bae24a2a4610c25ec841d",
-             "9b3352cc76e57ef7f6e9b49390f982f06b658f045c3bae24a2a4610c25ec841d"),
+            "swarm", "swarm", TRAIN, TEST, (_SWARM, _SWARM), V1,
+        ),
+        Task(
+            "paper-noisy-v2",
+            "paper-noisy-v1's scenario with the observation of version 2." + _HONEST,
+            "paper_noisy", "paper_noisy", TRAIN, TEST, (_NOISY, _NOISY), V2,
+        ),
+        Task(
+            "ocean-v2",
+            "ocean-v1's scenario with the observation of version 2." + _HONEST,
+            "ocean", "ocean", TRAIN, TEST, (_OCEAN, _OCEAN), V2,
+        ),
+        Task(
+            "ocean-gridded-v2",
+            "ocean-gridded-v1's scenarios (test episodes on the held-out field) with the "
+            "observation of version 2." + _HONEST,
+            "ocean_gridded", "ocean_gridded_test", TRAIN, TEST, _GRIDDED, V2,
+        ),
+        Task(
+            "swarm-v2",
+            "swarm-v1's scenario with the observation of version 2." + _HONEST,
+            "swarm", "swarm", TRAIN, TEST, (_SWARM, _SWARM), V2,
         ),
     )
 }  # fmt: skip

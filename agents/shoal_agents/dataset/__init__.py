@@ -5,9 +5,13 @@ beside ``out``, renamed at the end; nothing is left behind if it fails or is int
 the next run removes what a SIGKILL leaves):
 
 - ``out/multiagent/``: Shoal's own multi-agent format, loadable with numpy alone —
-  ``metadata.json`` and ``episode_XXXX.npz`` with ``observations`` (T+1, L, D) float32,
-  ``actions`` (T, L, A) float32 in the environment's normalised action space, ``commands``
-  (T, L, A) the analytic command in physical units (N, N·m) as applied, ``rewards`` (T, L),
+  ``metadata.json`` (with the ``recipe``: exploration noise, observation version, controller
+  state) and ``episode_XXXX.npz`` with ``observations`` (T+1, L, D) float32, ``actions``
+  (T, L, A) float32 in the environment's normalised action space, what the followers flew,
+  ``expert_actions`` (T, L, A) float32, the expert's clean action in each recorded state (the
+  label behaviour cloning fits; the same as ``actions`` without noise),
+  ``final_expert_action`` (L, A) the expert's action in the last state, ``commands``
+  (T, L, A) the applied command in physical units (N, N·m), ``rewards`` (T, L),
   ``terminations`` and ``truncations`` (T,), ``seed`` () and ``world_seed`` (); L = the
   followers, in vehicle order;
 - ``out/minari/`` (``adaptive_smc`` only): a Minari dataset of the single-follower Gymnasium
@@ -64,7 +68,7 @@ checksums, ``load``) and ``signals`` (SIGINT/SIGTERM as ``Interrupted`` at safe 
 
 from __future__ import annotations
 
-from shoal_agents.dataset.episodes import episode, episode_seed
+from shoal_agents.dataset.episodes import Recipe, episode, episode_seed
 from shoal_agents.dataset.local import generate
 from shoal_agents.dataset.minari_view import load_minari
 from shoal_agents.dataset.ray_backend import (
@@ -94,6 +98,7 @@ __all__ = [
     "PROGRESS_FORMAT",
     "DatasetWriteError",
     "Interrupted",
+    "Recipe",
     "WorkerDiedError",
     "episode",
     "episode_seed",

@@ -22,7 +22,7 @@ import shoal
 from shoal.formation import ANALYTIC
 from tqdm import tqdm
 
-from shoal_agents.dataset.episodes import episode_seed
+from shoal_agents.dataset.episodes import Recipe, episode_seed
 from shoal_agents.dataset.minari_view import follower_0, minari_id, write_minari
 from shoal_agents.dataset.signals import (
     checkpoint,
@@ -51,13 +51,16 @@ from shoal_agents.version import versions
 
 def generate(
     controller: str, episodes: int, seed: int, out: Path, *, scenario: str = "paper",
-    workers: int = 2, minari_dataset: bool = True,
+    workers: int = 2, minari_dataset: bool = True, recipe: Recipe | None = None,
 ) -> dict[str, Any]:  # fmt: skip
-    """Write the dataset to ``out`` (see the ``shoal_agents.dataset`` docstring); raises
-    ``ValueError`` for bad arguments, ``DatasetWriteError`` for I/O errors and ``Interrupted``
-    on SIGINT/SIGTERM."""
+    """Write the dataset to ``out`` (see the ``shoal_agents.dataset`` docstring), its episodes
+    flown and recorded as ``recipe`` says (``Recipe``: exploration noise, the observation);
+    raises ``ValueError`` for bad arguments, ``DatasetWriteError`` for I/O errors and
+    ``Interrupted`` on SIGINT/SIGTERM."""
     if controller not in ANALYTIC:
         raise ValueError(f"controller must be one of {ANALYTIC}, got {controller!r}")
+    recipe = recipe or Recipe()
+    recipe.check(controller)
     if not (isinstance(episodes, int) and 1 <= episodes <= MAX_EPISODES):
         raise ValueError(f"episodes must be an int from 1 to {MAX_EPISODES}, got {episodes!r}")
     if workers < 1:
@@ -80,7 +83,7 @@ def generate(
             tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}{PARTIAL}{os.getpid()}-",
                                         dir=out.parent))  # fmt: skip
             result = _generate(controller, episodes, seed, out, tmp, scenario, workers,
-                               minari_dataset)  # fmt: skip
+                               minari_dataset, recipe)  # fmt: skip
             where = "renaming the finished folder into place"
             # mkdtemp's folder is private (0700); the finished dataset gets the usual mode.
             umask = os.umask(0)
@@ -113,7 +116,7 @@ def generate(
 
 def _generate(
     controller: str, episodes: int, seed: int, out: Path, tmp: Path, scenario: str,
-    workers: int, minari_dataset: bool,
+    workers: int, minari_dataset: bool, recipe: Recipe,
 ) -> dict[str, Any]:  # fmt: skip
     seeds = [seed + i for i in range(episodes)]
     multi = tmp / "multiagent"
@@ -133,7 +136,7 @@ def _generate(
         def submit(i: int) -> None:
             name = f"episode_{i:04d}.npz"
             jobs.append(pool.submit(episode_file, scenario, controller, seeds[i],
-                                    str(multi / name)))  # fmt: skip
+                                    str(multi / name), recipe))  # fmt: skip
 
         with defer_signals():  # submit() starts the worker processes
             for i in range(min(window, episodes)):
@@ -173,13 +176,14 @@ def _generate(
         views,
         minari_dataset,
         {"backend": "local", "workers": workers},
+        recipe,
     )
 
 
 def finish(
     multi: Path, root: Path, controller: str, scenario: str, seeds: list[int],
     files: dict[str, int], sums: dict[str, str], views: list[dict[str, Any]],
-    minari_dataset: bool, run: dict[str, Any],
+    minari_dataset: bool, run: dict[str, Any], recipe: Recipe,
 ) -> dict[str, Any]:  # fmt: skip
     """metadata.json, the Minari view (``root/minari``) and, last, the manifest."""
     world = shoal.World(scenario)
@@ -187,6 +191,7 @@ def finish(
         "format": FORMAT,
         "controller": controller,
         "scenario": scenario,
+        "recipe": recipe.to_dict(),
         "scenario_toml": world.scenario_toml,
         "seeds": seeds,
         "world_seeds": [episode_seed(s) for s in seeds],
@@ -200,7 +205,7 @@ def finish(
     checkpoint()
     dataset_id = minari_id(controller, minari_dataset)
     if dataset_id is not None:
-        write_minari(root, scenario, views, dataset_id)
+        write_minari(root, scenario, views, dataset_id, recipe)
         checkpoint()
     # The completion marker, last: load() refuses a folder without it.
     manifest = {"format": FORMAT, "complete": True, "episodes": len(seeds), "files": files,

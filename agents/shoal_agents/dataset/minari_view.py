@@ -29,12 +29,18 @@ def _minari_root(path: Path) -> Iterator[None]:
             os.environ["MINARI_DATASETS_PATH"] = old
 
 
-def write_minari(tmp: Path, scenario: str, views: list[dict[str, Any]], dataset_id: str) -> None:
+def write_minari(
+    tmp: Path, scenario: str, views: list[dict[str, Any]], dataset_id: str, recipe: Any = None
+) -> None:
     """The single-follower view: each multi-agent episode's follower_0 (``views``), written
     as the episodes of ``shoal/Formation-v1`` (follower_0 learned, the other followers flown by
-    the adaptive SMC in the core, as in the multi-agent episode) with their seeds."""
+    the adaptive SMC in the core, as in the multi-agent episode; the recipe's observation; the
+    scenario's episode length) with their seeds. ``actions`` are what follower_0 flew; the
+    step infos carry ``expert_action``, the label of each observation (the same as the action
+    without exploration noise), as the environment's infos do."""
     import gymnasium
     import minari
+    import shoal
     from minari.data_collector.episode_buffer import EpisodeBuffer
 
     buffers = [
@@ -46,11 +52,17 @@ def write_minari(tmp: Path, scenario: str, views: list[dict[str, Any]], dataset_
             rewards=v["rewards"].tolist(),
             terminations=v["terminations"].tolist(),
             truncations=v["truncations"].tolist(),
+            infos={"expert_action": np.concatenate(
+                [v["expert_actions"], v["final_expert_action"][None]])},
         )
         for i, v in enumerate(views)
-    ]
+    ]  # fmt: skip
+    world = shoal.World(scenario, 1)
+    steps = round(world.duration / world.control_dt)
+    obs_kwargs = recipe.task_kwargs() if recipe is not None else {}
     with _minari_root(tmp / "minari"):
-        env = gymnasium.make("shoal/Formation-v1", scenario=scenario)
+        env = gymnasium.make("shoal/Formation-v1", scenario=scenario, max_episode_steps=steps,
+                             **obs_kwargs)  # fmt: skip
         try:
             minari.create_dataset_from_buffers(
                 dataset_id=dataset_id,
@@ -72,6 +84,9 @@ def write_minari(tmp: Path, scenario: str, views: list[dict[str, Any]], dataset_
 def follower_0(ep: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Follower_0's part of a multi-agent episode: the single-follower view."""
     view = {k: ep[k][:, 0] for k in ("observations", "actions", "rewards")}
+    view["expert_actions"] = ep.get("expert_actions", ep["actions"])[:, 0]
+    final = ep.get("final_expert_action")
+    view["final_expert_action"] = view["expert_actions"][-1] if final is None else final[0]
     return {**view, **{k: ep[k] for k in ("terminations", "truncations", "seed")}}
 
 
@@ -112,9 +127,13 @@ def load_minari(path: Path) -> tuple[dict[str, Any], list[dict[str, np.ndarray]]
         seeds = [m.get("seed") for m in ds.storage.get_episode_metadata(ds.episode_indices)]
         episodes = []
         for ep, seed in zip(ds.iterate_episodes(), seeds, strict=True):
+            labels = (ep.infos or {}).get("expert_action")
+            actions = np.asarray(ep.actions, np.float32)[:, None]
             episodes.append({
                 "observations": np.asarray(ep.observations, np.float32)[:, None],
-                "actions": np.asarray(ep.actions, np.float32)[:, None],
+                "actions": actions,
+                "expert_actions": (actions if labels is None else
+                                   np.asarray(labels, np.float32)[:-1, None]),
                 "rewards": np.asarray(ep.rewards)[:, None],
                 "terminations": np.asarray(ep.terminations),
                 "truncations": np.asarray(ep.truncations),
@@ -124,10 +143,14 @@ def load_minari(path: Path) -> tuple[dict[str, Any], list[dict[str, np.ndarray]]
         raise ValueError(f"reading {data} needs minari ({err})") from None
     except (OSError, KeyError, ValueError) as err:
         raise ValueError(f"{data} is not a readable Minari dataset: {err}") from None
+    kwargs = spec.kwargs if spec is not None else {}
     meta = {
         "format": "minari",
         "controller": ds.storage.metadata.get("algorithm_name"),
-        "scenario": (spec.kwargs if spec is not None else {}).get("scenario", "paper"),
+        "scenario": kwargs.get("scenario", "paper"),
+        "recipe": {
+            k: kwargs[k] for k in ("observation_version", "controller_state") if k in kwargs
+        },
         "dataset_id": ds.id,
         "seeds": [int(e["seed"]) for e in episodes],
         "agents": ["follower_0"],

@@ -23,7 +23,7 @@ import shoal
 from shoal.formation import ANALYTIC
 from tqdm import tqdm
 
-from shoal_agents.dataset.episodes import episode
+from shoal_agents.dataset.episodes import Recipe, episode
 from shoal_agents.dataset.local import finish
 from shoal_agents.dataset.minari_view import follower_0, minari_id
 from shoal_agents.dataset.signals import checkpoint, own_signals, signals_interrupt, signals_seen
@@ -76,7 +76,9 @@ def _remove_quietly(path: str) -> None:
         os.remove(path)
 
 
-def _shard(ref: tuple[str, str], controller: str, seeds: list[int]) -> dict[str, Any]:
+def _shard(
+    ref: tuple[str, str], controller: str, seeds: list[int], recipe: Recipe | None = None
+) -> dict[str, Any]:
     """A Ray task: the episodes of ``seeds``, each as the bytes of its ``.npz``."""
     from shoal_agents.cluster import node_id
 
@@ -84,7 +86,7 @@ def _shard(ref: tuple[str, str], controller: str, seeds: list[int]) -> dict[str,
     blobs = []
     for s in seeds:
         buf = io.BytesIO()
-        np.savez_compressed(buf, **episode(scenario, controller, s))
+        np.savez_compressed(buf, **episode(scenario, controller, s, recipe))
         blobs.append(buf.getvalue())
     return {"episodes": blobs, "node": node_id(), "pid": os.getpid()}
 
@@ -104,7 +106,7 @@ def generate_ray(
     controller: str, episodes: int, seed: int, out: Path, *, scenario: str = "paper",
     address: str | None = None, workers: int | None = None,
     episodes_per_shard: int | None = None, minari_dataset: bool = True,
-    progress: bool | None = None,
+    progress: bool | None = None, recipe: Recipe | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """Write the dataset of :func:`generate` with its episodes sharded as Ray tasks over the
     cluster :func:`shoal_agents.cluster.connect` reaches (``address``, ``RAY_ADDRESS`` or a
@@ -126,6 +128,8 @@ def generate_ray(
 
     if controller not in ANALYTIC:
         raise ValueError(f"controller must be one of {ANALYTIC}, got {controller!r}")
+    recipe = recipe or Recipe()
+    recipe.check(controller)
     for name, value in (("episodes", episodes), ("workers", workers or 1),
                         ("episodes_per_shard", episodes_per_shard or 1)):  # fmt: skip
         if not (isinstance(value, int) and value >= 1):
@@ -138,7 +142,8 @@ def generate_ray(
     out = Path(out).resolve()
     multi = out / "multiagent"
     header = {"format": PROGRESS_FORMAT, "controller": controller, "scenario": str(scenario),
-              "seed": seed, "episodes": episodes, "minari": bool(minari_dataset)}  # fmt: skip
+              "seed": seed, "episodes": episodes, "minari": bool(minari_dataset),
+              "recipe": recipe.to_dict()}  # fmt: skip
     ref = scenario_ref(scenario)  # ScenarioError before anything is written
     seeds = [seed + i for i in range(episodes)]
     done: dict[int, dict[str, Any]] = {}
@@ -183,7 +188,7 @@ def generate_ray(
                 with open(journal_path, "a") as journal:
                     nodes = _run_shards(ray, cluster, ref, controller, seeds, done, multi,
                                         journal, workers, episodes_per_shard,
-                                        progress)  # fmt: skip
+                                        progress, recipe)  # fmt: skip
                 files = {done[i]["name"]: done[i]["size"] for i in range(episodes)}
                 sums = {done[i]["name"]: done[i]["sha256"] for i in range(episodes)}
                 views = []
@@ -195,7 +200,7 @@ def generate_ray(
                 result = finish(multi, out, controller, scenario, seeds, files, sums, views,
                                  minari_dataset, {"backend": "ray", "cluster": {
                                      "nodes": cluster.nodes, "cpus": cluster.cpus},
-                                     "shard_nodes": nodes["nodes"]})  # fmt: skip
+                                     "shard_nodes": nodes["nodes"]}, recipe)  # fmt: skip
         except OSError as err:
             where = str(err.filename) if err.filename else None
             raise DatasetWriteError(out, err, where) from err
@@ -216,7 +221,7 @@ DRAIN_TIMEOUT_S = 20.0
 def _run_shards(
     ray: Any, cluster: Any, ref: tuple[str, str], controller: str, seeds: list[int],
     done: dict[int, dict[str, Any]], multi: Path, journal: Any, workers: int | None,
-    episodes_per_shard: int | None, progress: bool | None,
+    episodes_per_shard: int | None, progress: bool | None, recipe: Recipe,
 ) -> dict[str, Any]:  # fmt: skip
     """Run the shards of the episodes not in ``done``; record each as it lands."""
     todo = [i for i in range(len(seeds)) if i not in done]
@@ -247,7 +252,7 @@ def _run_shards(
                                                 or time.monotonic() > drain_until):  # fmt: skip
                     break  # a second signal, or the drain's time is up: leave the rest
                 while nxt is not None and not stop and len(pending) < width:
-                    pending[task.remote(ref, controller, [seeds[i] for i in nxt])] = nxt
+                    pending[task.remote(ref, controller, [seeds[i] for i in nxt], recipe)] = nxt
                     nxt = next(queue, None)
                 # A short timeout, so that a signal (a flag) is seen within it.
                 ready, _ = ray.wait(list(pending), num_returns=1, timeout=0.1)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shoal_agents.dataset.episodes import episode
+from shoal_agents.dataset.episodes import Recipe, episode
 from shoal_agents.dataset.signals import HELD
 
 
@@ -69,15 +69,18 @@ def handoff(path: Path) -> Path:
     return path.with_name(f".{path.stem}.raw.npz")
 
 
-def episode_file(scenario: str, controller: str, seed: int, path: str) -> None:
-    """A pool worker's job: fly ``episode(scenario, controller, seed)`` and hand its arrays to
+def episode_file(
+    scenario: str, controller: str, seed: int, path: str, recipe: Recipe | None = None
+) -> None:
+    """A pool worker's job: fly ``episode(scenario, controller, seed, recipe)`` and hand its
+    arrays to
     the parent through ``handoff(path)``, an uncompressed ``.npz`` in the partial folder (fast
     to write and read; the parent compresses them into ``path`` while the workers fly the next
     episodes). The arrays never cross the result pipe: a worker killed while sending a large
     result leaves half a message in that pipe, on which the pool's manager thread then blocks
     for ever (its write end is held open by the parent), hanging the parent's shutdown. The
     result here, ``None``, is one atomic write. An ``OSError`` names ``path``."""
-    ep = episode(scenario, controller, seed)
+    ep = episode(scenario, controller, seed, recipe)
     try:
         with open(handoff(Path(path)), "wb") as f:
             np.savez(f, **ep)

@@ -3,7 +3,7 @@
 
 use shoal_core::control::ControllerKind;
 use shoal_core::task::observation::{LEADER_VELOCITY, OBS_BASE, PREVIOUS_ACTION};
-use shoal_core::task::{RewardWeights, TaskConfig, observation_bounds};
+use shoal_core::task::{ObservationSpec, RewardWeights, TaskConfig, observation_bounds};
 use shoal_core::{Scenario, Session, SimulationError, World};
 
 fn config(learned: Vec<usize>) -> TaskConfig {
@@ -15,6 +15,8 @@ fn config(learned: Vec<usize>) -> TaskConfig {
         leader_delay: 0,
         weights: RewardWeights::default(),
         expert: true,
+        observation: ObservationSpec::default(),
+        reward_length: None,
     }
 }
 

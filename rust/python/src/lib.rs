@@ -79,8 +79,45 @@ fn task(m: &Bound<'_, PyModule>) -> PyResult<()> {
     weights.set_item("smoothness", w.smoothness)?;
     weights.set_item("collision", w.collision)?;
     m.add("REWARD_WEIGHTS", weights)?;
+    m.add("OBS_CONTROLLER_STATE", o::CONTROLLER_STATE)?;
+    m.add(
+        "OBSERVATION_VERSIONS",
+        pyo3::types::PyTuple::new(m.py(), o::OBSERVATION_VERSIONS)?,
+    )?;
     m.add_function(wrap_pyfunction!(observation_bounds, m)?)?;
+    m.add_function(wrap_pyfunction!(observation_layout, m)?)?;
     Ok(())
+}
+
+/// The observation's arguments, checked: an action size within [1, 6], 0 or 1 scenario
+/// extras, a known version.
+fn observation_spec(
+    action_dim: usize,
+    extras: usize,
+    version: u8,
+    controller_state: bool,
+) -> PyResult<shoal_core::task::ObservationSpec> {
+    use pyo3::exceptions::PyValueError;
+    if !(1..=6).contains(&action_dim) {
+        return Err(PyValueError::new_err(format!(
+            "action_dim must be within [1, 6], got {action_dim}"
+        )));
+    }
+    if extras > 1 {
+        return Err(PyValueError::new_err(format!(
+            "extras must be 0 or 1 (the packet age), got {extras}"
+        )));
+    }
+    let versions = shoal_core::task::observation::OBSERVATION_VERSIONS;
+    if !versions.contains(&version) {
+        return Err(PyValueError::new_err(format!(
+            "version must be one of {versions:?}, got {version}"
+        )));
+    }
+    Ok(shoal_core::task::ObservationSpec {
+        version,
+        controller_state,
+    })
 }
 
 type Bounds<'py> = (
@@ -88,25 +125,51 @@ type Bounds<'py> = (
     Bound<'py, numpy::PyArray1<f32>>,
 );
 
-/// The observation space's lower and upper bounds (float32) for `action_dim` actions and
+/// The observation space's lower and upper bounds (float32) for `action_dim` actions,
 /// `extras` values after the base block (`World.observation_extras`: the acoustic packet's
-/// age).
+/// age) and, with `controller_state`, the controller-state block.
 #[pyfunction]
-#[pyo3(signature = (action_dim, extras = 0))]
-fn observation_bounds(py: Python<'_>, action_dim: usize, extras: usize) -> PyResult<Bounds<'_>> {
+#[pyo3(signature = (action_dim, extras = 0, controller_state = false))]
+fn observation_bounds(
+    py: Python<'_>,
+    action_dim: usize,
+    extras: usize,
+    controller_state: bool,
+) -> PyResult<Bounds<'_>> {
     use numpy::IntoPyArray;
-    if !(1..=6).contains(&action_dim) {
-        return Err(pyo3::exceptions::PyValueError::new_err(format!(
-            "action_dim must be within [1, 6], got {action_dim}"
-        )));
-    }
-    if extras > 1 {
-        return Err(pyo3::exceptions::PyValueError::new_err(format!(
-            "extras must be 0 or 1 (the packet age), got {extras}"
-        )));
-    }
-    let (lo, hi) = shoal_core::task::observation_bounds(action_dim, extras);
+    let spec = observation_spec(action_dim, extras, 2, controller_state)?;
+    let (lo, hi) = shoal_core::task::observation::spec_bounds(action_dim, extras, &spec);
     Ok((lo.into_pyarray(py), hi.into_pyarray(py)))
+}
+
+/// The observation's layout: one dict per value, in order — "index", "name", "meaning",
+/// "unit", "frame", "low", "high" (docs/envs.md's table and an exported policy's contract).
+#[pyfunction]
+#[pyo3(signature = (action_dim, extras = 0, version = 2, controller_state = false))]
+fn observation_layout(
+    py: Python<'_>,
+    action_dim: usize,
+    extras: usize,
+    version: u8,
+    controller_state: bool,
+) -> PyResult<Bound<'_, pyo3::types::PyList>> {
+    let spec = observation_spec(action_dim, extras, version, controller_state)?;
+    let list = pyo3::types::PyList::empty(py);
+    for (i, e) in shoal_core::task::observation::observation_layout(action_dim, extras, &spec)
+        .into_iter()
+        .enumerate()
+    {
+        let d = pyo3::types::PyDict::new(py);
+        d.set_item("index", i)?;
+        d.set_item("name", e.name)?;
+        d.set_item("meaning", e.meaning)?;
+        d.set_item("unit", e.unit)?;
+        d.set_item("frame", e.frame)?;
+        d.set_item("low", e.low)?;
+        d.set_item("high", e.high)?;
+        list.append(d)?;
+    }
+    Ok(list)
 }
 
 /// The documented limits (docs/robustness.md) as module constants.

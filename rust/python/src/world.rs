@@ -353,16 +353,26 @@ impl World {
     }
 
     /// Observations of the learned followers (vehicle indices), for the environments:
-    /// "obs" (num_envs, learned, 24 + action_dim) with the previous-action block zero,
+    /// "obs" (num_envs, learned, obs_dim) with the previous-action block zero,
     /// "slot_distance" (num_envs, learned), "collision" and "out_of_workspace" (num_envs,).
+    #[pyo3(signature = (learned, collision_distance, observation_version = 2,
+        controller_state = false))]
     fn learner_outputs<'py>(
         &self,
         py: Python<'py>,
         learned: &Bound<'py, PyAny>,
         collision_distance: f64,
+        observation_version: u8,
+        controller_state: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
         with_world(self, false, |w| {
             let learned = index_list(learned, "learned", w.num_vehicles())?;
+            let versions = shoal_core::task::observation::OBSERVATION_VERSIONS;
+            if !versions.contains(&observation_version) {
+                return Err(PyValueError::new_err(format!(
+                    "observation_version must be one of {versions:?}, got {observation_version}"
+                )));
+            }
             if !(collision_distance.is_finite() && collision_distance >= 0.0) {
                 return Err(PyValueError::new_err(format!(
                     "collision_distance must be finite and ≥ 0, got {collision_distance}"
@@ -373,7 +383,15 @@ impl World {
                 distance: dist,
                 collision: coll,
                 outside: out,
-            } = shoal_core::task::observation::learner_outputs(w, &learned, collision_distance);
+            } = shoal_core::task::observation::learner_outputs(
+                w,
+                &learned,
+                collision_distance,
+                &shoal_core::task::ObservationSpec {
+                    version: observation_version,
+                    controller_state,
+                },
+            );
             let (e, l) = (w.num_envs(), learned.len());
             let dim = obs.len() / (e * l).max(1);
             let d = PyDict::new(py);
@@ -594,9 +612,12 @@ impl World {
     /// followers (flown `external` from now on); actions are normalised to [−1, 1]
     /// (`residual_scale`: added to the adaptive SMC's command, scaled); `weights` are the
     /// reward weights (formation, effort, smoothness, collision); `expert`: compute the
-    /// expert's action for the outputs.
+    /// expert's action for the outputs; `observation_version` (1 or 2) and `controller_state`:
+    /// what the observation holds (docs/envs.md); `reward_length`: ℓ of the formation term
+    /// (m; None: the scenario's score length).
     #[pyo3(signature = (learned, *, max_episode_steps, residual_scale = None,
-        observation_noise = 0.0, leader_delay = None, weights = None, expert = true))]
+        observation_noise = 0.0, leader_delay = None, weights = None, expert = true,
+        observation_version = 2, controller_state = false, reward_length = None))]
     #[allow(clippy::too_many_arguments)]
     fn configure_task(
         &self,
@@ -607,6 +628,9 @@ impl World {
         leader_delay: Option<&Bound<'_, PyAny>>,
         weights: Option<(f64, f64, f64, f64)>,
         expert: bool,
+        observation_version: u8,
+        controller_state: bool,
+        reward_length: Option<f64>,
     ) -> PyResult<()> {
         use shoal_core::task::{RewardWeights, TaskConfig};
         let max_episode_steps = int_arg(max_episode_steps, "max_episode_steps", 1 << 53)?;
@@ -630,6 +654,11 @@ impl World {
                 leader_delay,
                 weights,
                 expert,
+                observation: shoal_core::task::ObservationSpec {
+                    version: observation_version,
+                    controller_state,
+                },
+                reward_length,
             };
             // The task's rules are the core's (`TaskConfig::validate`).
             s.configure_task(cfg).map_err(|e| simulation_err(&e))

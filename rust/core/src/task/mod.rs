@@ -19,8 +19,8 @@ use crate::limits;
 use crate::rng::{Purpose, normal3, stream};
 use crate::state::Status;
 use crate::world::World;
-pub use observation::observation_bounds;
-use observation::{LEADER_VELOCITY, LearnerOutputs, OBS_BASE, PREVIOUS_ACTION, learner_outputs};
+use observation::{LEADER_VELOCITY, LearnerOutputs, PREVIOUS_ACTION, learner_outputs};
+pub use observation::{ObservationSpec, observation_bounds};
 
 /// Reward weights (docs/envs.md).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -57,6 +57,14 @@ pub struct TaskConfig {
     pub weights: RewardWeights,
     /// Compute the expert's action for the infos (the adaptive SMC's command, normalised).
     pub expert: bool,
+    /// What the observation holds (its version, the controller-state block); saved tasks
+    /// from before it read as version 1.
+    #[serde(default)]
+    pub observation: ObservationSpec,
+    /// The length ℓ (m) of the formation term exp(−(d/ℓ)²); `None`: the scenario's
+    /// `[metrics] score_length`.
+    #[serde(default)]
+    pub reward_length: Option<f64>,
 }
 
 /// The task's per-env memory.
@@ -147,6 +155,18 @@ impl TaskConfig {
         if self.max_episode_steps == 0 {
             return invalid("max_episode_steps must be ≥ 1".into());
         }
+        if let Some(l) = self.reward_length {
+            if !(l.is_finite() && l > 0.0 && l <= 1e6) {
+                return invalid(format!("reward_length must be within (0, 1e6] m, got {l}"));
+            }
+        }
+        if !observation::OBSERVATION_VERSIONS.contains(&self.observation.version) {
+            return invalid(format!(
+                "observation_version must be one of {:?}, got {}",
+                observation::OBSERVATION_VERSIONS,
+                self.observation.version
+            ));
+        }
         Ok(())
     }
 }
@@ -154,6 +174,14 @@ impl TaskConfig {
 impl TaskState {
     pub fn new(world: &World, config: TaskConfig) -> Result<Self, SimulationError> {
         config.validate(world.num_vehicles())?;
+        if config.leader_delay > 0 && config.observation.version >= 2 && heard_leader(world) {
+            return Err(SimulationError::Invalid(
+                "leader_delay delays the leader's navigation velocity, which an observation of \
+                 version 2 does not read where the followers hear the leader (the link has its \
+                 own latency): use leader_delay = 0, or observation_version = 1"
+                    .into(),
+            ));
+        }
         let e = world.num_envs();
         Ok(Self {
             steps: vec![0; e],
@@ -300,6 +328,16 @@ impl TaskState {
             world,
             &self.config.learned,
             world.scenario().config.metrics.collision_distance,
+            &self.config.observation,
+        )
+    }
+
+    /// The length of this task's observation in `world`.
+    pub fn observation_dim(&self, world: &World) -> usize {
+        observation::observation_dim(
+            world.action_dim(),
+            observation::observation_extras(world),
+            &self.config.observation,
         )
     }
 
@@ -307,8 +345,8 @@ impl TaskState {
     fn observations(&mut self, world: &World, obs: &[f64]) -> Vec<f32> {
         let (e, a, l) = (world.num_envs(), world.action_dim(), self.learned_len());
         let extras = observation::observation_extras(world);
-        let dim = OBS_BASE + a + extras;
-        let (lo, hi) = observation_bounds(a, extras);
+        let dim = self.observation_dim(world);
+        let (lo, hi) = observation::spec_bounds(a, extras, &self.config.observation);
         let mut out = vec![0.0f32; obs.len()];
         for env in 0..e {
             for li in 0..l {
@@ -367,9 +405,10 @@ impl TaskState {
         };
         let zeros = vec![0.0; e * l];
         if let Some(act) = action {
+            let length = self.config.reward_length.unwrap_or(cfg.score_length);
             out.reward_formation = dist
                 .iter()
-                .map(|d| w.formation * (-(d / cfg.score_length).powi(2)).exp())
+                .map(|d| w.formation * (-(d / length).powi(2)).exp())
                 .collect();
             out.reward_effort = (0..e * l)
                 .map(|i| {
@@ -431,6 +470,17 @@ impl TaskState {
         }
         out
     }
+}
+
+/// Whether the followers' slots ride on what they hear of the leader (a broadcast or the
+/// acoustic link) rather than on its desired path.
+fn heard_leader(world: &World) -> bool {
+    world
+        .scenario()
+        .config
+        .formation
+        .as_ref()
+        .is_some_and(|f| f.anchor != crate::formation::Anchor::LeaderPath)
 }
 
 /// The leader's inertial velocity in env `e`'s navigation solution.

@@ -23,13 +23,23 @@ use crate::metrics::EnvMetrics;
 use crate::scenario::Scenario;
 use crate::state::{Episode, Status, VehicleState};
 use phases::{
-    bookkeeping_phase, control_phase, expert_command, guarded, observe, observe_expert,
-    observe_state,
+    bookkeeping_phase, control_phase, expert_command, guarded, leader_belief, observe,
+    observe_expert, observe_state,
 };
 use rand::RngExt;
 
 /// Below this many vehicle physics steps per call the batch is stepped on the calling thread.
 pub const PARALLEL_MIN_WORK: usize = 512;
+
+/// What one follower believes of the formation ([`World::believed_formation`]): the leader's
+/// position and inertial velocity, and every follower's slot position (follower f at
+/// `slots[f]`, vehicle f + 1), all inertial.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BelievedFormation {
+    pub leader_position: [f64; 3],
+    pub leader_velocity: [f64; 3],
+    pub slots: Vec<[f64; 3]>,
+}
 
 /// A batch of independent envs sharing one scenario.
 #[derive(Debug)]
@@ -407,6 +417,7 @@ impl World {
             ));
         }
         let n = self.num_vehicles();
+        let before = self.vehicles[e * n..(e + 1) * n].to_vec();
         self.vehicles[e * n + v].eta = eta;
         self.vehicles[e * n + v].nu = nu;
         // What the controllers, the slots and the expert see follows the new state now, so the
@@ -422,7 +433,13 @@ impl World {
             env.leader_log.pop_back();
         }
         let t = env.step as f64 * sc.physics_dt();
-        observe_state(sc, env, &self.vehicles[e * n..(e + 1) * n], t);
+        observe_state(
+            sc,
+            env,
+            &self.vehicles[e * n..(e + 1) * n],
+            t,
+            Some(&before),
+        );
         Ok(())
     }
 
@@ -456,6 +473,34 @@ impl World {
             env.ctrl[v] = ControllerState::default();
         }
         Ok(())
+    }
+
+    /// The formation as follower `v` (a vehicle index ≥ 1) of env `e` reckons it now, on its
+    /// belief of the leader (`None` when the slots ride on the leader's desired path, which
+    /// every follower knows exactly).
+    pub fn believed_formation(&self, e: usize, v: usize) -> Option<BelievedFormation> {
+        let env = &self.envs[e];
+        let t = env.step as f64 * self.scenario.physics_dt();
+        let ((position, velocity, psi, rate), acc) =
+            leader_belief(&self.scenario, env, v.checked_sub(1)?, t)?;
+        let slots = self
+            .scenario
+            .offsets
+            .iter()
+            .map(|o| crate::formation::slot(o, position, velocity, acc, psi, rate).0)
+            .collect();
+        Some(BelievedFormation {
+            leader_position: position,
+            leader_velocity: velocity,
+            slots,
+        })
+    }
+
+    /// The memory of the adaptive SMC that follows vehicle `v` of env `e` (its expert), as
+    /// it stands after computing the command for the current state: ∫ε and f̃ include this
+    /// step's update.
+    pub fn expert_memory(&self, e: usize, v: usize) -> &ControllerState {
+        &self.envs[e].shadow_next[v]
     }
 
     /// The adaptive SMC's command for each vehicle's current state (env-major,

@@ -166,6 +166,63 @@ enum AnchorSource<'a> {
     PerFollower(&'a [crate::acoustic::AcousticLink]),
 }
 
+/// A leader state a slot rides on: position, inertial velocity, the frame's direction and its
+/// rate; with the acceleration fed forward.
+type AnchorState = (([f64; 3], [f64; 3], f64, f64), [f64; 3]);
+
+/// The leader state follower `f`'s slot rides on at time `t`, from `source` (`on_path` and
+/// `leader_acc`: the leader's desired path now and its acceleration).
+fn anchor_state(
+    sc: &Scenario,
+    source: AnchorSource<'_>,
+    f: usize,
+    t: f64,
+    on_path: ([f64; 3], [f64; 3], f64, f64),
+    leader_acc: [f64; 3],
+) -> AnchorState {
+    match source {
+        AnchorSource::Path => (on_path, leader_acc),
+        AnchorSource::One(b) => (b.at(t), leader_acc),
+        // A follower that only hears the leader reckons it turning at the course rate: its
+        // acceleration is the centripetal r ẑ × v.
+        AnchorSource::PerFollower(links) => {
+            let cfg = sc
+                .config
+                .acoustic
+                .as_ref()
+                .expect("an acoustic anchor has a link");
+            let (p, v, course, rate, acc) = links[f].reckon(t, cfg);
+            ((p, v, course, rate), acc)
+        }
+    }
+}
+
+/// The leader as follower `f` (vehicle f + 1) of `env` believes it at time `t` — what its slot
+/// rides on (its position, inertial velocity, frame direction, rate and acceleration): the
+/// leader's broadcast, or its acoustic packets as this follower heard them, reckoned to `t`.
+/// `None` when the slots ride on the leader's desired path (the plan, known exactly).
+pub(crate) fn leader_belief(
+    sc: &Scenario,
+    env: &EnvState,
+    f: usize,
+    t: f64,
+) -> Option<AnchorState> {
+    let anchor = sc
+        .config
+        .formation
+        .as_ref()
+        .map(|c| c.anchor)
+        .unwrap_or_default();
+    let source = match anchor {
+        Anchor::LeaderPath => return None,
+        Anchor::LeaderState => AnchorSource::One(env.leader_log.front()?),
+        Anchor::Acoustic => AnchorSource::PerFollower(&env.acoustic),
+    };
+    let acc = sc.path.as_ref().map_or([0.0; 3], |p| p.at(t).acceleration);
+    let unused = ([0.0; 3], [0.0; 3], 0.0, 0.0);
+    Some(anchor_state(sc, source, f, t, unused, acc))
+}
+
 fn references(
     sc: &Scenario,
     t: f64,
@@ -217,21 +274,7 @@ fn references(
         r0.eta_dot[5],
     );
     for (f, offset) in sc.offsets.iter().enumerate() {
-        let ((lp, vl, psi, yaw_rate), acc) = match source {
-            AnchorSource::Path => (on_path, leader_acc),
-            AnchorSource::One(b) => (b.at(t), leader_acc),
-            // A follower that only hears the leader reckons it turning at the course rate: its
-            // acceleration is the centripetal r ẑ × v.
-            AnchorSource::PerFollower(links) => {
-                let cfg = sc
-                    .config
-                    .acoustic
-                    .as_ref()
-                    .expect("an acoustic anchor has a link");
-                let (p, v, course, rate, acc) = links[f].reckon(t, cfg);
-                ((p, v, course, rate), acc)
-            }
-        };
+        let ((lp, vl, psi, yaw_rate), acc) = anchor_state(sc, source, f, t, on_path, leader_acc);
         let (p, v, a) = slot(offset, lp, vl, acc, psi, yaw_rate);
         let mut r = Reference::default();
         r.eta[..3].copy_from_slice(&p);
@@ -428,10 +471,27 @@ fn listen(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState], t: f64, 
 }
 
 /// What the vehicles measure now, and the leader's broadcast as the followers receive it.
-fn sense(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState], t: f64) {
-    match &sc.config.sensors {
-        Some(s) => s.measure(vehicles, &mut env.sensor_rng, &mut env.measured),
-        None => env.measured.copy_from_slice(vehicles),
+/// `before`: the true states the measurements of this time were taken of, when this is a
+/// second look at the same time (after `set_vehicle_state`): the sensors' errors of this time
+/// are kept (nothing is drawn again), so moving one vehicle changes no other's measurement.
+fn sense(
+    sc: &Scenario,
+    env: &mut EnvState,
+    vehicles: &[VehicleState],
+    t: f64,
+    before: Option<&[VehicleState]>,
+) {
+    match (&sc.config.sensors, before) {
+        (Some(_), Some(old)) => {
+            for ((m, now), was) in env.measured.iter_mut().zip(vehicles).zip(old) {
+                for k in 0..6 {
+                    m.eta[k] = now.eta[k] + (m.eta[k] - was.eta[k]);
+                    m.nu[k] = now.nu[k] + (m.nu[k] - was.nu[k]);
+                }
+            }
+        }
+        (Some(s), None) => s.measure(vehicles, &mut env.sensor_rng, &mut env.measured),
+        (None, _) => env.measured.copy_from_slice(vehicles),
     }
     let advance = env.sensed_step != Some(env.step);
     if sc.config.navigation.is_some() || sc.config.acoustic.is_some() {
@@ -467,7 +527,7 @@ fn sense(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState], t: f64) {
 /// sample (of the true state).
 pub(crate) fn observe(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState]) {
     let t = env.step as f64 * sc.physics_dt();
-    if !observe_state(sc, env, vehicles, t) {
+    if !observe_state(sc, env, vehicles, t, None) {
         return;
     }
     if !sc.offsets.is_empty() {
@@ -506,8 +566,9 @@ pub(crate) fn observe_state(
     env: &mut EnvState,
     vehicles: &[VehicleState],
     t: f64,
+    before: Option<&[VehicleState]>,
 ) -> bool {
-    sense(sc, env, vehicles, t);
+    sense(sc, env, vehicles, t, before);
     let anchor = sc
         .config
         .formation
