@@ -791,6 +791,23 @@ def suite_episodes(r: Results) -> str:
     return f"{suite['episodes']} test episodes per task and policy ({suite['reps']} resamples)"
 
 
+def bc_diagnosis(r: Results) -> str:
+    """Behaviour cloning's variants (benchmarks/results/suite/bc-diagnosis.json): per task, the
+    clone's validation slot RMSE against the adaptive SMC's, episodes ended, the final loss."""
+    d = r["suite/bc-diagnosis"]
+    rows = []
+    for row in d["rows"]:
+        rmse = row["slot_rmse"]
+        ratio = row["ratio"]
+        cells = ("∞" if rmse is None else metres(rmse),
+                 "∞" if ratio is None else f"{sig(ratio, 2)}×")  # fmt: skip
+        ended = f"{row['ended_early']} of {d['eval_episodes']}"
+        rows.append([f"`{row['task']}`", row["variant"], *cells, ended,
+                     f"{row['final_loss']:.2g}", metres(row["smc_slot_rmse"])])  # fmt: skip
+    return table(["task", "recording and observation", "clone's slot RMSE", "× the SMC",
+                  "ended early", "final loss", "adaptive SMC"], rows)  # fmt: skip
+
+
 def observation_table(_r: Results, scenario: str = "ocean", *options: str) -> str:
     """The observation's layout (the core's ``observation_layout``: index, name, meaning, unit,
     frame, bounds) for ``scenario`` and version 2; option ``controller_state`` appends that
@@ -809,6 +826,7 @@ def observation_table(_r: Results, scenario: str = "ocean", *options: str) -> st
 
 RENDERERS: dict[str, Callable[..., str]] = {
     "observation-table": observation_table,
+    "bc-diagnosis": bc_diagnosis,
     "suite-table": suite_table,
     "suite-detail": suite_detail,
     "suite-episodes": suite_episodes,

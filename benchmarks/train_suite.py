@@ -1,51 +1,61 @@
-"""Train Shoal-Bench's learned baselines on every task's training scenario and seeds.
+"""Train Shoal-Bench's learned baselines on the training scenario and seeds of each task, and
+score them beside the analytic controllers.
 
-``python benchmarks/train_suite.py [--timesteps N] [--out runs/suite]`` runs, one after the
-other, for every task of ``shoal.tasks``:
+``python benchmarks/train_suite.py`` runs, one after the other, for every task that has learned
+rows (``LEARNED_TASKS``: the exact-information v1 tasks and the v2 tasks; the v1 tasks with a
+link keep the observation that leaks, so learned rows there would not count) and every
+training seed (``--seeds``, 5 by default), the commands a user would type:
 
-- PPO (SB3, 500 000 timesteps, the packaged ``ppo.toml``: one policy shared by the task's
-  followers, absolute actions), training seeds 0, 1, 2 (``shoal-agents train --algo ppo
-  --scenario <preset>``);
-- BC: an expert dataset of the adaptive SMC (10 episodes, environment seeds 100-109: training
-  seeds), then ``shoal-agents bc`` with seeds 0, 1, 2 and 2 DAgger rounds;
-- MAPPO (RLlib, ``--critic centralised``: the value function reads the agent's observation and
-  PettingZoo's global state, the shared policy its own observation), PPO's data: 500 000
-  follower steps (``--mappo-agent-steps``), i.e. 250 000 env steps with two followers, 62 500
-  with the swarm's eight (every follower acts in each env step); training seeds 0, 1, 2, one
-  env runner of 8 envs. ``--mappo-timesteps N`` gives every task N env steps instead.
+- **bc**: an expert dataset of the adaptive SMC recorded with exploration noise (DART,
+  ``--noise 0.2``) and the follower's own controller state in the observation
+  (``--controller-state``), ``--episodes`` episodes from environment seed 100 (training seeds),
+  then ``shoal-agents bc`` (no DAgger);
+- **bc+dagger**: the same dataset and ``shoal-agents bc --dagger 2``;
+- **ppo**: ``shoal-agents train --backend native`` (the native PPO, absolute actions, the
+  packaged ``native_ppo.toml``), ``--timesteps`` follower steps, evaluated every
+  ``--eval-every`` on validation seeds (the learning curve);
+- **mappo**: the same with ``--critic centralised`` (``native_mappo.toml``: the value function
+  reads the global state), the same data per follower as PPO;
+- **bc+ppo**: the native PPO started from that seed's BC policy (``--init``,
+  ``native_finetune.toml``) — reinforcement learning from the expert's imitation.
 
-``--baselines ppo bc mappo`` picks which (all by default; they may run as separate processes
-side by side, each writing its own ``training-<baseline>.json``).
-
-Each run's wall-clock (training, and the whole command) and throughput (timesteps per second
-of training: follower steps for SB3, env steps for RLlib) go to
-``benchmarks/results/suite/training-<baseline>.json``; ``bench_suite_command()`` is the
-``bench`` command that scores them beside the analytic controllers.
-
-``--rebench LABEL …`` (after retraining one baseline) re-flies only those rows of
-``benchmarks/results/suite/bench.json`` and keeps the others: it first re-flies the reference
-(adaptive SMC) row and refuses unless its episodes equal the stored ones exactly (the kept rows
-are then what this code flies), and writes what the whole ``bench`` command would write (every
-interval is bootstrapped from its own seed; ``episode_nodes`` stays the stored run's).
+Each run's numbers (wall-clock, throughput, the learning curve and the adaptive SMC's RMSE on
+the same validation seeds, the time to 2× and 1× of it) go to ``RESULTS/training-<baseline>.json``
+and the curves to ``RESULTS/curves.png``; ``bench_suite_command()`` is the ``bench`` command
+that scores every row (``--bench`` runs it). ``--results`` chooses where (default
+``benchmarks/results/suite``: the committed results; a trial run should write elsewhere).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import shoal.tasks
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results" / "suite"
 CLI = [str(Path(sys.executable).with_name("shoal-agents"))]
-SEEDS = (0, 1, 2)
 ANALYTIC = ("adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid")
+#: The tasks with learned rows: the exact-information v1 tasks and the v2 tasks.
+LEARNED_TASKS = ("paper-v1", "current-step-v1", "torpedo-v1", "paper-noisy-v2", "ocean-v2",
+                 "ocean-gridded-v2", "swarm-v2")  # fmt: skip
+BASELINES = ("bc", "bc+dagger", "ppo", "mappo", "bc+ppo")
+#: Where each baseline's models are, per task and seed (``{task}``, ``{seed}``).
+MODELS = {
+    "bc": "bc-{task}-s{seed}.pt",
+    "bc+dagger": "bcdagger-{task}-s{seed}.pt",
+    "ppo": "ppo-{task}-s{seed}/model.pt",
+    "mappo": "mappo-{task}-s{seed}/model.pt",
+    "bc+ppo": "bcppo-{task}-s{seed}/model.pt",
+}
 
 
 def _run(argv: list[str]) -> float:
@@ -54,18 +64,75 @@ def _run(argv: list[str]) -> float:
     return time.perf_counter() - t0
 
 
-def bench_suite_command(out: Path, episodes: int = 20) -> list[str]:
-    """The ``shoal-agents bench`` arguments scoring the analytic and the learned baselines."""
-    ppo = ",".join(f"{out}/ppo-{{task}}-s{s}/model.zip" for s in SEEDS)
-    mappo = ",".join(f"{out}/mappo-{{task}}-s{s}/checkpoint" for s in SEEDS)
-    bc = ",".join(f"{out}/bc-{{task}}-s{s}.pt" for s in SEEDS)
-    return ["bench", "--policies", *ANALYTIC, f"ppo={ppo}", f"mappo={mappo}",
-            f"bc+dagger={bc}", "--episodes", str(episodes), "--out", str(RESULTS)]  # fmt: skip
+def bench_suite_command(out: Path, results: Path, seeds: int, episodes: int = 20) -> list[str]:
+    """The ``shoal-agents bench`` arguments scoring the analytic and the learned baselines on
+    every task (the learned rows only where they were trained: ``{task}`` expands per task and
+    bench flies a row's models on the tasks that have them)."""
+    rows = []
+    for name in BASELINES:
+        specs = ",".join(str(out / MODELS[name].replace("{seed}", str(s))) for s in range(seeds))
+        rows.append(f"{name}={specs}")
+    return ["bench", "--policies", *ANALYTIC, *rows, "--episodes", str(episodes),
+            "--skip-missing", "--out", str(results)]  # fmt: skip
 
 
-def rebench(labels: list[str]) -> None:
-    """Re-fly the rows ``labels`` of the suite's results (module docstring)."""
-    import math
+def _dataset(task: str, args: argparse.Namespace) -> Path:
+    data = args.out / f"data-{task}"
+    if not data.exists():
+        _run(["dataset", "--controller", "adaptive_smc", "--task", task, "--episodes",
+              str(args.episodes), "--seed", "100", "--noise", "0.2", "--controller-state",
+              "--out", str(data)])  # fmt: skip
+    return data
+
+
+def _bc(task: str, seed: int, args: argparse.Namespace, dagger: int) -> dict[str, Any]:
+    data = _dataset(task, args)
+    name = "bc+dagger" if dagger else "bc"
+    out = args.out / MODELS[name].format(task=task, seed=seed)
+    wall = _run(["bc", "--dataset", str(data), "--seed", str(seed), "--dagger", str(dagger),
+                 "--out", str(out)])  # fmt: skip
+    return {"task": task, "baseline": name, "seed": seed, "episodes": args.episodes,
+            "dagger": dagger, "command_s": wall}  # fmt: skip
+
+
+def _native(task: str, seed: int, args: argparse.Namespace, name: str) -> dict[str, Any]:
+    out = (args.out / MODELS[name].format(task=task, seed=seed)).parent
+    if out.exists():
+        shutil.rmtree(out)
+    argv = ["train", "--backend", "native", "--task", task, "--timesteps", str(args.timesteps),
+            "--seed", str(seed), "--eval-every", str(args.eval_every), "--eval-episodes",
+            str(args.eval_episodes), "--out", str(out)]  # fmt: skip
+    if name == "mappo":
+        argv += ["--critic", "centralised"]
+    if name == "bc+ppo":
+        init = args.out / MODELS["bc"].format(task=task, seed=seed)
+        if not init.exists():
+            _bc(task, seed, args, 0)
+        config = ROOT / "agents" / "shoal_agents" / "configs" / "native_finetune.toml"
+        argv += ["--init", str(init), "--config", str(config), "--controller-state"]
+    wall = _run(argv)
+    cfg = json.loads((out / "config.json").read_text())
+    return {"task": task, "baseline": name, "seed": seed, "timesteps": cfg["timesteps"],
+            "env_steps": cfg["env_steps"], "training_s": cfg["training_wall_time_s"],
+            "command_s": wall, "timesteps_per_s": cfg["timesteps_per_s"],
+            "curve": cfg["curve"], "smc_slot_rmse": cfg["smc_slot_rmse"],
+            "time_to_skill": cfg["time_to_skill"]}  # fmt: skip
+
+
+TRAIN = {
+    "bc": lambda t, s, a: _bc(t, s, a, 0),
+    "bc+dagger": lambda t, s, a: _bc(t, s, a, 2),
+    "ppo": lambda t, s, a: _native(t, s, a, "ppo"),
+    "mappo": lambda t, s, a: _native(t, s, a, "mappo"),
+    "bc+ppo": lambda t, s, a: _native(t, s, a, "bc+ppo"),
+}
+
+
+def rebench(labels: list[str], results: Path) -> None:
+    """Re-fly the rows ``labels`` of ``results/bench.json`` and keep the others: it first
+    re-flies the reference (adaptive SMC) row and refuses unless its episodes equal the stored
+    ones (the kept rows are then what this code flies), then writes what the whole bench
+    command would (every interval is bootstrapped from its own seed)."""
     import tempfile
 
     from shoal_agents.bench import (
@@ -78,16 +145,16 @@ def rebench(labels: list[str]) -> None:
     )
     from shoal_agents.evaluation import json_safe
 
-    stored = json.loads((RESULTS / "bench.json").read_text())
+    stored = json.loads((results / "bench.json").read_text())
     entries = parse_entries([f"{x['label']}={x['spec']}" for x in stored["policies"]])
     unknown = set(labels) - {e.label for e in entries}
     if unknown:
-        raise SystemExit(f"no rows {sorted(unknown)} in {RESULTS / 'bench.json'}")
+        raise SystemExit(f"no rows {sorted(unknown)} in {results / 'bench.json'}")
     fly = [f"{e.label}={e.spec}" for e in entries if e.label in labels or e.label == REFERENCE]
     tasks = list(stored["tasks"])
     with tempfile.TemporaryDirectory() as tmp:
         fresh = json_safe(bench(tasks, fly, Path(tmp), episodes=stored["episodes"],
-                                reps=stored["reps"]))  # fmt: skip
+                                reps=stored["reps"], skip_missing=True))  # fmt: skip
     rows: dict[str, dict[str, list[dict[str, object]]]] = {}
     for t in tasks:
         ref = stored["results"][t][REFERENCE]["episodes"]
@@ -97,118 +164,109 @@ def rebench(labels: list[str]) -> None:
         rows[t] = {}
         for e in entries:
             src = fresh if e.label in labels else stored
-            eps = src["results"][t][e.label]["episodes"]
+            cell = src["results"][t].get(e.label)
+            if cell is None:
+                continue
             # JSON's None is an ended episode's ∞ (json_safe); summarize wants the ∞ back.
             rows[t][e.label] = [{k: (math.inf if k in METRICS and v is None else v)
-                                 for k, v in x.items()} for x in eps]  # fmt: skip
+                                 for k, v in x.items()} for x in cell["episodes"]]  # fmt: skip
     result = summarize([shoal.tasks.get(t) for t in tasks], entries, rows, stored["episodes"],
                        stored["reps"])  # fmt: skip
     if "episode_nodes" in stored:
         result["episode_nodes"] = stored["episode_nodes"]
-    write_results(result, RESULTS)
-    print(f"re-flew {labels} on {len(tasks)} tasks into {RESULTS}")
+    write_results(result, results)
+    print(f"re-flew {labels} on {len(tasks)} tasks into {results}")
+
+
+def plot_curves(results: Path) -> Path | None:
+    """``curves.png``: per task, each native baseline's validation slot RMSE against env steps
+    (top) and training wall-clock (bottom), one line per training seed, the adaptive SMC's RMSE
+    on the same validation seeds dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = []
+    for name in ("ppo", "mappo", "bc+ppo"):
+        path = results / f"training-{name.replace('+', '')}.json"
+        if path.is_file():
+            runs += json.loads(path.read_text())["runs"]
+    tasks = [t for t in LEARNED_TASKS if any(r["task"] == t for r in runs)]
+    if not tasks:
+        return None
+    colours = {"ppo": "tab:blue", "mappo": "tab:orange", "bc+ppo": "tab:green"}
+    fig, axes = plt.subplots(2, len(tasks), figsize=(3.2 * len(tasks), 5.6), squeeze=False)
+    for j, task in enumerate(tasks):
+        smc = None
+        for r in (r for r in runs if r["task"] == task):
+            xs = [c["env_steps"] for c in r["curve"]]
+            ws = [c["wall_s"] for c in r["curve"]]
+            ys = [c["slot_rmse"] if c["slot_rmse"] is not None else math.inf for c in r["curve"]]
+            lab = r["baseline"] if r["seed"] == 0 else None
+            axes[0, j].plot(xs, ys, color=colours[r["baseline"]], lw=1, alpha=0.8, label=lab)
+            axes[1, j].plot(ws, ys, color=colours[r["baseline"]], lw=1, alpha=0.8)
+            smc = r["smc_slot_rmse"]
+        for ax in axes[:, j]:
+            if smc is not None:
+                ax.axhline(smc, color="k", ls="--", lw=1)
+                ax.axhline(2 * smc, color="k", ls=":", lw=1)
+            ax.set_yscale("log")
+            ax.grid(alpha=0.3, which="both")
+        axes[0, j].set_title(task, fontsize=9)
+        axes[0, j].set_xlabel("env steps", fontsize=8)
+        axes[1, j].set_xlabel("training wall-clock (s)", fontsize=8)
+    axes[0, 0].set_ylabel("validation slot RMSE (m)")
+    axes[1, 0].set_ylabel("validation slot RMSE (m)")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("Learning curves (validation seeds; dashed: the adaptive SMC, dotted: 2×)",
+                 fontsize=10)  # fmt: skip
+    fig.tight_layout()
+    path = results / "curves.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--timesteps", type=int, default=500_000)
+    p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    p.add_argument("--timesteps", type=int, default=1_000_000,
+                   help="follower steps per native run")  # fmt: skip
+    p.add_argument("--eval-every", type=int, default=100_000)
+    p.add_argument("--eval-episodes", type=int, default=10)
+    p.add_argument("--episodes", type=int, default=20, help="episodes of the BC datasets")
+    p.add_argument("--seeds", type=int, default=5, help="training seeds 0 … N−1 per row")
     p.add_argument("--out", type=Path, default=ROOT / "runs" / "suite")
-    p.add_argument(
-        "--mappo-agent-steps",
-        type=int,
-        default=500_000,
-        help="MAPPO's budget in follower steps (env steps x followers)",
-    )
-    p.add_argument(
-        "--mappo-timesteps",
-        type=int,
-        default=None,
-        help="MAPPO's budget in env steps, the same on every task",
-    )
-    p.add_argument("--tasks", nargs="+", default=shoal.tasks.names())
-    p.add_argument("--baselines", nargs="+", default=["ppo", "bc", "mappo"],
-                   choices=["ppo", "bc", "mappo"])  # fmt: skip
+    p.add_argument("--results", type=Path, default=RESULTS,
+                   help="where the training records and curves go")  # fmt: skip
+    p.add_argument("--tasks", nargs="+", default=list(LEARNED_TASKS), choices=LEARNED_TASKS)
+    p.add_argument("--baselines", nargs="+", default=list(BASELINES), choices=BASELINES)
+    p.add_argument("--bench", action="store_true", help="then run the bench command")
     p.add_argument("--rebench", nargs="+", metavar="LABEL",
-                   help="re-fly these rows of the stored results (no training)")  # fmt: skip
+                   help="re-fly these rows of RESULTS/bench.json (no training)")  # fmt: skip
     args = p.parse_args()
     if args.rebench:
-        rebench(args.rebench)
+        rebench(args.rebench, args.results)
         return
     args.out.mkdir(parents=True, exist_ok=True)
-    RESULTS.mkdir(parents=True, exist_ok=True)
+    args.results.mkdir(parents=True, exist_ok=True)
     for baseline in args.baselines:
-        record_path = RESULTS / f"training-{baseline}.json"
-        record: dict[str, object] = {"runs": [], "timesteps": args.timesteps
-                                     if baseline == "ppo" else None}  # fmt: skip
-        if baseline == "mappo":
-            record["timesteps"] = args.mappo_timesteps
-            record["agent_steps"] = None if args.mappo_timesteps else args.mappo_agent_steps
+        record_path = args.results / f"training-{baseline.replace('+', '')}.json"
+        old = json.loads(record_path.read_text())["runs"] if record_path.is_file() else []
+        keep = [r for r in old if r["task"] not in args.tasks]  # other tasks' runs stay
+        record: dict[str, Any] = {"baseline": baseline, "timesteps": args.timesteps,
+                                  "episodes": args.episodes, "runs": keep}  # fmt: skip
         for name in args.tasks:
-            record["runs"] += TRAIN[baseline](shoal.tasks.get(name), args)
-            record_path.write_text(json.dumps(record, indent=1) + "\n")
-    print(" ".join(["shoal-agents", *bench_suite_command(args.out)]))
-
-
-def _ppo(task: shoal.tasks.Task, args: argparse.Namespace) -> list[dict[str, object]]:
-    runs: list[dict[str, object]] = []
-    name = task.name
-    for seed in SEEDS:
-        out = args.out / f"ppo-{name}-s{seed}"
-        wall = _run(["train", "--algo", "ppo", "--scenario", task.scenario, "--timesteps",
-                     str(args.timesteps), "--seed", str(seed), "--out", str(out)])  # fmt: skip
-        cfg = json.loads((out / "config.json").read_text())
-        trained, train_s = int(cfg["timesteps"]), float(cfg["training_wall_time_s"])
-        runs.append({"task": name, "baseline": "ppo", "seed": seed, "timesteps": trained,
-                     "training_s": train_s, "command_s": wall,
-                     "timesteps_per_s": trained / train_s})  # fmt: skip
-        print(f"{name} ppo seed {seed}: {trained} steps in {wall:.0f} s", flush=True)
-    return runs
-
-
-def _bc(task: shoal.tasks.Task, args: argparse.Namespace) -> list[dict[str, object]]:
-    runs: list[dict[str, object]] = []
-    name = task.name
-    data = args.out / f"data-{name}"
-    if not data.exists():
-        _run(["dataset", "--controller", "adaptive_smc", "--scenario", task.scenario,
-              "--episodes", "10", "--seed", "100", "--out", str(data)])  # fmt: skip
-    for seed in SEEDS:
-        out = args.out / f"bc-{name}-s{seed}.pt"
-        wall = _run(["bc", "--dataset", str(data), "--seed", str(seed), "--dagger", "2",
-                     "--out", str(out)])  # fmt: skip
-        runs.append({"task": name, "baseline": "bc+dagger", "seed": seed, "command_s": wall})
-        print(f"{name} bc seed {seed}: {wall:.0f} s", flush=True)
-    return runs
-
-
-def _mappo_env_steps(task: shoal.tasks.Task, args: argparse.Namespace) -> int:
-    if args.mappo_timesteps:
-        return int(args.mappo_timesteps)
-    followers = shoal.World(task.scenario, 1).num_vehicles - 1
-    return -(-int(args.mappo_agent_steps) // followers)
-
-
-def _mappo(task: shoal.tasks.Task, args: argparse.Namespace) -> list[dict[str, object]]:
-    runs: list[dict[str, object]] = []
-    for seed in SEEDS:
-        out = args.out / f"mappo-{task.name}-s{seed}"
-        if out.exists():
-            shutil.rmtree(out)
-        wall = _run(["train", "--backend", "rllib", "--critic", "centralised", "--scenario",
-                     task.scenario, "--timesteps", str(_mappo_env_steps(task, args)), "--seed",
-                     str(seed),
-                     "--num-env-runners", "1", "--num-envs-per-env-runner", "8",
-                     "--out", str(out)])  # fmt: skip
-        cfg = json.loads((out / "config.json").read_text())
-        steps, train_s = int(cfg["env_steps"]), float(cfg["training_wall_time_s"])
-        runs.append({"task": task.name, "baseline": "mappo", "seed": seed, "env_steps": steps,
-                     "agent_steps": int(cfg["agent_steps"]), "training_s": train_s,
-                     "command_s": wall, "env_steps_per_s": steps / train_s})  # fmt: skip
-        print(f"{task.name} mappo seed {seed}: {steps} env steps in {wall:.0f} s", flush=True)
-    return runs
-
-
-TRAIN = {"ppo": _ppo, "bc": _bc, "mappo": _mappo}
+            for seed in range(args.seeds):
+                run = TRAIN[baseline](name, seed, args)
+                record["runs"].append(run)
+                record_path.write_text(json.dumps(record, indent=1) + "\n")
+                print(f"{name} {baseline} seed {seed}: {run['command_s']:.0f} s", flush=True)
+    plot_curves(args.results)
+    command = bench_suite_command(args.out, args.results, args.seeds)
+    print(" ".join(["shoal-agents", *command]))
+    if args.bench:
+        _run(command)
 
 
 if __name__ == "__main__":

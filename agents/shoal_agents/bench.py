@@ -233,6 +233,15 @@ def improvement(
     return float(np.ravel(point["p"])[0]), float(lo), float(hi)
 
 
+def _missing(spec: str) -> bool:
+    """Whether ``spec`` names a model file that does not exist (not a controller's name)."""
+    from shoal_agents.policies import ANALYTIC, BASELINES
+
+    if spec in ANALYTIC + BASELINES:
+        return False
+    return not Path(spec).exists()
+
+
 def _groups(values: list[float], models: list[int]) -> list[np.ndarray]:
     """The episodes' values of each model (training seed) of a row, in model order."""
     x = np.asarray(values, dtype=np.float64)
@@ -296,7 +305,7 @@ def improvement_seeds(
 def bench(
     tasks: list[str], policies: list[PolicyItem], out: Path, *, episodes: int = 10,
     reps: int = REPS, progress: bool | None = None, backend: str = "local",
-    address: str | None = None,
+    address: str | None = None, skip_missing: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
     """Fly ``policies`` on ``tasks`` and write ``out/bench.json``, ``bench.md``, ``bench.png``.
     Every task and policy is loaded and checked before anything is flown or written: a
@@ -304,8 +313,13 @@ def bench(
 
     ``backend="ray"``: every (task, policy, seed) episode is a Ray task on the cluster
     ``address`` (or ``RAY_ADDRESS``, or a local Ray) reaches; model files are shipped by
-    value. An episode's numbers depend on the policy, the task and the seed only, so
-    ``bench.json`` is the local backend's, byte for byte, but for the nodes recorded."""
+    value. An episode's numbers depend on the policy, the task and the seeds it is flown with
+    (``EPISODE_BATCH`` at a time, on both backends), so ``bench.json`` is the local backend's,
+    byte for byte, but for the nodes recorded.
+
+    ``skip_missing``: a row whose model files (its specs with ``{task}`` expanded) do not exist
+    for a task is left out of that task (a learned baseline trained on some tasks only); a row
+    with some of its files missing is still an error."""
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     if not tasks:
@@ -330,7 +344,16 @@ def bench(
     for t in chosen:
         t.check_frozen()
         for e in entries:
-            for k, spec in enumerate(e.specs_for(t.name)):
+            specs = e.specs_for(t.name)
+            if skip_missing and e.policy is None:
+                missing = [_missing(x) for x in specs]
+                if all(missing):
+                    continue
+                if any(missing):
+                    gone = [x for x, m in zip(specs, missing, strict=True) if m]
+                    raise ValueError(f"row {e.label!r} on {t.name}: {', '.join(gone)} missing "
+                                     "(some of its models exist, not all)")  # fmt: skip
+            for k, spec in enumerate(specs):
                 policy = e.load(spec)
                 make_task(policy, t.test_scenario, t.kwargs)  # ValueError if it cannot act
                 plan.append((t, e, k, policy))
@@ -420,7 +443,9 @@ def summarize(
     for t in tasks:
         per: dict[str, Any] = {}
         for e in entries:
-            eps = rows[t.name][e.label]
+            eps = rows[t.name].get(e.label)
+            if eps is None:  # not flown on this task (bench's skip_missing)
+                continue
             models = [int(x.get("model", 0)) for x in eps]
             seeds = len(set(models))
             cell: dict[str, Any] = {"specs": e.specs_for(t.name), "episodes": eps,
@@ -526,7 +551,7 @@ def poi_matrix(result: dict[str, Any]) -> list[str]:
         label = entry["label"]
         cells = []
         for t in tasks:
-            imp = result["results"][t][label].get("improvement_over_reference")
+            imp = result["results"][t].get(label, {}).get("improvement_over_reference")
             cells.append("–" if imp is None else f"{imp['p']:.2f}")
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return [*lines, ""]
@@ -554,12 +579,14 @@ def plot(result: dict[str, Any], path: Path) -> None:
     series = (("slot_rmse", "tab:blue", -0.15), ("p95_distance", "tab:orange", 0.15))
     for ax, name in zip(axes.flat, names, strict=False):
         per = result["results"][name]
-        finite = [v for label in labels for key, _, _ in series
+        finite = [v for label in labels if label in per for key, _, _ in series
                   for v in (per[label][key]["iqm"], *per[label][key]["ci95"])
                   if v is not None and math.isfinite(v) and v > 0]  # fmt: skip
         lo_lim, hi_lim = (min(finite) / 1.5, max(finite) * 2.5) if finite else (1e-3, 1.0)
         for key, color, off in series:
             for i, label in enumerate(labels):
+                if label not in per:  # not flown on this task
+                    continue
                 c = per[label][key]
                 m, (lo, hi) = c["iqm"], c["ci95"]
                 if m is None or not math.isfinite(m):  # more than a quarter ended early

@@ -136,6 +136,8 @@ def _train(args: argparse.Namespace) -> int:
         return _train_rllib(args)
     if args.backend == "native":
         return _train_native(args)
+    if args.init is not None:
+        raise ValueError("--init is for --backend native")
     from shoal_agents.train import train
 
     kwargs = _task_args(args)
@@ -174,7 +176,8 @@ def _train_native(args: argparse.Namespace) -> int:
     cfg = load_native_config(args.config, args.critic)
     r = train_native(scenario=scenario, timesteps=args.timesteps, seed=args.seed, out=args.out,
                      config=cfg, task_kwargs=kwargs, eval_every=args.eval_every,
-                     eval_episodes=args.eval_episodes, progress=sys.stderr.isatty())  # fmt: skip
+                     eval_episodes=args.eval_episodes, progress=sys.stderr.isatty(),
+                     init=args.init)  # fmt: skip
     algo = "MAPPO" if cfg.critic == "centralised" else "PPO"
     print(f"trained native {algo} ({args.action_mode} actions, {scenario}) for "
           f"{r['timesteps']} follower steps ({r['env_steps']} env steps) in "
@@ -192,8 +195,8 @@ def _train_rllib(args: argparse.Namespace) -> int:
         raise ValueError(f"--backend rllib trains PPO; --algo {args.algo} is SB3's only")
     from shoal_agents.rllib import train_rllib
 
-    if args.task is not None or args.controller_state:
-        raise ValueError("--task and --controller-state are for --backend sb3 and native")
+    if args.task is not None or args.controller_state or args.init is not None:
+        raise ValueError("--task, --controller-state and --init are for --backend sb3 and native")
     cfg = train_rllib(scenario=args.scenario, timesteps=args.timesteps, seed=args.seed,
                       out=args.out, action_mode=args.action_mode,
                       residual_scale=args.residual_scale,
@@ -359,7 +362,7 @@ def _bc(args: argparse.Namespace) -> int:
 
     r = train_bc(args.dataset, args.out, epochs=args.epochs, seed=args.seed,
                  dagger=args.dagger, dagger_episodes=args.dagger_episodes,
-                 view=args.view)  # fmt: skip
+                 view=args.view, hidden=tuple(args.hidden), frames=args.frames)  # fmt: skip
     bc_loss = r["losses"][r["bc_epochs"] - 1]
     print(f"behaviour cloning: loss {r['losses'][0]:.4g} → {bc_loss:.4g}; {args.dagger} DAgger "
           f"rounds, {r['samples']} samples; saved {r['out']}")  # fmt: skip
@@ -400,7 +403,7 @@ def _bench(args: argparse.Namespace) -> int:
         raise ValueError("--address is for --backend ray")
     r = bench.bench(args.tasks or bench_task_names(), args.policies, args.out,
                     episodes=args.episodes, reps=args.reps, backend=args.backend,
-                    address=args.address)  # fmt: skip
+                    address=args.address, skip_missing=args.skip_missing)  # fmt: skip
     print(bench.markdown(r), end="")
     print(f"wrote {args.out}/bench.json, bench.md and bench.png")
     return 0
@@ -562,6 +565,9 @@ def build_parser() -> argparse.ArgumentParser:
         default="shared",
         help="one policy for every learned follower, or one per follower",
     )
+    r.add_argument("--init", type=existing_file, default=None,
+                   help="native: start the policy from a behaviour-cloned .pt (bc), its "
+                   "observation settings the task's")  # fmt: skip
     r.add_argument(
         "--critic",
         choices=("local", "centralised"),
@@ -697,6 +703,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         help="DAgger rounds after cloning (labels from the adaptive SMC)",
     )
+    b.add_argument("--hidden", type=positive_int, nargs="+", default=[256, 256],
+                   help="the MLP's hidden layer sizes")  # fmt: skip
+    b.add_argument("--frames", type=positive_int, default=1,
+                   help="act on the last N observations (a policy with memory; exported with a "
+                   "memory input and output)")  # fmt: skip
     b.add_argument(
         "--dagger-episodes",
         type=positive_int,
@@ -749,6 +760,9 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--reps", type=positive_int, default=2000,
                     help="bootstrap resamples per confidence interval")  # fmt: skip
     bn.add_argument("--out", type=Path, default=None, help="folder for bench.json, .md, .png")
+    bn.add_argument("--skip-missing", action="store_true",
+                    help="leave a row out of a task where its model files (SPEC with {task}) "
+                    "do not exist, rather than fail")  # fmt: skip
     _episode_backends(bn, "(task, policy, seed)")
     bn.set_defaults(run=_bench)
 

@@ -33,13 +33,15 @@ class RunningStats:
         self.count = 0.0
         #: Statistics given once (a behaviour-cloned policy's), which updates leave alone.
         self.frozen = False
+        self.given_std = np.ones(dim)
 
     @classmethod
     def fixed(cls, mean: NDArray[Any], std: NDArray[Any]) -> RunningStats:
         """Frozen statistics: this mean and standard deviation, whatever ``update`` sees."""
         s = cls(len(mean))
         s.mean = np.asarray(mean, dtype=np.float64)
-        s.var = np.asarray(std, dtype=np.float64) ** 2
+        s.given_std = np.asarray(std, dtype=np.float64)
+        s.var = s.given_std**2
         s.count = 1.0
         s.frozen = True
         return s
@@ -61,7 +63,7 @@ class RunningStats:
     def std(self, floor: float = STD_FLOOR) -> NDArray[np.float64]:
         """The standard deviations, floored (frozen statistics: as they were given)."""
         if self.frozen:
-            return np.sqrt(self.var)
+            return self.given_std
         return np.maximum(np.sqrt(self.var), floor)
 
 

@@ -484,6 +484,8 @@ def train_native(
         "validation_seeds": [VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + eval_episodes],
         "curve": curve, "smc_slot_rmse": smc,
         "episode_return_last": float(np.mean(done[-64:])) if done else None,
+        #: Every finished training episode's return (mean over its followers), in order.
+        "episode_returns": [float(x) for x in done],
         "versions": versions(),
     }  # fmt: skip
     record["time_to_skill"] = time_to_skill(curve, smc)

@@ -310,7 +310,8 @@ def test_bc_loss_decreases_and_the_policy_flies(smc_dataset, tmp_path) -> None:
                  dagger_episodes=1, dagger_epochs=1)  # fmt: skip
     assert d["samples"] > r["samples"]  # learner states were added
     policy = load_policy(str(tmp_path / "bc.pt"))
-    assert policy.task == {"scenario": "paper", "action_mode": "absolute"}
+    assert policy.task == {"scenario": "paper", "action_mode": "absolute",
+                           "observation_version": 2, "controller_state": False}  # fmt: skip
     result = evaluate(policy, episodes=1, steps=50)
     assert 0.0 <= result.formation_score <= 1.0
 
@@ -333,13 +334,162 @@ def test_bc_files_load_with_weights_only_and_nothing_else_does(smc_dataset, tmp_
 
     train_bc(smc_dataset, tmp_path / "bc.pt", epochs=1)
     blob = torch.load(tmp_path / "bc.pt", weights_only=True)  # tensors and plain data only
-    assert blob["format"] == "shoal-agents.bc/1"
+    assert blob["format"] == "shoal-agents.bc/2"
     evil = tmp_path / "evil.pt"
     torch.save({"obs_mean": np.zeros(3)}, evil)  # numpy objects need a full unpickler
     with pytest.raises(ValueError, match="weights_only"):
         load_policy(str(evil))
     line = _one_line_error(capsys, ["evaluate", "--policy", str(evil), "--steps", "5"])
-    assert "not a behaviour-cloned policy" in line
+    assert "not a policy saved by shoal-agents bc or train" in line
+
+
+def test_exploration_noise_records_the_experts_clean_labels(tmp_path, capsys) -> None:
+    """DART: the followers fly the expert's action plus seeded noise, each recorded state is
+    labelled with the expert's clean action there; the recipe is in the metadata and the
+    Minari view's infos; only the adaptive SMC records with noise."""
+    from shoal.formation import FormationTask
+    from shoal_agents.dataset import episode_seed, load, load_minari
+
+    out = tmp_path / "dart"
+    argv = ["dataset", "--task", "paper-v1", "--episodes", "1", "--seed", "7", "--noise",
+            "0.3", "--controller-state", "--out", str(out), "--workers", "1"]  # fmt: skip
+    assert main(argv) == 0
+    meta, [ep] = load(out)
+    assert meta["recipe"] == {"noise": 0.3, "observation_version": 1, "controller_state": True}
+    flown, labels = ep["actions"], ep["expert_actions"]
+    assert ep["observations"].shape[-1] == 27 + 12  # the controller state appended
+    spread = np.std(flown - labels)
+    assert 0.2 < spread < 0.32  # the noise (clipped at ±1) separates flight from label
+    # Replaying the flown actions gives the recorded states, and the expert labels them.
+    task = FormationTask(num_envs=1, learned="all", observation_version=1, controller_state=True)
+    task.reset([episode_seed(7)])
+    for k in range(40):
+        np.testing.assert_allclose(task.observations()[0], ep["observations"][k], atol=1e-6)
+        np.testing.assert_allclose(task.expert_actions()[0], labels[k], atol=1e-6)
+        task.step(flown[k].astype(np.float64)[None])
+    _, [view] = load_minari(out)
+    np.testing.assert_array_equal(view["expert_actions"][:, 0], labels[:, 0])
+    np.testing.assert_array_equal(view["actions"][:, 0], flown[:, 0])
+    line = _one_line_error(capsys, ["dataset", "--controller", "pid", "--noise", "0.1",
+                                    "--out", str(tmp_path / "x")])  # fmt: skip
+    assert "exploration noise needs --controller adaptive_smc" in line
+    line = _one_line_error(capsys, ["dataset", "--task", "ocean-v2", "--seed", "999999",
+                                    "--episodes", "2", "--out", str(tmp_path / "y")])  # fmt: skip
+    assert "trains on environment seeds 0–999999" in line
+    line = _one_line_error(capsys, ["dataset", "--noise", "1.5", "--out", str(tmp_path / "z")])
+    assert "--noise" in line
+
+
+def test_behaviour_cloning_from_noisy_demonstrations_flies_like_the_expert(tmp_path) -> None:
+    """The recipe that makes the expert imitable (docs/agents.md): three adaptive-SMC episodes
+    of the paper scenario recorded with exploration noise 0.2 and the controller state in the
+    observation, 10 epochs of cloning: the clone keeps its slot within 1.5× the expert's
+    steady-state RMSE on validation seeds, where the clone of clean demonstrations without the
+    controller state drifts far off (a real fit, no mock)."""
+    from shoal_agents.bc import train_bc
+    from shoal_agents.native_ppo import validation_rmse
+
+    good, bad = tmp_path / "good", tmp_path / "bad"
+    assert main(["dataset", "--episodes", "3", "--seed", "100", "--noise", "0.2",
+                 "--controller-state", "--out", str(good), "--workers", "2"]) == 0  # fmt: skip
+    assert main(["dataset", "--episodes", "3", "--seed", "100", "--out", str(bad),
+                 "--workers", "2"]) == 0  # fmt: skip
+    train_bc(good, tmp_path / "good.pt", epochs=10)
+    train_bc(bad, tmp_path / "bad.pt", epochs=10)
+    smc = validation_rmse(load_policy("adaptive_smc"), "paper", 3)
+    clone = validation_rmse(load_policy(str(tmp_path / "good.pt")), "paper", 3)
+    naive = validation_rmse(load_policy(str(tmp_path / "bad.pt")), "paper", 3)
+    assert clone < 1.5 * smc, (clone, smc)
+    assert naive > 3 * smc, (naive, smc)
+
+
+def test_a_policy_with_memory_exports_and_acts_as_itself(smc_dataset, tmp_path) -> None:
+    """BC with frames = 3 is a policy with memory (its last observations): its ONNX file has a
+    memory input and output, its contract says how to feed it back, and the exported policy
+    flies the episode the source flies. One self-contained file: copied elsewhere with its
+    contract, it loads."""
+    import shutil
+
+    from shoal_agents.bc import train_bc
+    from shoal_agents.deploy import export_onnx
+    from shoal_agents.evaluation import run_episodes
+
+    train_bc(smc_dataset, tmp_path / "mem.pt", epochs=2, frames=3)
+    source = load_policy(str(tmp_path / "mem.pt"))
+    assert source.memory_dim == 2 * 27
+    contract = export_onnx(source, tmp_path / "mem.onnx")
+    assert contract["memory"]["shape"] == ["batch", 54] and contract["memory"]["initial"] == 0.0
+    assert [v["name"] for v in contract["input"]["values"]][:3] == [
+        "slot_error_x", "slot_error_y", "slot_error_z"]  # fmt: skip
+    assert sorted(p.name for p in tmp_path.glob("mem.onnx*")) == ["mem.onnx"]
+    moved = tmp_path / "elsewhere"
+    moved.mkdir()
+    shutil.copy(tmp_path / "mem.onnx", moved)
+    shutil.copy(tmp_path / "mem.json", moved)
+    exported = load_policy(str(moved / "mem.onnx"))
+    assert exported.memory_dim == 54 and exported.reset is not None
+    a = run_episodes(source, "paper", [5], steps=80)[0]["errors"]["position_rmse_ss"]
+    b = run_episodes(exported, "paper", [5], steps=80)[0]["errors"]["position_rmse_ss"]
+    assert b == pytest.approx(a, rel=1e-3)
+
+
+def test_the_native_ppo_learns(tmp_path) -> None:
+    """The fast route learns, not only runs: 40 000 follower steps of the native PPO on the
+    paper scenario with short episodes raise the mean episode return from the first
+    episodes' level to past it by a margin, and the policy file reloads and exports."""
+    from shoal_agents.deploy import export_onnx
+    from shoal_agents.native_ppo import NativeConfig, train_native
+
+    cfg = NativeConfig(num_envs=16, n_steps=64, epochs=4, minibatches=4, hidden=[32, 32],
+                       critic_hidden=[32, 32], obs_norm=False, value_norm=False,
+                       log_std_init=0.0, learning_rate=1e-3)  # fmt: skip
+    r = train_native(scenario="paper", timesteps=40_000, seed=1, out=tmp_path / "run", config=cfg,
+                     task_kwargs={"max_episode_steps": 100}, eval_every=20_000,
+                     eval_episodes=1)  # fmt: skip
+    returns = r["episode_returns"]
+    first, last = np.mean(returns[:32]), np.mean(returns[-32:])
+    assert last > first + 10.0, (first, last)
+    assert r["curve"] and r["smc_slot_rmse"] > 0 and r["timesteps"] >= 40_000
+    policy = load_policy(str(tmp_path / "run" / "model.pt"))
+    assert policy.task["scenario"] == "paper" and policy.obs_dim == 27
+    export_onnx(policy, tmp_path / "ppo.onnx")
+
+
+def test_the_native_backend_from_the_cli_on_a_task_and_from_a_clone(smc_dataset, tmp_path,
+                                                                     capsys) -> None:  # fmt: skip
+    """``train --backend native --task``: the task's scenario and environment recorded in the
+    model; ``--init``: PPO started from a behaviour-cloned policy flies as the clone before its
+    first update (the critic trains alone first); both bench on the task."""
+    from shoal_agents.bc import train_bc
+    from shoal_agents.evaluation import run_episodes
+
+    tiny = tmp_path / "tiny.toml"
+    tiny.write_text("num_envs = 4\nn_steps = 32\nepochs = 1\nminibatches = 2\n"
+                    "hidden = [16, 16]\ncritic_hidden = [16, 16]\ncritic_warmup = 5\n")  # fmt: skip
+    run = tmp_path / "run"
+    assert main(["train", "--backend", "native", "--task", "paper-v1", "--timesteps", "256",
+                 "--out", str(run), "--config", str(tiny)]) == 0  # fmt: skip
+    assert "trained native PPO" in capsys.readouterr().out
+    policy = load_policy(str(run / "model.pt"))
+    assert policy.task["observation_version"] == 1  # paper-v1's environment
+    record = json.loads((run / "config.json").read_text())
+    assert record["timesteps"] == 256 and record["config"]["num_envs"] == 4
+    train_bc(smc_dataset, tmp_path / "bc.pt", epochs=2, hidden=(16, 16))
+    warm = tmp_path / "warm"
+    assert main(["train", "--backend", "native", "--timesteps", "512", "--out", str(warm),
+                 "--config", str(tiny), "--init", str(tmp_path / "bc.pt")]) == 0  # fmt: skip
+    clone, started = load_policy(str(tmp_path / "bc.pt")), load_policy(str(warm / "model.pt"))
+    a = run_episodes(clone, "paper", [3], steps=30)[0]["errors"]
+    b = run_episodes(started, "paper", [3], steps=30)[0]["errors"]
+    assert a == b  # critic-only updates: the clone's own actions
+    line = _one_line_error(capsys, ["train", "--backend", "native", "--algo", "sac", "--out",
+                                    str(tmp_path / "x")])  # fmt: skip
+    assert "--backend native trains PPO" in line
+    line = _one_line_error(capsys, ["train", "--task", "paper-v9", "--out", str(tmp_path / "y")])
+    assert "unknown task 'paper-v9'" in line
+    line = _one_line_error(capsys, ["train", "--task", "paper-v1", "--scenario", "ocean",
+                                    "--out", str(tmp_path / "z")])  # fmt: skip
+    assert "give --task or --scenario" in line
 
 
 # ---- the leaderboard ---------------------------------------------------------------------------

@@ -23,12 +23,14 @@ TINY_PPO = ('algo = "ppo"\nnum_envs = 2\nn_steps = 64\nbatch_size = 128\nn_epoch
             "net_arch = [32, 32]\n")  # fmt: skip
 
 
-def test_list_json_names_the_seven_tasks_with_disjoint_seeds(capsys) -> None:
+def test_list_json_names_the_tasks_with_disjoint_seeds(capsys) -> None:
     assert main(["bench", "--list", "--json"]) == 0
     tasks = json.loads(capsys.readouterr().out)
     names = [t["name"] for t in tasks]
     assert names == ["paper-v1", "paper-noisy-v1", "current-step-v1", "torpedo-v1", "ocean-v1",
-                     "ocean-gridded-v1", "swarm-v1"]  # fmt: skip
+                     "ocean-gridded-v1", "swarm-v1", "paper-noisy-v2", "ocean-v2",
+                     "ocean-gridded-v2", "swarm-v2"]  # fmt: skip
+    assert {t["kwargs"]["observation_version"] for t in tasks} == {1, 2}
     for t in tasks:
         train, test = range(*t["train_seeds"]), range(*t["test_seeds"])
         assert len(test) >= 20 and len(train) > len(test)
@@ -196,8 +198,72 @@ def test_a_learned_policy_per_task_by_its_placeholder(tiny_ppo, tmp_path) -> Non
     assert [(e["model"], e["seed"]) for e in eps] == [(0, 1_000_000), (0, 1_000_001),
                                                        (1, 1_000_000), (1, 1_000_001)]  # fmt: skip
     assert eps[0]["slot_rmse"] == eps[2]["slot_rmse"]  # the same model bytes
+    assert r["results"]["paper-v1"]["two"]["models"] == 2
     with pytest.raises(ValueError, match="acts in 3 dimensions"):  # a paper model on the ocean
         bench(["ocean-v1"], [str(tiny_ppo)], tmp_path / "o", episodes=1, reps=200)
+    # A model trained before observation versions learned version 1: not a v2 task's.
+    with pytest.raises(ValueError, match="observation of version 1"):
+        bench(["paper-noisy-v2"], [str(tiny_ppo)], tmp_path / "v", episodes=1, reps=200)
+    # --skip-missing: a row is left out of the tasks it has no model for.
+    r = bench(["paper-v1", "current-step-v1"], ["smc=adaptive_smc",
+              f"ppo={tmp_path}/{{task}}/model.zip"], tmp_path / "s", episodes=1, reps=200,
+              skip_missing=True)  # fmt: skip
+    assert "ppo" in r["results"]["paper-v1"] and "ppo" not in r["results"]["current-step-v1"]
+    assert (tmp_path / "s" / "bench.md").read_text().count("| ppo") == 1
+
+
+def test_training_seeds_are_resampled_before_episodes() -> None:
+    """A row of several models (training seeds): its CI comes from a bootstrap over the seeds,
+    then the episodes — wider than pooling every episode as independent when the seeds differ,
+    the same IQM."""
+    from shoal_agents.bench import improvement_seeds, iqm_ci_seeds
+
+    rng = np.random.default_rng(0)
+    groups = [rng.normal(m, 0.01, 20) for m in (0.10, 0.14, 0.11, 0.19, 0.12)]
+    point, lo, hi = iqm_ci_seeds(groups, reps=2000)
+    pooled = iqm_ci(np.concatenate(groups).tolist(), reps=2000)
+    assert point == pytest.approx(pooled[0]) and lo <= point <= hi
+    assert hi - lo > 2 * (pooled[2] - pooled[1])  # the seeds' spread counts
+    assert iqm_ci_seeds(groups, reps=500) == iqm_ci_seeds(groups, reps=500)  # seeded
+    # P(better) of one seed-resampled row against a reference: near 1 for a clearly better one.
+    ref = rng.normal(0.3, 0.01, 20)
+    p, plo, phi = improvement_seeds(groups, ref, reps=500)
+    assert p == 1.0 and plo == 1.0
+    p, plo, phi = improvement_seeds([g + 0.08 for g in groups], np.full(20, 0.2), reps=500)
+    assert 0.0 < plo < p < phi < 1.0
+
+
+def test_a_python_callable_is_a_policy_with_or_without_memory(tmp_path) -> None:
+    """bench takes Python policies: a callable, and one with memory (``reset`` before each
+    batch of episodes, state kept between calls) — here a clone of the adaptive SMC held by a
+    policy that copies its own last action, so it is called row by row in the same order."""
+    calls = {"reset": 0, "rows": set()}
+
+    class Hold:
+        """The previous action (obs[21:24]) plus a small pull towards the slot: a policy whose
+        state is its own last output, as an ONNX memory would carry it."""
+
+        def __init__(self) -> None:
+            self.last: np.ndarray | None = None
+
+        def reset(self, seed: int) -> None:
+            calls["reset"] += 1
+            self.last = None
+
+        def __call__(self, obs: np.ndarray) -> np.ndarray:
+            calls["rows"].add(len(obs))
+            pull = np.clip(-obs[:, 0:3], -0.2, 0.2)
+            self.last = pull if self.last is None else 0.5 * self.last + 0.5 * pull
+            return self.last.astype(np.float32)
+
+    r = bench(["paper-v1"], ["adaptive_smc", ("zero-ish", lambda o: np.zeros((len(o), 3))),
+              ("hold", Hold())], tmp_path / "py", episodes=2, reps=200)  # fmt: skip
+    cells = r["results"]["paper-v1"]
+    assert cells["zero-ish"]["slot_rmse"]["iqm"] > 1.0  # flies nowhere near its slot
+    assert calls["reset"] == 1 and calls["rows"] == {4}  # one batch of 2 episodes × 2 followers
+    assert [p["spec"] for p in r["policies"]] == ["adaptive_smc", "<python>", "<python>"]
+    with pytest.raises(TypeError, match="a Python policy is"):
+        bench(["paper-v1"], [("bad", 3)], tmp_path / "bad", episodes=1, reps=200)
 
 
 def test_a_reader_that_goes_away_is_not_an_error() -> None:

@@ -20,7 +20,9 @@ __all__ = [
     "MAX_THREADS",
     "MAX_VEHICLES",
     "MAX_VEHICLE_SLOTS",
+    "OBSERVATION_VERSIONS",
     "OBS_BASE",
+    "OBS_CONTROLLER_STATE",
     "OBS_LEADER_VELOCITY",
     "OBS_PREVIOUS_ACTION",
     "REWARD_WEIGHTS",
@@ -36,6 +38,7 @@ __all__ = [
     "_register_field_reader",
     "_world_from_state",
     "observation_bounds",
+    "observation_layout",
     "preset_toml",
     "scenario_presets",
     "vehicle_presets",
@@ -67,6 +70,10 @@ OBS_LEADER_VELOCITY: int
 OBS_PREVIOUS_ACTION: int
 #: The default reward weights: formation, effort, smoothness, collision.
 REWARD_WEIGHTS: dict[str, float]
+#: Values of the controller-state block (``controller_state=True``).
+OBS_CONTROLLER_STATE: int
+#: The observation versions a task can ask for (docs/envs.md).
+OBSERVATION_VERSIONS: tuple[int, ...]
 
 class ScenarioError(ValueError):
     """A scenario or vehicle description that cannot be used (the message names the field)."""
@@ -112,7 +119,11 @@ class World:
     def observation_extras(self) -> int: ...
     def metrics(self, env: int | None = None) -> dict[str, Any]: ...
     def learner_outputs(
-        self, learned: Sequence[int], collision_distance: float
+        self,
+        learned: Sequence[int],
+        collision_distance: float,
+        observation_version: int = 2,
+        controller_state: bool = False,
     ) -> dict[str, NDArray[Any]]: ...
     @property
     def num_envs(self) -> int: ...
@@ -121,7 +132,7 @@ class World:
     @property
     def action_dim(self) -> int: ...
     @property
-    def actuation_mode(self) -> Literal["wrench", "thrusters"]: ...
+    def actuation_mode(self) -> Literal["wrench", "thrusters", "propeller_fins"]: ...
     @property
     def action_limit(self) -> NDArray[np.float64]: ...
     @property
@@ -166,6 +177,9 @@ class World:
         leader_delay: int | None = None,
         weights: tuple[float, float, float, float] | None = None,
         expert: bool = True,
+        observation_version: int = 2,
+        controller_state: bool = False,
+        reward_length: float | None = None,
     ) -> None: ...
     def task_reset(
         self, seed: int | Sequence[int] | None = None, envs: Sequence[int] | None = None
@@ -199,7 +213,14 @@ def _world_from_state(scenario_toml: str, state_json: str, threads: int | None =
 def observation_bounds(
     action_dim: int,
     extras: int = 0,
+    controller_state: bool = False,
 ) -> tuple[NDArray[np.float32], NDArray[np.float32]]: ...
+def observation_layout(
+    action_dim: int,
+    extras: int = 0,
+    version: int = 2,
+    controller_state: bool = False,
+) -> list[dict[str, Any]]: ...
 def scenario_presets() -> list[str]: ...
 def vehicle_presets() -> list[str]: ...
 def preset_toml(name: str) -> str: ...

@@ -113,18 +113,24 @@ class FormationEnv(TaskRendering, gym.Env[NDArray[np.float32], NDArray[np.float3
     (× ``residual_scale`` × limit) and the sum clipped to the limits.
 
     ## Observation Space
-    ``Box(float32, (24 + A,))``, in the follower's body frame:
+    ``Box(float32, (24 + A [+ 1] [+ 12],))``, in the follower's body frame (every value, its unit,
+    frame and bounds: ``env.unwrapped.task.observation_layout()``, docs/envs.md):
 
     | index | observation | unit |
     |---|---|---|
-    | 0–2 | slot position error (position − slot) | m |
+    | 0–2 | slot position error (position − slot, as the follower believes it) | m |
     | 3–5 | slot velocity error | m/s |
     | 6–11 | sin, cos of roll, pitch and heading error | – |
     | 12–17 | body velocity u v w p q r | m/s, rad/s |
-    | 18–20 | leader velocity (optionally delayed) | m/s |
+    | 18–20 | the leader's velocity as the follower knows it (version 2) | m/s |
     | 21–21+A | previous action | – |
-    | 21+A | range to the nearest teammate | m |
+    | 21+A | range to the nearest other vehicle, as the follower knows them | m |
     | 22+A, 23+A | sin, cos of its horizontal bearing | – |
+    | 24+A | with an acoustic link: the age of the last packet | s |
+    | then 12 | with ``controller_state``: the follower's own adaptive SMC's ∫ε and f̃ | – |
+
+    Version 2 (``observation_version``, the default) reads the leader and the teammates from
+    what the follower heard; version 1, frozen for the v1 tasks, from their own navigation.
 
     ## Rewards
     r = w_f·exp(−(d/ℓ)²) − w_e·mean(a²) − w_s·mean((a − a_prev)²) − w_c·[collision], d the slot
@@ -162,12 +168,17 @@ class FormationEnv(TaskRendering, gym.Env[NDArray[np.float32], NDArray[np.float3
     | disturbance_scale | None | per-episode disturbance multiplier range |
     | model_error | None | per-episode model-error range of the analytic controllers |
     | reward_weights | RewardWeights() | formation, effort, smoothness, collision |
+    | reward_length | None | ℓ of the formation term (m; None: the scenario's score length) |
+    | observation_version | 2 | 2: what the follower knows; 1: the v1 tasks' layout |
+    | controller_state | False | append the follower's own adaptive SMC memory |
     | render_mode | None | "rgb_array" or "human" |
 
     ## Version History
     * v0: first version.
     * v1: ``paper`` flies the three-thruster model (A = 3); the followers start on their
       slots.
+    * ``FormationOcean-v2``, the bench's v2 tasks: the observation of version 2 (where the
+      followers hear the leader, v1 leaked its present state).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
