@@ -3,18 +3,18 @@ the same task and machine, in one run.
 
 ``python benchmarks/bench_train.py`` trains PPO on ``paper-v1``'s training scenario with
 stable-baselines3 (the packaged ``ppo.toml``, Shoal's SB3 VecEnv) and with the native PPO
-(``train --backend native``: the packaged ``native_ppo.toml``, and the same with
-``pipeline = true``), interleaved, ``--rounds`` times each for ``--timesteps`` follower steps
-without evaluations (throughput: follower steps per second of training, env included), then
-once each for ``--learn-timesteps`` with evaluations on the validation seeds every
-``--eval-every`` steps (time to 2× and 1× the adaptive SMC's validation slot RMSE: skill per
-wall-clock). Writes ``benchmarks/results/train.json`` and ``train.png``.
+(``train --backend native``: the packaged ``native_ppo.toml``, and ``native_fast.toml``, the
+fast route: 64 worlds, two minibatches, the pipelined collection), interleaved, ``--rounds``
+times each for ``--timesteps`` follower steps without evaluations (throughput: follower steps
+per second of training, env included), then once each for ``--learn-timesteps`` with
+evaluations on the validation seeds every ``--eval-every`` steps (time to 2× and 1× the
+adaptive SMC's validation slot RMSE: skill per wall-clock). Writes
+``benchmarks/results/train.json`` and ``train.png``.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import platform
@@ -79,10 +79,12 @@ def sb3_run(timesteps: int, seed: int, eval_every: int = 0, episodes: int = 5) -
             "timesteps_per_s": model.num_timesteps / wall, "curve": curve}  # fmt: skip
 
 
-def native_run(timesteps: int, seed: int, pipeline: bool, eval_every: int = 0,
+def native_run(timesteps: int, seed: int, config: str | None, eval_every: int = 0,
                episodes: int = 5) -> dict[str, Any]:  # fmt: skip
+    """The native PPO with a packaged config (``None``: native_ppo.toml)."""
     task = shoal.tasks.get(TASK)
-    cfg = dataclasses.replace(load_native_config(None), pipeline=pipeline)
+    path = None if config is None else CONFIGS / config
+    cfg = load_native_config(path)
     with tempfile.TemporaryDirectory() as tmp:
         r = train_native(scenario=task.scenario, timesteps=timesteps, seed=seed, out=Path(tmp),
                          config=cfg, task_kwargs=dict(task.kwargs), eval_every=eval_every,
@@ -91,10 +93,11 @@ def native_run(timesteps: int, seed: int, pipeline: bool, eval_every: int = 0,
             "timesteps_per_s": r["timesteps_per_s"], "curve": r["curve"]}  # fmt: skip
 
 
+CONFIGS = ROOT / "agents" / "shoal_agents" / "configs"
 ROUTES = {
     "sb3": lambda n, s, e=0, k=5: sb3_run(n, s, e, k),
-    "native": lambda n, s, e=0, k=5: native_run(n, s, False, e, k),
-    "native-pipelined": lambda n, s, e=0, k=5: native_run(n, s, True, e, k),
+    "native": lambda n, s, e=0, k=5: native_run(n, s, None, e, k),
+    "native-fast": lambda n, s, e=0, k=5: native_run(n, s, "native_fast.toml", e, k),
 }
 
 

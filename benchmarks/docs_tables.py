@@ -689,7 +689,8 @@ def suite_table(r: Results, metric: str = "slot_rmse") -> str:
     labels = [p["label"] for p in suite["policies"]]
     rows = []
     for task, per in suite["results"].items():
-        rows.append([f"`{task}`", *(_suite_cell(per[label][metric]) for label in labels)])
+        rows.append([f"`{task}`", *(_suite_cell(per[label][metric]) if label in per else "–"
+                                    for label in labels)])  # fmt: skip
     return table(["task", *labels], rows)
 
 
@@ -753,33 +754,144 @@ def suite_poi(r: Results) -> str:
     for p in suite["policies"]:
         cells = []
         for t in tasks:
-            imp = suite["results"][t][p["label"]]["improvement_over_reference"]
+            cell = suite["results"][t].get(p["label"])
+            if cell is None:
+                cells.append("–")
+                continue
+            imp = cell["improvement_over_reference"]
             cells.append(f"{imp['p']:.2f} [{imp['ci95'][0]:.2f}, {imp['ci95'][1]:.2f}]")
         rows.append([p["label"], *cells])
     return table(["policy", *(f"`{t}`" for t in tasks)], rows)
 
 
+#: The suite's training records (benchmarks/results/suite/training-<file>.json), in row order.
+TRAINING = (("bc", "bc"), ("bc+dagger", "bcdagger"), ("ppo", "ppo"), ("mappo", "mappo"),
+            ("bc+ppo", "bcppo"))  # fmt: skip
+
+
+def _training_runs(r: Results) -> list[dict[str, Any]]:
+    runs: list[dict[str, Any]] = []
+    for _, name in TRAINING:
+        path = r.directory / "suite" / f"training-{name}.json"
+        if path.is_file():
+            runs += r[f"suite/training-{name}"]["runs"]
+    return runs
+
+
 def suite_training(r: Results) -> str:
     """The learned baselines' training runs (benchmarks/results/suite/training-*.json): per
-    task and baseline, the three seeds' training wall-clock and throughput."""
+    task and baseline, the seeds' training wall-clock and throughput."""
     rows = []
-    for baseline, unit in (("ppo", "timesteps_per_s"), ("mappo", "env_steps_per_s"),
-                           ("bc", None)):  # fmt: skip
-        runs = r[f"suite/training-{baseline}"]["runs"]
-        for task in dict.fromkeys(run["task"] for run in runs):
-            mine = [run for run in runs if run["task"] == task]
-            if unit is None:
-                wall = ", ".join(f"{run['command_s']:.0f}" for run in mine)
-                rows.append([f"`{task}`", mine[0]["baseline"], "10 SMC episodes + 2 DAgger "
-                             "rounds", f"{wall} (whole command)", "–"])  # fmt: skip
+    runs = _training_runs(r)
+    for baseline, _ in TRAINING:
+        mine_all = [x for x in runs if x["baseline"] == baseline]
+        for task in dict.fromkeys(x["task"] for x in mine_all):
+            mine = [x for x in mine_all if x["task"] == task]
+            n = len(mine)
+            if "timesteps" not in mine[0]:
+                wall = ", ".join(f"{x['command_s']:.0f}" for x in mine)
+                what = f"{mine[0]['episodes']} DART episodes" + (
+                    f" + {mine[0]['dagger']} DAgger rounds" if mine[0]["dagger"] else ""
+                )
+                rows.append([f"`{task}`", baseline, what, n, f"{wall} (whole command)", "–"])
                 continue
-            steps = mine[0].get("timesteps", mine[0].get("env_steps"))
-            what = "timesteps" if baseline == "ppo" else "env steps"
-            wall = ", ".join(f"{run['training_s']:.0f}" for run in mine)
-            rate = ", ".join(rate_str(run[unit]) for run in mine)
-            rows.append([f"`{task}`", baseline, f"{spaced(int(steps))} {what}", wall, rate])
-    return table(["task", "baseline", "per run", "training wall-clock, seeds 0/1/2 (s)",
-                  "steps/s of training"], rows)  # fmt: skip
+            wall = ", ".join(f"{x['training_s']:.0f}" for x in mine)
+            rate = ", ".join(rate_str(x["timesteps_per_s"]) for x in mine)
+            rows.append([f"`{task}`", baseline, f"{spaced(int(mine[0]['timesteps']))} follower "
+                         "steps", n, wall, rate])  # fmt: skip
+    return table(
+        [
+            "task",
+            "baseline",
+            "per run",
+            "seeds",
+            "training wall-clock per seed (s)",
+            "follower steps/s of training",
+        ],
+        [[str(c) for c in row] for row in rows],
+    )
+
+
+def time_to_skill(r: Results) -> str:
+    """Per task and native baseline: the median over its seeds of the env steps and the
+    training wall-clock to the first validation evaluation within 2× and within 1× the adaptive
+    SMC's validation RMSE ("never": not within the run, "k of n" when only some seeds got
+    there), and the last evaluation's RMSE (median)."""
+    import statistics
+
+    rows = []
+    for run_list in _by_task_and_baseline(_training_runs(r)):
+        first = run_list[0]
+        cells = []
+        for level in ("2x", "1x"):
+            hits = [x["time_to_skill"][level] for x in run_list if x["time_to_skill"][level]]
+            if not hits:
+                cells += ["never", "–"]
+                continue
+            share = "" if len(hits) == len(run_list) else f" ({len(hits)} of {len(run_list)})"
+            cells += [spaced(int(statistics.median(h["env_steps"] for h in hits))) + share,
+                      f"{statistics.median(h['wall_s'] for h in hits):.0f}"]  # fmt: skip
+        last = [x["curve"][-1]["slot_rmse"] for x in run_list if x["curve"]]
+        finite = [v for v in last if v is not None]
+        final = metres(statistics.median(finite)) if len(finite) == len(last) else "∞"
+        rows.append([f"`{first['task']}`", first["baseline"], metres(first["smc_slot_rmse"]),
+                     *cells, final])  # fmt: skip
+    return table(["task", "baseline", "SMC (validation)", "env steps to 2× SMC",
+                  "wall-clock (s)", "env steps to 1× SMC", "wall-clock (s)",
+                  "last evaluation"], rows)  # fmt: skip
+
+
+def _by_task_and_baseline(runs: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for x in runs:
+        if x.get("curve"):
+            groups.setdefault((x["task"], x["baseline"]), []).append(x)
+    return list(groups.values())
+
+
+def sweep_table(r: Results) -> str:
+    """The native PPO's sweep (benchmarks/results/suite/sweep-native.json): per configuration
+    and task, the last validation RMSE and the mean over the run's evaluations."""
+    d = r["suite/sweep-native"]
+    rows = []
+    for label, change in d["grid"].items():
+        mine = [x for x in d["runs"] if x["config"] == label]
+        if not mine:
+            continue
+        shape = ", ".join(f"{k} {v}" for k, v in change.items())
+        cells = []
+        for task in d["tasks"]:
+            x = next((y for y in mine if y["task"] == task), None)
+            if x is None:
+                cells.append("–")
+                continue
+            final = "∞" if x["final_rmse"] is None else metres(x["final_rmse"])
+            cells.append(f"{final} (SMC {metres(x['smc_rmse'])})")
+        rank = sum(d["ranks"].get(label, [])) if len(d["ranks"].get(label, [])) == len(
+            d["tasks"]) else "–"  # fmt: skip
+        rows.append([f"`{label}`" + (" **best**" if label == d["best"] else ""), shape, *cells,
+                     str(rank)])  # fmt: skip
+    return table(["configuration", "changes to native_ppo.toml", *(f"`{t}` last RMSE"
+                  for t in d["tasks"]), "sum of ranks"], rows)  # fmt: skip
+
+
+def train_table(r: Results) -> str:
+    """The training-speed benchmark (benchmarks/results/train.json): each route's throughput
+    (best of its rounds), the ratio over SB3, and its time to 2× and 1× the adaptive SMC."""
+    d = r["train"]
+    rows = []
+    for route, t in d["throughput"].items():
+        learn = d["learning"].get(route, {})
+        skill = learn.get("time_to_skill", {})
+        cells = []
+        for level in ("2x", "1x"):
+            hit = skill.get(level)
+            cells.append("never" if not hit else f"{hit['wall_s']:.0f} s "
+                         f"({spaced(int(hit['timesteps']))} steps)")  # fmt: skip
+        rows.append([route, rate_str(t["best"]), f"{sig(d['ratio_over_sb3'][route])}×",
+                     *cells])  # fmt: skip
+    return table(["route", "follower steps/s of training", "÷ SB3", "time to 2× SMC",
+                  "time to 1× SMC"], rows)  # fmt: skip
 
 
 def rate_str(x: float) -> str:
@@ -826,6 +938,9 @@ def observation_table(_r: Results, scenario: str = "ocean", *options: str) -> st
 
 RENDERERS: dict[str, Callable[..., str]] = {
     "observation-table": observation_table,
+    "time-to-skill": time_to_skill,
+    "sweep-table": sweep_table,
+    "train-table": train_table,
     "bc-diagnosis": bc_diagnosis,
     "suite-table": suite_table,
     "suite-detail": suite_detail,

@@ -34,6 +34,9 @@ GRID: dict[str, dict[str, Any]] = {
                  "learning_rate": 3e-4, "anneal_lr": False},
     "lean-1e-3": {"num_envs": 64, "n_steps": 32, "minibatches": 2, "epochs": 4,
                   "learning_rate": 1e-3, "anneal_lr": False},
+    "sb3-like-64": {"num_envs": 8, "n_steps": 256, "minibatches": 8, "epochs": 5,
+                    "learning_rate": 3e-4, "anneal_lr": False, "hidden": [64, 64],
+                    "critic_hidden": [64, 64]},
 }  # fmt: skip
 
 

@@ -9,7 +9,7 @@ training seed (``--seeds``, 5 by default), the commands a user would type:
 - **bc**: an expert dataset of the adaptive SMC recorded with exploration noise (DART,
   ``--noise 0.2``) and the follower's own controller state in the observation
   (``--controller-state``), ``--episodes`` episodes from environment seed 100 (training seeds),
-  then ``shoal-agents bc`` (no DAgger);
+  then ``shoal-agents bc --hidden 64 64`` (no DAgger);
 - **bc+dagger**: the same dataset and ``shoal-agents bc --dagger 2``;
 - **ppo**: ``shoal-agents train --backend native`` (the native PPO, absolute actions, the
   packaged ``native_ppo.toml``), ``--timesteps`` follower steps, evaluated every
@@ -48,6 +48,8 @@ ANALYTIC = ("adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid")
 LEARNED_TASKS = ("paper-v1", "current-step-v1", "torpedo-v1", "paper-noisy-v2", "ocean-v2",
                  "ocean-gridded-v2", "swarm-v2")  # fmt: skip
 BASELINES = ("bc", "bc+dagger", "ppo", "mappo", "bc+ppo")
+#: The clones' hidden layers: small networks, so that every row's models ship (25–30 kB each).
+BC_HIDDEN = (64, 64)
 #: Where each baseline's models are, per task and seed (``{task}``, ``{seed}``).
 MODELS = {
     "bc": "bc-{task}-s{seed}.pt",
@@ -90,7 +92,7 @@ def _bc(task: str, seed: int, args: argparse.Namespace, dagger: int) -> dict[str
     name = "bc+dagger" if dagger else "bc"
     out = args.out / MODELS[name].format(task=task, seed=seed)
     wall = _run(["bc", "--dataset", str(data), "--seed", str(seed), "--dagger", str(dagger),
-                 "--out", str(out)])  # fmt: skip
+                 "--hidden", *map(str, BC_HIDDEN), "--out", str(out)])  # fmt: skip
     return {"task": task, "baseline": name, "seed": seed, "episodes": args.episodes,
             "dagger": dagger, "command_s": wall}  # fmt: skip
 

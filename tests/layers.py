@@ -86,18 +86,20 @@ FLOORS: dict[str, dict[str, int]] = {
     },
     "agents/shoal_agents": {
         # Being restructured concurrently (the dataset package, loading.py are new): edit freely.
-        # 1 ground: versions, configs, the Ray cluster helper, the policy classes
-        "version": 1, "config": 1, "cluster": 1, "policies": 1,
+        # 1 ground: versions, configs, the Ray cluster helper, the policy classes, the MLP
+        "version": 1, "config": 1, "cluster": 1, "policies": 1, "mlp": 1,
         # 2 evaluation; 3 the dataset's modules (along the floor, acyclic), 4 its package
         "evaluation": 2,
         "dataset.*": 3, "dataset": 4,
-        # 5 learners, 6 loading any saved policy (dispatches to bc / rllib lazily)
+        # 5 learners, 6 the native PPO (it starts from a clone), 7 loading any saved policy
+        # (dispatches to bc / native_ppo / rllib lazily)
         "bc": 5, "rllib": 5, "train": 5, "deploy": 5,
-        "loading": 6,
-        # 7 what runs many policies, 8 the CLI and the package facade, 9 python -m
-        "leaderboard": 7, "sweep": 7, "bench": 7,
-        "cli": 8, "__init__": 8,
-        "__main__": 9,
+        "native_ppo": 6,
+        "loading": 7,
+        # 8 what runs many policies, 9 the CLI and the package facade, 10 python -m
+        "leaderboard": 8, "sweep": 8, "bench": 8,
+        "cli": 9, "__init__": 9,
+        "__main__": 10,
     },
 }  # fmt: skip
 

@@ -223,9 +223,10 @@ def train_bc(
     return {"samples": len(x), "losses": losses, "bc_epochs": bc_epochs, "out": str(out)}
 
 
-def load_bc(path: Path) -> Policy:
-    """A saved torch policy — behaviour-cloned, or trained by the native PPO — loaded with
-    ``torch.load(weights_only=True)``; ``ValueError`` (one line) if the file is not one."""
+def read_torch(path: Path) -> dict[str, Any]:
+    """A ``.pt`` of shoal-agents (bc's, the native PPO's), read with
+    ``torch.load(weights_only=True)``, which unpickles nothing but tensors and plain data;
+    ``ValueError`` (one line) if it is not such a file."""
     import torch
 
     path = Path(path)
@@ -235,19 +236,31 @@ def load_bc(path: Path) -> Policy:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise ValueError(f"{path} is not a policy saved by shoal-agents bc or train "
                          f"(torch.load with weights_only=True: {first})") from None  # fmt: skip
-    from shoal_agents import native_ppo
+    if not isinstance(blob, dict):
+        raise ValueError(f"{path} is not a policy saved by shoal-agents bc or train")
+    return blob
 
-    fmt = blob.get("format") if isinstance(blob, dict) else None
-    if fmt == native_ppo.FORMAT:
-        return native_ppo.load_native(blob, path)
+
+def network(blob: dict[str, Any]) -> Any:
+    """The MLP of a behaviour-cloned policy's record, its weights loaded."""
+    frames = int(blob.get("frames", 1))
+    net = mlp(frames * int(blob["obs_dim"]), blob["act_dim"], blob["hidden"], out_tanh=True)
+    net.load_state_dict(blob["state_dict"])
+    return net.eval()
+
+
+def load_bc(path: Path, blob: dict[str, Any] | None = None) -> Policy:
+    """A behaviour-cloned policy (``blob``: its record, already read by ``read_torch``);
+    ``ValueError`` (one line) if the file is not one."""
+    path = Path(path)
+    blob = read_torch(path) if blob is None else blob
+    fmt = blob.get("format")
     if fmt != FORMAT and fmt not in LEGACY_FORMATS:
         raise ValueError(f"{path} is not a policy saved by shoal-agents bc or train "
-                         f"(no {FORMAT!r} or {native_ppo.FORMAT!r} record)")  # fmt: skip
+                         f"(no {FORMAT!r} record)")  # fmt: skip
     frames = int(blob.get("frames", 1))
     obs_dim = int(blob["obs_dim"])
-    net = mlp(frames * obs_dim, blob["act_dim"], blob["hidden"], out_tanh=True)
-    net.load_state_dict(blob["state_dict"])
-    net.eval()
+    net = network(blob)
     task = dict(blob.get("task", {}))
     mean, std = blob["obs_mean"].numpy(), blob["obs_std"].numpy()
     if fmt in LEGACY_FORMATS:

@@ -67,9 +67,7 @@ def load_policy(spec: str, *, action_dim: int | None = None, seed: int = 0) -> P
     if path.suffix in (".pt", ".zip", ".onnx") and not path.exists():
         raise ValueError(f"unknown policy {spec!r}: no such file")
     if path.suffix == ".pt" and path.is_file():
-        from shoal_agents.bc import load_bc
-
-        return load_bc(path)
+        return _load_torch(path)
     if path.suffix == ".zip" and path.is_file():
         return _load_sb3(path)
     if path.suffix == ".onnx" and path.is_file():
@@ -81,6 +79,18 @@ def load_policy(spec: str, *, action_dim: int | None = None, seed: int = 0) -> P
         "the path of an SB3 model.zip, of an RLlib checkpoint folder (train --backend "
         "rllib), of a behaviour-cloned policy .pt, or of an exported .onnx"
     )
+
+
+def _load_torch(path: Path) -> Policy:
+    """A shoal-agents ``.pt``: behaviour-cloned (``bc``) or the native PPO/MAPPO's, by its
+    record's format."""
+    from shoal_agents import native_ppo
+    from shoal_agents.bc import load_bc, read_torch
+
+    blob = read_torch(path)
+    if blob.get("format") == native_ppo.FORMAT:
+        return native_ppo.load_native(blob, path)
+    return load_bc(path, blob)
 
 
 def read_model_record(path: Path) -> dict[str, Any] | None:

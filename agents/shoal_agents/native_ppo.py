@@ -498,15 +498,11 @@ def train_native(
 def _init_actor(init: Path, kwargs: dict[str, Any]) -> tuple[Any, Any, Any]:
     """(mean, std, network) of a behaviour-cloned ``.pt`` to start from; its observation
     settings go into ``kwargs`` (``ValueError`` if they contradict them)."""
-    import torch
-
     from shoal_agents.bc import FORMAT as BC_FORMAT
+    from shoal_agents.bc import network, read_torch
 
-    try:
-        blob = torch.load(Path(init), weights_only=True, map_location="cpu")
-    except (OSError, RuntimeError, ValueError, EOFError) as err:
-        raise ValueError(f"--init {init}: not a policy saved by shoal-agents bc ({err})") from None
-    if not isinstance(blob, dict) or blob.get("format") != BC_FORMAT:
+    blob = read_torch(Path(init))
+    if blob.get("format") != BC_FORMAT:
         raise ValueError(f"--init {init}: not a policy saved by shoal-agents bc ({BC_FORMAT})")
     if int(blob.get("frames", 1)) != 1:
         raise ValueError(f"--init {init}: a policy with memory (frames) cannot start a PPO")
@@ -520,9 +516,7 @@ def _init_actor(init: Path, kwargs: dict[str, Any]) -> tuple[Any, Any, Any]:
     if task.get("action_mode", "absolute") != kwargs.get("action_mode", "absolute"):
         raise ValueError(f"--init {init} acts in absolute actions, not "
                          f"{kwargs.get('action_mode')!r}")  # fmt: skip
-    net = mlp(int(blob["obs_dim"]), int(blob["act_dim"]), blob["hidden"], out_tanh=True)
-    net.load_state_dict(blob["state_dict"])
-    return blob["obs_mean"].numpy(), blob["obs_std"].numpy(), net
+    return blob["obs_mean"].numpy(), blob["obs_std"].numpy(), network(blob)
 
 
 def time_to_skill(curve: list[dict[str, Any]], smc: float | None) -> dict[str, Any]:
