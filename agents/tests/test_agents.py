@@ -482,6 +482,7 @@ def test_the_native_backend_from_the_cli_on_a_task_and_from_a_clone(smc_dataset,
     a = run_episodes(clone, "paper", [3], steps=30)[0]["errors"]
     b = run_episodes(started, "paper", [3], steps=30)[0]["errors"]
     assert a == b  # critic-only updates: the clone's own actions
+    capsys.readouterr()
     line = _one_line_error(capsys, ["train", "--backend", "native", "--algo", "sac", "--out",
                                     str(tmp_path / "x")])  # fmt: skip
     assert "--backend native trains PPO" in line

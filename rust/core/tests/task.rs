@@ -179,3 +179,122 @@ fn a_saved_task_continues_exactly_and_a_tampered_one_is_refused() {
     let err = Session::from_state_json(sc(), &tampered, None).unwrap_err();
     assert!(err.to_string().contains("state.task"), "{err}");
 }
+
+fn ocean_session(cfg: TaskConfig) -> Session {
+    let world = World::new(Scenario::load("ocean").unwrap(), 1, None).unwrap();
+    let mut s = Session::new(world);
+    s.configure_task(cfg).unwrap();
+    s
+}
+
+#[test]
+fn the_honest_observation_reads_the_followers_belief_not_the_leaders_state() {
+    // Version 2 in a tier with a link: the leader's velocity is the follower's reckoned one,
+    // the nearest vehicle the nearest of the reckoned leader and the teammates' believed slots;
+    // the rest of the observation is version 1's, bit for bit.
+    let mut v1 = config(vec![1, 2]);
+    v1.max_episode_steps = 100;
+    let mut v2 = v1.clone();
+    v2.observation.version = 2;
+    let (mut a, mut b) = (ocean_session(v1), ocean_session(v2));
+    a.task_reset(&[5], None).unwrap();
+    b.task_reset(&[5], None).unwrap();
+    let na = a.world().action_dim();
+    let dim = OBS_BASE + na + 1;
+    for _ in 0..30 {
+        let (oa, ob) = (
+            a.task_step(&vec![0.0; 2 * na]).unwrap(),
+            b.task_step(&vec![0.0; 2 * na]).unwrap(),
+        );
+        assert_eq!(a.world().vehicles(), b.world().vehicles());
+        for (ra, rb) in oa.obs.chunks(dim).zip(ob.obs.chunks(dim)) {
+            let tail = PREVIOUS_ACTION + na;
+            for k in (0..dim).filter(|k| !(LEADER_VELOCITY..PREVIOUS_ACTION).contains(k)) {
+                if !(tail..tail + 3).contains(&k) {
+                    assert_eq!(ra[k], rb[k], "index {k}");
+                }
+            }
+        }
+    }
+    // The belief: the follower's own slot on it is its reference.
+    let w = b.world();
+    for v in [1, 2] {
+        let f = w
+            .believed_formation(0, v)
+            .expect("the ocean's slots ride on the link");
+        let r = &w.envs()[0].refs[v];
+        for k in 0..3 {
+            assert!(
+                (f.slots[v - 1][k] - r.eta[k]).abs() < 1e-9,
+                "follower {v} axis {k}"
+            );
+        }
+        assert_eq!(f.slots.len(), 2);
+    }
+    assert!(
+        w.believed_formation(0, 0).is_none(),
+        "the leader has no belief of itself"
+    );
+    // Where the slots ride on the leader's path there is no belief: the versions agree.
+    let world = World::new(Scenario::load("paper").unwrap(), 1, None).unwrap();
+    assert!(world.believed_formation(0, 1).is_none());
+}
+
+#[test]
+fn the_controller_state_is_the_experts_memory_normalised() {
+    let mut cfg = config(vec![1]);
+    cfg.observation.controller_state = true;
+    let mut s = session(1, cfg);
+    s.task_reset(&[2], None).unwrap();
+    let na = s.world().action_dim();
+    let dim = OBS_BASE + na + 12;
+    // A few steps off the slot: the integral grows but stays inside its anti-windup limit.
+    let mut out = s.task_step(&vec![0.0; na]).unwrap();
+    for _ in 0..6 {
+        out = s.task_step(&vec![0.1; na]).unwrap();
+    }
+    assert_eq!(out.obs.len(), dim);
+    let w = s.world();
+    let memory = w.expert_memory(0, 1);
+    let g = &w.scenario().controllers.adaptive.gains;
+    let block = &out.obs[dim - 12..];
+    // The paper's slots are inertial positions, turned into the body frame: the norms agree.
+    let norm = |x: &[f64]| x.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let want: Vec<f64> = (0..3)
+        .map(|k| memory.integral[k] / g.integral_limit[k])
+        .collect();
+    let got: Vec<f64> = block[..3].iter().map(|&x| f64::from(x)).collect();
+    assert!((norm(&want) - norm(&got)).abs() < 1e-5, "{want:?} {got:?}");
+    assert!(norm(&want) > 0.0 && want.iter().all(|x| x.abs() < 1.0));
+    assert!(
+        block[3..6].iter().all(|&x| x == 0.0),
+        "attitude slots unused in paper"
+    );
+}
+
+#[test]
+fn the_new_task_settings_are_checked() {
+    let mut c = config(vec![1]);
+    c.observation.version = 3;
+    assert!(invalid(&c).contains("observation_version"));
+    let mut c = config(vec![1]);
+    c.reward_length = Some(0.0);
+    assert!(invalid(&c).contains("reward_length"));
+    // A leader delay needs the leader's navigation velocity: not version 2 with a link.
+    let mut c = config(vec![1]);
+    c.leader_delay = 2;
+    c.observation.version = 2;
+    let world = World::new(Scenario::load("ocean").unwrap(), 1, None).unwrap();
+    let mut s = Session::new(world);
+    assert!(s.configure_task(c.clone()).is_err());
+    c.observation.version = 1;
+    assert!(s.configure_task(c).is_ok());
+    // The reward length sets the formation term's ℓ.
+    let mut c = config(vec![1]);
+    c.reward_length = Some(0.25);
+    let mut s = session(1, c);
+    s.task_reset(&[1], None).unwrap();
+    let out = s.task_step(&vec![0.3; s.world().action_dim()]).unwrap();
+    let d = out.slot_distance[0];
+    assert!((out.reward_formation[0] - (-(d / 0.25).powi(2)).exp()).abs() < 1e-12);
+}

@@ -23,7 +23,9 @@ pub const PREVIOUS_ACTION: usize = 21;
 /// own adaptive SMC's ∫ε and f̃ for its six error slots.
 pub const CONTROLLER_STATE: usize = 12;
 /// The bound of the normalised adaptive estimate f̃ / f_max (it may pass f_max by one step's
-/// update before it decays).
+/// update before it decays, and a position slot turned into the body frame takes up to its
+/// vector's norm). The normalised integrals are bounded by ±1, the anti-windup limit: turned
+/// into the body frame, a component of an inertial integral at its limit is clipped there.
 pub const ESTIMATE_BOUND: f32 = 2.0;
 
 /// What a learned follower's observation holds (a task's setting, docs/envs.md).
