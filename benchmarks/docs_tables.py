@@ -920,6 +920,17 @@ def bc_diagnosis(r: Results) -> str:
                   "ended early", "final loss", "adaptive SMC"], rows)  # fmt: skip
 
 
+def ocean_room(r: Results, *key: str) -> str:
+    """One number of benchmarks/results/suite/ocean-room.json: a distance (``adaptive_smc
+    true``, …) in metres, a share in per cent (``control_share``, ``residual_effect``)."""
+    d: Any = r["suite/ocean-room"]
+    for k in key:
+        d = d[k]
+    if key[-1] in ("control_share", "residual_effect"):
+        return f"{100 * float(d):.1f} %"
+    return metres(float(d))
+
+
 def observation_table(_r: Results, scenario: str = "ocean", *options: str) -> str:
     """The observation's layout (the core's ``observation_layout``: index, name, meaning, unit,
     frame, bounds) for ``scenario`` and version 2; option ``controller_state`` appends that
@@ -942,6 +953,7 @@ RENDERERS: dict[str, Callable[..., str]] = {
     "sweep-table": sweep_table,
     "train-table": train_table,
     "bc-diagnosis": bc_diagnosis,
+    "ocean-room": ocean_room,
     "suite-table": suite_table,
     "suite-detail": suite_detail,
     "suite-episodes": suite_episodes,

@@ -21,8 +21,9 @@ training seed (``--seeds``, 5 by default), the commands a user would type:
 
 Each run's numbers (wall-clock, throughput, the learning curve and the adaptive SMC's RMSE on
 the same validation seeds, the time to 2× and 1× of it) go to ``RESULTS/training-<baseline>.json``
-and the curves to ``RESULTS/curves.png``; ``bench_suite_command()`` is the ``bench`` command
-that scores every row (``--bench`` runs it). ``--results`` chooses where (default
+and the curves to ``RESULTS/curves.png``; ``--export`` writes every trained model as ONNX to
+``RESULTS/models/`` (the files that ship), and ``bench_suite_command()`` is the ``bench``
+command that scores every row from them (``--bench`` runs it). ``--results`` chooses where (default
 ``benchmarks/results/suite``: the committed results; a trial run should write elsewhere).
 """
 
@@ -66,13 +67,36 @@ def _run(argv: list[str]) -> float:
     return time.perf_counter() - t0
 
 
-def bench_suite_command(out: Path, results: Path, seeds: int, episodes: int = 20) -> list[str]:
+def shipped(results: Path, name: str, task: str, seed: int) -> Path:
+    """Where a trained model's ONNX export ships: ``results/models/<baseline>/<task>-s<seed>``."""
+    return results / "models" / name.replace("+", "") / f"{task}-s{seed}.onnx"
+
+
+def export_models(out: Path, results: Path, seeds: int) -> list[Path]:
+    """Export every trained model of ``out`` to ONNX beside the results (``shipped``): what
+    the suite's bench flies, so that anyone re-benches the rows from the shipped files."""
+    from shoal_agents.deploy import export_onnx
+    from shoal_agents.loading import load_policy
+
+    written = []
+    for name in BASELINES:
+        for task in LEARNED_TASKS:
+            for seed in range(seeds):
+                model = out / MODELS[name].format(task=task, seed=seed)
+                if model.exists():
+                    target = shipped(results, name, task, seed)
+                    export_onnx(load_policy(str(model)), target)
+                    written.append(target)
+    return written
+
+
+def bench_suite_command(results: Path, seeds: int, episodes: int = 20) -> list[str]:
     """The ``shoal-agents bench`` arguments scoring the analytic and the learned baselines on
-    every task (the learned rows only where they were trained: ``{task}`` expands per task and
-    bench flies a row's models on the tasks that have them)."""
+    every task: the learned rows are the shipped ONNX exports (``export_models``), each only
+    on the tasks it was trained for (``{task}`` expands per task, ``--skip-missing``)."""
     rows = []
     for name in BASELINES:
-        specs = ",".join(str(out / MODELS[name].replace("{seed}", str(s))) for s in range(seeds))
+        specs = ",".join(str(shipped(results, name, "{task}", s)) for s in range(seeds))
         rows.append(f"{name}={specs}")
     return ["bench", "--policies", *ANALYTIC, *rows, "--episodes", str(episodes),
             "--skip-missing", "--out", str(results)]  # fmt: skip
@@ -243,7 +267,14 @@ def main() -> None:
                    help="where the training records and curves go")  # fmt: skip
     p.add_argument("--tasks", nargs="+", default=list(LEARNED_TASKS), choices=LEARNED_TASKS)
     p.add_argument("--baselines", nargs="+", default=list(BASELINES), choices=BASELINES)
+    p.add_argument(
+        "--export",
+        action="store_true",
+        help="export the trained models to RESULTS/models/ (ONNX: what bench flies)",
+    )
     p.add_argument("--bench", action="store_true", help="then run the bench command")
+    p.add_argument("--no-train", action="store_true",
+                   help="train nothing (--export, --bench: the models in --out)")  # fmt: skip
     p.add_argument("--rebench", nargs="+", metavar="LABEL",
                    help="re-fly these rows of RESULTS/bench.json (no training)")  # fmt: skip
     args = p.parse_args()
@@ -252,7 +283,7 @@ def main() -> None:
         return
     args.out.mkdir(parents=True, exist_ok=True)
     args.results.mkdir(parents=True, exist_ok=True)
-    for baseline in args.baselines:
+    for baseline in [] if args.no_train else args.baselines:
         record_path = args.results / f"training-{baseline.replace('+', '')}.json"
         old = json.loads(record_path.read_text())["runs"] if record_path.is_file() else []
         keep = [r for r in old if r["task"] not in args.tasks]  # other tasks' runs stay
@@ -265,7 +296,9 @@ def main() -> None:
                 record_path.write_text(json.dumps(record, indent=1) + "\n")
                 print(f"{name} {baseline} seed {seed}: {run['command_s']:.0f} s", flush=True)
     plot_curves(args.results)
-    command = bench_suite_command(args.out, args.results, args.seeds)
+    if args.export:
+        print(f"exported {len(export_models(args.out, args.results, args.seeds))} models")
+    command = bench_suite_command(args.results, args.seeds)
     print(" ".join(["shoal-agents", *command]))
     if args.bench:
         _run(command)
