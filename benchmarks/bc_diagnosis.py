@@ -24,9 +24,9 @@ from typing import Any
 import shoal.tasks
 from shoal_agents.bc import train_bc
 from shoal_agents.dataset import Recipe, generate
-from shoal_agents.evaluation import EPISODE_BATCH, json_safe, run_episodes
+from shoal_agents.evaluation import iqm, json_safe
 from shoal_agents.loading import load_policy
-from shoal_agents.native_ppo import VALIDATION_SEEDS
+from shoal_agents.native_ppo import VALIDATION_SEEDS, validation_runs
 
 ROOT = Path(__file__).resolve().parent.parent
 #: (label, exploration noise, controller state, standardisation floor, frames).
@@ -42,16 +42,8 @@ VARIANTS = (
 
 def validation(policy: Any, scenario: str, episodes: int) -> tuple[float, int]:
     """(IQM slot RMSE, episodes ended early) over the first validation seeds."""
-    seeds = [shoal.tasks.world_seed(s) for s in list(VALIDATION_SEEDS)[:episodes]]
-    values = []
-    for i in range(0, len(seeds), EPISODE_BATCH):
-        for r in run_episodes(policy, scenario, seeds[i : i + EPISODE_BATCH]):
-            values.append(math.inf if r["ended_early"] else r["errors"]["position_rmse_ss"])
-    x = sorted(values)
-    cut = len(x) // 4
-    mid = x[cut : len(x) - cut]
-    return (sum(mid) / len(mid) if all(map(math.isfinite, mid)) else math.inf,
-            sum(not math.isfinite(v) for v in values))  # fmt: skip
+    values = validation_runs(policy, scenario, episodes)
+    return iqm(values), sum(not math.isfinite(v) for v in values)
 
 
 def main() -> None:

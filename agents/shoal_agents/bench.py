@@ -38,6 +38,7 @@ from tqdm import tqdm
 
 from shoal_agents.evaluation import (
     EPISODE_BATCH,
+    iqm,
     json_safe,
     make_task,
     run_episode,
@@ -173,16 +174,6 @@ def _rliable(seed: int) -> Iterator[None]:
             yield
     finally:
         np.random.set_state(saved)  # noqa: NPY002
-
-
-def iqm(scores: np.ndarray) -> float:
-    """The interquartile mean of a (runs, tasks) score matrix, pooled: rliable's
-    ``metrics.aggregate_iqm`` (scipy's ``trim_mean(…, 0.25)``: ⌊n/4⌋ values cut from each end),
-    by a sort (scipy's generic path is ~40× slower, and the bootstrap calls it ``reps`` times;
-    tested equal)."""
-    x = np.sort(np.ravel(scores))
-    cut = int(0.25 * x.size)
-    return float(np.mean(x[cut : x.size - cut]))
 
 
 def improvement_probability(x: np.ndarray, y: np.ndarray) -> float:

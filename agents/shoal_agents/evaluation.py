@@ -80,6 +80,16 @@ class EvaluationResult:
         return json_safe(asdict(self))
 
 
+def iqm(scores: Any) -> float:
+    """The interquartile mean of a (runs, tasks) score matrix, pooled: rliable's
+    ``metrics.aggregate_iqm`` (scipy's ``trim_mean(…, 0.25)``: ⌊n/4⌋ values cut from each end),
+    by a sort (scipy's generic path is ~40× slower, and bench's bootstrap calls it ``reps``
+    times; tested equal). An episode that ended early is ∞: in the middle half, so is the IQM."""
+    x = np.sort(np.ravel(np.asarray(scores, dtype=np.float64)))
+    cut = int(0.25 * x.size)
+    return float(np.mean(x[cut : x.size - cut]))
+
+
 def json_safe(obj: Any) -> Any:
     """``obj`` with every non-finite float replaced by None (strict JSON has no NaN or ∞)."""
     if isinstance(obj, float):

@@ -533,9 +533,9 @@ def time_to_skill(curve: list[dict[str, Any]], smc: float | None) -> dict[str, A
     return outcome
 
 
-def validation_rmse(policy: Policy, scenario: str, episodes: int) -> float:
+def validation_runs(policy: Policy, scenario: str, episodes: int) -> list[float]:
     """Slot RMSE (bench's ``slot_rmse``: every follower, the task's window; ∞ for an episode
-    that ended early), IQM over the first ``episodes`` validation seeds, flown in batches as
+    that ended early) of each of the first ``episodes`` validation seeds, flown in batches as
     bench flies test seeds."""
     from shoal.tasks import world_seed
 
@@ -546,19 +546,19 @@ def validation_rmse(policy: Policy, scenario: str, episodes: int) -> float:
     for i in range(0, len(seeds), EPISODE_BATCH):
         for r in run_episodes(policy, scenario, seeds[i : i + EPISODE_BATCH]):
             values.append(math.inf if r["ended_early"] else r["errors"]["position_rmse_ss"])
-    return _iqm(values)
+    return values
+
+
+def validation_rmse(policy: Policy, scenario: str, episodes: int) -> float:
+    """The IQM of ``validation_runs``: the learning curve's point."""
+    from shoal_agents.evaluation import iqm
+
+    return iqm(validation_runs(policy, scenario, episodes))
 
 
 def validation_reference(scenario: str, episodes: int) -> float:
     """The adaptive SMC's validation slot RMSE (``validation_rmse``) in ``scenario``."""
     return validation_rmse(Policy("adaptive_smc", controller="adaptive_smc"), scenario, episodes)
-
-
-def _iqm(values: list[float]) -> float:
-    x = np.sort(np.asarray(values, dtype=np.float64))
-    cut = int(0.25 * x.size)
-    mid = x[cut : x.size - cut]
-    return float(np.mean(mid)) if mid.size else math.inf
 
 
 def _policy(
