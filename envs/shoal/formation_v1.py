@@ -6,7 +6,7 @@
 | Actions | `Box(-1, 1, (A,), float32)` per agent (A = 3 thrusts in `paper`, 6 in `paper_wrench`) |
 | Parallel API | yes: `parallel_env()` (native); AEC by conversion: `env()` (wrapped), `raw_env()` |
 | Agents | the learned followers, `follower_0` … (default: all followers) |
-| Observation shape | `(D,)` float32 per agent in its body frame: D = 24 + A, + 1 with an acoustic link, + 12 with `controller_state` |
+| Observation shape | `(D,)` float32 per agent: D = 24 + A (+1 acoustic, +12 controller_state) |
 | State shape | `(L D + 12 V + 1,)` float32 (`state()`, `state_space`) |
 
 Observations, actions, rewards and episode end are those of `shoal.gym_env.FormationEnv`
