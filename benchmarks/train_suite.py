@@ -90,14 +90,24 @@ def export_models(out: Path, results: Path, seeds: int) -> list[Path]:
     return written
 
 
+def shipped_seeds(results: Path, name: str, seeds: int) -> int:
+    """How many training seeds (0 … n−1) of a baseline ship for at least one task."""
+    found = [s for s in range(seeds)
+             if any(shipped(results, name, t, s).is_file() for t in LEARNED_TASKS)]  # fmt: skip
+    return max(found) + 1 if found else 0
+
+
 def bench_suite_command(results: Path, seeds: int, episodes: int = 20) -> list[str]:
     """The ``shoal-agents bench`` arguments scoring the analytic and the learned baselines on
     every task: the learned rows are the shipped ONNX exports (``export_models``), each only
-    on the tasks it was trained for (``{task}`` expands per task, ``--skip-missing``)."""
+    on the tasks it was trained for (``{task}`` expands per task, ``--skip-missing``), with
+    the training seeds that ship (a row trained on fewer seeds lists fewer; none: no row)."""
     rows = []
     for name in BASELINES:
-        specs = ",".join(str(shipped(results, name, "{task}", s)) for s in range(seeds))
-        rows.append(f"{name}={specs}")
+        n = shipped_seeds(results, name, seeds)
+        if n:
+            specs = ",".join(str(shipped(results, name, "{task}", s)) for s in range(n))
+            rows.append(f"{name}={specs}")
     return ["bench", "--policies", *ANALYTIC, *rows, "--episodes", str(episodes),
             "--skip-missing", "--out", str(results)]  # fmt: skip
 

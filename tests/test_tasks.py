@@ -112,5 +112,5 @@ def test_the_v2_reward_has_no_terms_the_metric_does_not_score() -> None:
     env.reset(seed=3)
     _, reward, *_, info = env.step(env.action_space.sample())
     assert info["reward_effort"] == 0.0 and info["reward_smoothness"] == 0.0
-    assert reward == pytest.approx(np.exp(-((info["slot_distance"] / 0.25) ** 2)))
+    assert reward == pytest.approx(np.exp(-((info["slot_distance"] / 1.0) ** 2)))
     env.close()

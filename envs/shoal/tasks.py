@@ -153,12 +153,13 @@ TEST = range(1_000_000, 1_000_100)
 #: The v1 tasks' environment: the observation they were frozen with.
 V1 = {"observation_version": 1}
 #: The v2 tasks' environment: the honest observation (docs/envs.md) and a reward whose optimum
-#: is the slot RMSE's to first order: the formation term alone (ℓ = 0.25 m), the collision
+#: is the slot RMSE's to first order: the formation term alone (ℓ = 1 m, the scenario's score
+#: length: at ℓ = 0.25 m PPO from scratch never found the slot, docs/bench.md), the collision
 #: penalty kept.
 V2 = {
     "observation_version": 2,
     "reward_weights": {"formation": 1.0, "effort": 0.0, "smoothness": 0.0, "collision": 10.0},
-    "reward_length": 0.25,
+    "reward_length": 1.0,
 }
 _PAPER = "59b9202e6e62fe7c6612a27d907e5a3c842a2ecc41f04bdeb141cb1b2e6c9a87"
 _NOISY = "7fb3c44795b00b6c99eb9ab23d09299ffe63c007051395ede8c74f55da00e34c"
