@@ -92,8 +92,8 @@ def export_models(out: Path, results: Path, seeds: int) -> list[Path]:
 
 def shipped_seeds(results: Path, name: str, seeds: int) -> int:
     """How many training seeds (0 … n−1) of a baseline ship for at least one task."""
-    found = [s for s in range(seeds)
-             if any(shipped(results, name, t, s).is_file() for t in LEARNED_TASKS)]  # fmt: skip
+    found = [s for s in range(seeds) for t in LEARNED_TASKS
+             if (ROOT / shipped(results, name, t, s)).is_file()]  # fmt: skip
     return max(found) + 1 if found else 0
 
 
@@ -222,6 +222,7 @@ def plot_curves(results: Path) -> Path | None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
 
     runs = []
     for name in ("ppo", "mappo", "bc+ppo"):
@@ -250,6 +251,7 @@ def plot_curves(results: Path) -> Path | None:
             ax.set_yscale("log")
             ax.grid(alpha=0.3, which="both")
         axes[0, j].set_title(task, fontsize=9)
+        axes[0, j].xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:.0f}k"))
         axes[0, j].set_xlabel("env steps", fontsize=8)
         axes[1, j].set_xlabel("training wall-clock (s)", fontsize=8)
     axes[0, 0].set_ylabel("validation slot RMSE (m)")
@@ -308,10 +310,16 @@ def main() -> None:
     plot_curves(args.results)
     if args.export:
         print(f"exported {len(export_models(args.out, args.results, args.seeds))} models")
-    command = bench_suite_command(args.results, args.seeds)
+    # Paths relative to the checkout where they are in it: bench.json records every row's
+    # specs, and the committed one must name the shipped files wherever it is cloned.
+    results = args.results.resolve()
+    here = results.relative_to(ROOT) if results.is_relative_to(ROOT) else results
+    command = bench_suite_command(here, args.seeds)
     print(" ".join(["shoal-agents", *command]))
     if args.bench:
-        _run(command)
+        t0 = time.perf_counter()
+        subprocess.run([*CLI, *command], check=True, cwd=ROOT)
+        print(f"bench: {time.perf_counter() - t0:.0f} s")
 
 
 if __name__ == "__main__":
