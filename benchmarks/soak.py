@@ -47,7 +47,7 @@ def rss_bytes() -> int:
 
 
 def make_world(variant: str, num_envs: int, threads: int | None, max_steps: int) -> shoal.World:
-    world = shoal.World("paper", num_envs, threads=threads)
+    world = shoal.World("paper", num_envs, threads=threads, expert=True)
     names = world.vehicle_names
     learned = names.index("follower_0")
     other = "adaptive_smc_mpc" if variant == "mpc" else "adaptive_smc"

@@ -177,7 +177,9 @@ def diag(w):
     """Everything a World reports besides its state, keyed per env with the env status (so
     the checker allows NaN only in envs flagged as diverged)."""
     st = w.state()
-    out = {"status": st["status"], "position": st["position"], "expert": w.expert_action()}
+    out = {"status": st["status"], "position": st["position"]}
+    if all(w.expert):  # the expert is read only where it follows every vehicle
+        out["expert"] = w.expert_action()
     out.update({f"control_{k}": v for k, v in w.control_info().items()})
     out.update({f"reference_{k}": v for k, v in w.references().items()})
     return out

@@ -82,7 +82,7 @@ def preset_world(name: str) -> str:
     import shoal
 
     d = Digest()
-    world = shoal.World(name, 3)
+    world = shoal.World(name, 3, expert=True)
     d.add(world.scenario_toml)
     d.add(world.reset(seed=[0, 1, 2]))
     zeros = np.zeros((3, world.num_vehicles, world.action_dim))
@@ -106,7 +106,7 @@ def external_world(name: str) -> str:
     import shoal
 
     d = Digest()
-    world = shoal.World(name, 2, controllers="external")
+    world = shoal.World(name, 2, controllers="external", expert=True)
     rng = np.random.default_rng(7)
     d.add(world.reset(seed=5))
     for i in range(STEPS):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import pickle
 import subprocess
 import sys
 
@@ -42,7 +43,7 @@ def test_bad_controller_arguments(kwargs: dict, exc: type[Exception], match: str
 
 @pytest.mark.parametrize("scenario", ["paper", "paper_wrench", "paper_torpedo"])
 def test_expert_action_drives_an_external_follower_like_the_smc(scenario: str) -> None:
-    ext = shoal.World(scenario, controllers={"follower_0": "external"})
+    ext = shoal.World(scenario, controllers={"follower_0": "external"}, expert=["follower_0"])
     own = shoal.World(scenario)
     ext.reset(seed=3)
     own.reset(seed=3)
@@ -196,3 +197,48 @@ def test_shoal_command_reports_bad_scenarios(tmp_path) -> None:
     )
     assert proc.returncode == 2
     assert "not a preset" in proc.stderr
+
+
+def test_the_expert_follows_only_whom_someone_reads() -> None:
+    # The adaptive SMC's own vehicles are always followed (it is their controller); an
+    # external vehicle only when asked for, and reading an unfollowed one names it.
+    w = shoal.World("paper", controllers={"follower_0": "external"})
+    assert w.expert == [True, False, True]
+    w.reset(seed=0)
+    with pytest.raises(ValueError, match=r"does not follow vehicle 1 \("):
+        w.expert_action()
+    w.follow_expert("follower_0")
+    assert w.expert == [True, True, True]
+    assert np.isfinite(w.expert_action()).all()
+    assert shoal.World("paper", controllers="external", expert=True).expert == [True] * 3
+    assert shoal.World("paper", controllers="external", expert=[2]).expert == [False, False, True]
+    bad_args = ((1, TypeError), ("leader", TypeError), (["nobody"], ValueError), ([7], ValueError))
+    for bad, err in bad_args:
+        with pytest.raises(err):
+            shoal.World("paper", expert=bad)
+
+
+@pytest.mark.parametrize("scenario", ["paper", "ocean_v3"])
+def test_an_unread_expert_changes_no_output_and_its_request_survives_pickling(scenario: str):
+    # Every vehicle external with seeded commands: followed by the expert or not, every output
+    # is the same bits (only the unread memory in the saved state differs).
+    def fly(expert: bool) -> tuple[list[dict[str, np.ndarray]], shoal.World]:
+        w = shoal.World(scenario, 2, controllers="external", expert=expert)
+        rng = np.random.default_rng(7)
+        outs = [w.reset(seed=5)]
+        for _ in range(60):
+            a = rng.uniform(-1, 1, (2, w.num_vehicles, w.action_dim)) * w.action_limit
+            outs.append(w.step(a * 0.3))
+            outs.append(w.control_info())
+        return outs, w
+
+    (on, w_on), (off, w_off) = fly(True), fly(False)
+    for a, b in zip(on, off, strict=True):
+        assert a.keys() == b.keys()
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    assert [w_on.metrics(e) for e in range(2)] == [w_off.metrics(e) for e in range(2)]
+    again = pickle.loads(pickle.dumps(w_off))
+    assert again.expert == [False] * 3
+    zeros = np.zeros((2, 3, w_on.action_dim))
+    np.testing.assert_array_equal(again.step(zeros)["position"], w_off.step(zeros)["position"])

@@ -554,6 +554,10 @@ pub struct Scenario {
     pub offsets: Vec<[f64; 3]>,
     /// The controller flying each vehicle.
     pub kinds: Vec<ControllerKind>,
+    /// The vehicles the expert (the adaptive SMC's memory, shadowing whoever flies) follows
+    /// besides those the adaptive SMC flies itself: asked for by who reads it (`World`'s
+    /// `follow_expert`, a task's expert action, residual base or controller-state block).
+    pub expert: Vec<bool>,
     /// The controllers' nominal model of each vehicle.
     pub nominal: Vec<VehicleModel>,
     pub controllers: ControllerSet,
@@ -883,7 +887,7 @@ impl Scenario {
         } else {
             ControllerKind::External
         };
-        let kinds = config
+        let kinds: Vec<ControllerKind> = config
             .vehicles
             .iter()
             .map(|v| v.controller.unwrap_or(default_kind))
@@ -908,6 +912,7 @@ impl Scenario {
             substeps: substeps as usize,
             path,
             offsets,
+            expert: vec![false; kinds.len()],
             kinds,
             nominal,
             controllers,
@@ -923,6 +928,12 @@ impl Scenario {
     pub fn set_controller(&mut self, v: usize, kind: ControllerKind) {
         self.kinds[v] = kind;
         self.config.vehicles[v].controller = Some(kind);
+    }
+
+    /// Whether the expert's memory advances for vehicle `v`: the adaptive SMC flies it, or
+    /// someone asked to read its expert.
+    pub fn follows_expert(&self, v: usize) -> bool {
+        self.kinds[v] == ControllerKind::AdaptiveSmc || self.expert[v]
     }
 
     /// Self-contained TOML of this scenario (vehicle models inline).

@@ -23,6 +23,9 @@ struct SnapshotOut<'a> {
     vehicles: &'a [VehicleState],
     envs: &'a [EnvState],
     task: Option<&'a TaskState>,
+    /// Whom the expert follows on request, when not every vehicle (see `SavedWorld`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    expert: Option<&'a [bool]>,
 }
 
 /// The state JSON as read.
@@ -36,6 +39,8 @@ struct SnapshotIn {
     envs: Vec<EnvState>,
     #[serde(default)]
     task: Option<TaskState>,
+    #[serde(default)]
+    expert: Option<Vec<bool>>,
 }
 
 /// A world and its learning task.
@@ -68,8 +73,15 @@ impl Session {
     /// `external` from now on. Replaces a task configured before.
     pub fn configure_task(&mut self, config: TaskConfig) -> Result<(), SimulationError> {
         let task = TaskState::new(&self.world, config)?;
+        // The expert follows the learned vehicles when the task reads it: the expert action,
+        // the residual's base or the controller-state block of the observation.
+        let c = &task.config;
+        let expert = c.expert || c.residual.is_some() || c.observation.controller_state;
         for &v in &task.config.learned {
             self.world.set_controller(v, ControllerKind::External)?;
+            if expert {
+                self.world.follow_expert(v, true)?;
+            }
         }
         self.task = Some(task);
         Ok(())
@@ -139,6 +151,7 @@ impl Session {
             vehicles: w.vehicles(),
             envs: w.envs(),
             task: self.task.as_ref(),
+            expert: (!w.scenario().expert.iter().all(|&x| x)).then_some(&w.scenario().expert[..]),
         };
         serde_json::to_string(&snap).expect("world state serialises")
     }
@@ -190,6 +203,7 @@ impl Session {
             is_reset: snap.is_reset,
             vehicles: snap.vehicles,
             envs: snap.envs,
+            expert: snap.expert,
         };
         let (n, na) = (scenario.num_vehicles(), scenario.actuator.action_dim());
         let world = World::from_saved(scenario, saved, threads)?;

@@ -173,16 +173,59 @@ fn expert_action_is_what_the_adaptive_smc_would_do() {
     let sc = Scenario::load("paper").unwrap();
     let mut ext = World::new(sc.clone(), 1, None).unwrap();
     ext.set_controller(1, ControllerKind::External).unwrap();
+    // Not asked for, the expert does not follow an external vehicle: reading it is an error.
+    let err = ext.expert_actions().unwrap_err().to_string();
+    assert!(err.contains("does not follow vehicle 1"), "{err}");
+    ext.follow_expert(1, true).unwrap();
     let mut own = World::new(sc, 1, None).unwrap();
     ext.reset(&[4]).unwrap();
     own.reset(&[4]).unwrap();
     for _ in 0..150 {
-        let actions = ext.expert_actions();
+        let actions = ext.expert_actions().unwrap();
         ext.step(&actions).unwrap();
         own.step(&vec![0.0; actions.len()]).unwrap();
     }
     assert_eq!(ext.vehicles(), own.vehicles());
-    assert_eq!(ext.expert_actions(), own.expert_actions());
+    assert_eq!(ext.expert_actions().unwrap(), own.expert_actions().unwrap());
+}
+
+#[test]
+fn an_expert_nobody_reads_changes_nothing_observable_and_starts_fresh_when_asked() {
+    // Every vehicle external, seeded commands: with and without the expert following them
+    // every output is the same bits; only the unread memory differs.
+    let sc = Scenario::load("ocean").unwrap();
+    let make = |expert: bool| {
+        let mut w = World::new(sc.clone(), 2, None).unwrap();
+        for v in 0..3 {
+            w.set_controller(v, ControllerKind::External).unwrap();
+            w.follow_expert(v, expert).unwrap();
+        }
+        w.reset(&[3, 4]).unwrap();
+        w
+    };
+    let (mut on, mut off) = (make(true), make(false));
+    let actions: Vec<f64> = (0..2 * 3 * on.action_dim())
+        .map(|i| [20.0, -5.0, 3.0, 0.0, 2.0][i % 5] * 0.3)
+        .collect();
+    for _ in 0..80 {
+        on.step(&actions).unwrap();
+        off.step(&actions).unwrap();
+        assert_eq!(on.vehicles(), off.vehicles());
+    }
+    for e in 0..2 {
+        assert_eq!(on.metrics_json(e), off.metrics_json(e));
+        assert_eq!(on.envs()[e].measured, off.envs()[e].measured);
+        assert_ne!(on.expert_memory(e, 1), off.expert_memory(e, 1));
+    }
+    // Asked for mid-episode, the expert starts from a fresh memory (one step's update from
+    // zero, not the history the other world's expert flew).
+    assert!(off.expert_action(0, 1).is_err());
+    off.follow_expert(1, true).unwrap();
+    assert!(off.expert_action(0, 1).is_ok());
+    let (fresh, long) = (off.expert_memory(0, 1), on.expert_memory(0, 1));
+    assert_ne!(fresh, long);
+    assert!(fresh.integral.iter().zip(&long.integral).any(|(a, b)| a.abs() < b.abs()));
+    assert!(off.expert_action(0, 2).is_err());
 }
 
 #[test]
@@ -296,7 +339,10 @@ path_shift = 5.0
         None,
     )
     .unwrap();
-    assert_eq!(again.world().expert_actions(), a.world().expert_actions());
+    assert_eq!(
+        again.world().expert_actions().unwrap(),
+        a.world().expert_actions().unwrap()
+    );
 }
 
 /// Fly the paper's formation with the slots anchored on the leader as it is flown.

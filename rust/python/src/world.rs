@@ -119,11 +119,40 @@ fn apply_controllers(w: &mut CoreWorld, controllers: Option<&Bound<'_, PyAny>>) 
     Ok(())
 }
 
+/// `expert=`: False (the adaptive SMC's own vehicles only), True (every vehicle) or a list of
+/// vehicles (names or indices) the expert follows besides them.
+fn apply_expert(w: &mut CoreWorld, expert: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
+    let Some(x) = expert.filter(|x| !x.is_none()) else {
+        return Ok(());
+    };
+    let vehicles: Vec<usize> = if x.is_instance_of::<pyo3::types::PyBool>() {
+        if x.extract::<bool>()? {
+            (0..w.num_vehicles()).collect()
+        } else {
+            Vec::new()
+        }
+    } else if x.is_instance_of::<pyo3::types::PyString>() || !x.hasattr("__iter__")? {
+        return Err(PyTypeError::new_err(format!(
+            "expert must be a bool or a list of vehicles (names or indices), got {}",
+            crate::convert::type_name(x)
+        )));
+    } else {
+        x.try_iter()?
+            .map(|v| vehicle_index(w, &v?))
+            .collect::<PyResult<_>>()?
+    };
+    for v in vehicles {
+        w.follow_expert(v, true).map_err(|e| simulation_err(&e))?;
+    }
+    Ok(())
+}
+
 fn build(
     sc: Scenario,
     num_envs: &Bound<'_, PyAny>,
     threads: Option<&Bound<'_, PyAny>>,
     controllers: Option<&Bound<'_, PyAny>>,
+    expert: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<World> {
     let num_envs = usize_arg(num_envs, "num_envs", usize::MAX)?;
     let threads = threads
@@ -133,6 +162,7 @@ fn build(
     let mut inner =
         catch(|| CoreWorld::new(sc, num_envs, threads).map_err(|e| simulation_err(&e)))?;
     apply_controllers(&mut inner, controllers)?;
+    apply_expert(&mut inner, expert)?;
     Ok(World {
         inner: Mutex::new(Session::new(inner)),
         poisoned: AtomicBool::new(false),
@@ -141,29 +171,31 @@ fn build(
 
 #[pymethods]
 impl World {
-    /// World(scenario="paper", num_envs=1, *, threads=None, controllers=None)
+    /// World(scenario="paper", num_envs=1, *, threads=None, controllers=None, expert=False)
     #[new]
-    #[pyo3(signature = (scenario = None, num_envs = None, *, threads = None, controllers = None))]
+    #[pyo3(signature = (scenario = None, num_envs = None, *, threads = None, controllers = None,
+        expert = None))]
     fn new(
         py: Python<'_>,
         scenario: Option<&Bound<'_, PyAny>>,
         num_envs: Option<&Bound<'_, PyAny>>,
         threads: Option<&Bound<'_, PyAny>>,
         controllers: Option<&Bound<'_, PyAny>>,
+        expert: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let sc = match scenario {
             Some(s) => load_scenario(s)?,
             None => catch(|| Scenario::load("paper").map_err(|e| scenario_err(&e)))?,
         };
         let one = 1usize.into_pyobject(py)?.into_any();
-        build(sc, num_envs.unwrap_or(&one), threads, controllers)
+        build(sc, num_envs.unwrap_or(&one), threads, controllers, expert)
     }
 
     /// Build a world from scenario TOML text. `base_dir`: the folder that relative paths in
     /// the text (`base`, vehicle `model` files) resolve against; without it they are errors.
     #[staticmethod]
     #[pyo3(signature = (text, num_envs = None, *, threads = None, controllers = None,
-        base_dir = None))]
+        base_dir = None, expert = None))]
     fn from_toml(
         py: Python<'_>,
         text: &str,
@@ -171,13 +203,14 @@ impl World {
         threads: Option<&Bound<'_, PyAny>>,
         controllers: Option<&Bound<'_, PyAny>>,
         base_dir: Option<std::path::PathBuf>,
+        expert: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let dir = base_dir.map(|d| std::path::absolute(&d).unwrap_or(d));
         let sc = catch(|| {
             Scenario::from_toml(text, "TOML text", dir.as_deref()).map_err(|e| scenario_err(&e))
         })?;
         let one = 1usize.into_pyobject(py)?.into_any();
-        build(sc, num_envs.unwrap_or(&one), threads, controllers)
+        build(sc, num_envs.unwrap_or(&one), threads, controllers, expert)
     }
 
     /// The controller flying each vehicle (`external` = actions from `step`).
@@ -198,13 +231,36 @@ impl World {
     }
 
     /// What the adaptive SMC would command now for every vehicle, in the action space:
-    /// (num_envs, num_vehicles, action_dim). Available without stepping.
+    /// (num_envs, num_vehicles, action_dim). Available without stepping, for a world whose
+    /// expert follows every vehicle (`World(..., expert=True)`; the vehicles the adaptive SMC
+    /// flies are always followed); else a ValueError naming the vehicle.
     fn expert_action<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray3<f64>>> {
         with_world(self, false, |w| {
             let (e, n, a) = (w.num_envs(), w.num_vehicles(), w.action_dim());
-            Ok(Array3::from_shape_vec((e, n, a), w.expert_actions())
+            let x = w.expert_actions().map_err(|e| simulation_err(&e))?;
+            Ok(Array3::from_shape_vec((e, n, a), x)
                 .expect("shape matches")
                 .into_pyarray(py))
+        })
+    }
+
+    /// Whether the expert follows each vehicle (its memory advances with the vehicle, so its
+    /// expert action can be read): the vehicles the adaptive SMC flies, and those asked for.
+    #[getter]
+    fn expert(&self) -> PyResult<Vec<bool>> {
+        with_world(self, false, |w| {
+            Ok((0..w.num_vehicles()).map(|v| w.follows_expert(v)).collect())
+        })
+    }
+
+    /// Ask the expert to follow a vehicle (name or index) from now, or stop (`on=False`). A
+    /// vehicle it did not follow starts from a fresh memory: ask before `reset` for an expert
+    /// that flies the whole episode beside it.
+    #[pyo3(signature = (vehicle, on = true))]
+    fn follow_expert(&self, vehicle: &Bound<'_, PyAny>, on: bool) -> PyResult<()> {
+        with_world(self, false, |w| {
+            let v = vehicle_index(w, vehicle)?;
+            w.follow_expert(v, on).map_err(|e| simulation_err(&e))
         })
     }
 

@@ -236,16 +236,19 @@ impl TaskState {
             self.learned_len(),
         );
         let limit = world.scenario().actuator.bounds();
-        let expert = self.config.residual.map(|_| world.expert_actions());
         let mut full = vec![0.0; e * n * a];
         for env in 0..e {
             for (li, &v) in self.config.learned.iter().enumerate() {
+                // The residual's base: the expert the task asked to follow this vehicle.
+                let base = self.config.residual.map(|_| {
+                    world
+                        .expert_action(env, v)
+                        .expect("a residual task's expert follows its learned vehicles")
+                });
                 for k in 0..a {
                     let x = actions[(env * l + li) * a + k].clamp(-1.0, 1.0) * limit[k];
-                    let cmd = match (&expert, self.config.residual) {
-                        (Some(ex), Some(scale)) => {
-                            (ex[(env * n + v) * a + k] + scale * x).clamp(-limit[k], limit[k])
-                        }
+                    let cmd = match (&base, self.config.residual) {
+                        (Some(ex), Some(scale)) => (ex[k] + scale * x).clamp(-limit[k], limit[k]),
                         _ => x,
                     };
                     full[(env * n + v) * a + k] = cmd;
@@ -456,13 +459,14 @@ impl TaskState {
             .collect();
         out.expert = vec![0.0f32; e * l * a];
         if self.config.expert && self.config.residual.is_none() {
-            let ex = world.expert_actions();
             let limit = world.scenario().actuator.bounds();
-            let n = world.num_vehicles();
             for env in 0..e {
                 for (li, &v) in self.config.learned.iter().enumerate() {
+                    let ex = world
+                        .expert_action(env, v)
+                        .expect("a task's expert follows its learned vehicles");
                     for k in 0..a {
-                        let x = (ex[(env * n + v) * a + k] / limit[k]).clamp(-1.0, 1.0);
+                        let x = (ex[k] / limit[k]).clamp(-1.0, 1.0);
                         out.expert[(env * l + li) * a + k] = x as f32;
                     }
                 }

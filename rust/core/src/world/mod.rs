@@ -468,11 +468,58 @@ impl World {
                 self.num_vehicles()
             )));
         }
+        let followed = self.scenario.follows_expert(v);
         self.scenario.set_controller(v, kind);
         for env in &mut self.envs {
             env.ctrl[v] = ControllerState::default();
         }
+        self.expert_changed(v, followed);
         Ok(())
+    }
+
+    /// Ask the expert to follow vehicle `v` (or stop, with `on` false), so that its expert
+    /// action can be read. It follows from now: a vehicle it did not follow starts from a
+    /// fresh memory, as a controller switched in does; ask before `reset` for an expert that has
+    /// flown the whole episode beside the vehicle. The vehicles the adaptive SMC flies are
+    /// always followed (it is their controller).
+    pub fn follow_expert(&mut self, v: usize, on: bool) -> Result<(), SimulationError> {
+        if v >= self.num_vehicles() {
+            return Err(SimulationError::Invalid(format!(
+                "vehicle index {v} out of range (num_vehicles = {})",
+                self.num_vehicles()
+            )));
+        }
+        let followed = self.scenario.follows_expert(v);
+        self.scenario.expert[v] = on;
+        self.expert_changed(v, followed);
+        Ok(())
+    }
+
+    /// Whether the expert follows vehicle `v` (its expert action can be read).
+    pub fn follows_expert(&self, v: usize) -> bool {
+        self.scenario.follows_expert(v)
+    }
+
+    /// After vehicle `v`'s controller or the expert's request changed: an expert that starts
+    /// following starts from a fresh memory, and its command now is worked out (the vehicle
+    /// may fly it from the next step).
+    fn expert_changed(&mut self, v: usize, followed: bool) {
+        if !self.scenario.follows_expert(v) {
+            for env in &mut self.envs {
+                env.expert_fresh[v] = false;
+            }
+            return;
+        }
+        let sc = &self.scenario;
+        for env in &mut self.envs {
+            if !followed {
+                env.shadow[v] = ControllerState::default();
+                env.shadow_next[v] = ControllerState::default();
+            }
+            if self.is_reset && env.status == Status::Running {
+                phases::expert_step(sc, env, v);
+            }
+        }
     }
 
     /// The formation as follower `v` (a vehicle index ≥ 1) of env `e` reckons it now, on its
@@ -504,18 +551,32 @@ impl World {
     }
 
     /// The adaptive SMC's command for each vehicle's current state (env-major,
-    /// `num_envs × vehicles × action_dim`), available without stepping.
-    pub fn expert_actions(&self) -> Vec<f64> {
+    /// `num_envs × vehicles × action_dim`), available without stepping. An error when the
+    /// expert does not follow every vehicle (`follow_expert`).
+    pub fn expert_actions(&self) -> Result<Vec<f64>, SimulationError> {
         let (n, na) = (self.num_vehicles(), self.action_dim());
         let mut out = Vec::with_capacity(self.num_envs * n * na);
-        for env in &self.envs {
+        for e in 0..self.num_envs {
             for v in 0..n {
-                let c = expert_command(&self.scenario, env, v);
-                // A frozen env's expert may be undefined: it reads as no command.
-                out.extend(c[..na].iter().map(|&x| if x.is_finite() { x } else { 0.0 }));
+                out.extend_from_slice(&self.expert_action(e, v)?[..na]);
             }
         }
-        out
+        Ok(out)
+    }
+
+    /// The adaptive SMC's command for vehicle `v` of env `e` now (the first `action_dim`
+    /// values hold it); an error when the expert does not follow the vehicle.
+    pub fn expert_action(&self, e: usize, v: usize) -> Result<[f64; 6], SimulationError> {
+        let Some(c) = expert_command(&self.scenario, &self.envs[e], v) else {
+            return Err(SimulationError::Invalid(format!(
+                "the expert does not follow vehicle {v} ({:?}): ask for it before reset \
+                 (World(..., expert=True) or follow_expert), or read a vehicle the adaptive \
+                 SMC flies",
+                self.scenario.config.vehicles[v].name
+            )));
+        };
+        // A frozen env's expert may be undefined: it reads as no command.
+        Ok(c.map(|x| if x.is_finite() { x } else { 0.0 }))
     }
 
     /// Env `e`'s metrics since reset as JSON: per-follower summaries (named `follower_i`,
@@ -687,6 +748,7 @@ impl World {
             .map_err(|e| ScenarioError::invalid("state", e.to_string()))?;
         world.vehicles = saved.vehicles;
         world.envs = saved.envs;
+        world.scenario.expert = saved.expert.unwrap_or_else(|| vec![true; n]);
         let na = world.action_dim();
         for env in &mut world.envs {
             env.scratch = vec![VehicleState::default(); n];

@@ -326,48 +326,65 @@ fn control_input<'a>(sc: &'a Scenario, env: &'a EnvState, v: usize) -> ControlIn
     }
 }
 
-/// The adaptive SMC's command for every vehicle's current state (the expert action), from a
-/// copy of its committed memory; the copy is committed when the env next steps.
+/// The adaptive SMC's command for every vehicle it follows (the expert action), from a copy
+/// of its committed memory; the copy is committed when the env next steps.
 ///
-/// Only the vehicles the adaptive SMC flies need its command now; for the others only its
-/// memory is advanced, and their command is worked out when someone reads it
-/// (`World::expert_actions`), from the same memory and state, so it is the same number.
+/// The expert follows the vehicles the adaptive SMC flies (it is their controller) and those
+/// someone asked to read (`Scenario::follows_expert`); the others' memory stays as it is and is
+/// never read. Only the vehicles the adaptive SMC flies need its command now; for the other
+/// followed ones only its memory is advanced, and their command is worked out when someone
+/// reads it (`World::expert_actions`), from the same memory and state, so it is the same number.
 pub(crate) fn observe_expert(sc: &Scenario, env: &mut EnvState) {
-    let na = sc.actuator.action_dim();
     for v in 0..env.measured.len() {
-        let slot = v * na..(v + 1) * na;
-        let mut memory = env.shadow[v].clone();
-        if sc.kinds[v] == ControllerKind::AdaptiveSmc {
-            let out = sc
-                .controllers
-                .adaptive
-                .command(&control_input(sc, env, v), &mut memory);
-            env.expert[slot].copy_from_slice(&out.command[..na]);
-            env.expert_diag[v] = out;
-            env.expert_fresh[v] = true;
+        if sc.follows_expert(v) {
+            expert_step(sc, env, v);
         } else {
-            sc.controllers
-                .adaptive
-                .advance(&control_input(sc, env, v), &mut memory);
             env.expert_fresh[v] = false;
         }
-        env.shadow_next[v] = memory;
     }
 }
 
-/// Env `env`'s expert command for vehicle `v` now (see `observe_expert`).
-pub(crate) fn expert_command(sc: &Scenario, env: &EnvState, v: usize) -> [f64; 6] {
+/// The expert's step for vehicle `v`: from its committed memory to the next, with the command
+/// now when the adaptive SMC flies the vehicle.
+pub(crate) fn expert_step(sc: &Scenario, env: &mut EnvState, v: usize) {
+    let na = sc.actuator.action_dim();
+    let mut memory = env.shadow[v].clone();
+    if sc.kinds[v] == ControllerKind::AdaptiveSmc {
+        let out = sc
+            .controllers
+            .adaptive
+            .command(&control_input(sc, env, v), &mut memory);
+        env.expert[v * na..(v + 1) * na].copy_from_slice(&out.command[..na]);
+        env.expert_diag[v] = out;
+        env.expert_fresh[v] = true;
+    } else {
+        sc.controllers
+            .adaptive
+            .advance(&control_input(sc, env, v), &mut memory);
+        env.expert_fresh[v] = false;
+    }
+    env.shadow_next[v] = memory;
+}
+
+/// Env `env`'s expert command for vehicle `v` now (see `observe_expert`); `None` when the
+/// expert does not follow the vehicle.
+pub(crate) fn expert_command(sc: &Scenario, env: &EnvState, v: usize) -> Option<[f64; 6]> {
+    if !sc.follows_expert(v) {
+        return None;
+    }
     if env.expert_fresh[v] {
         let na = sc.actuator.action_dim();
         let mut c = [0.0; 6];
         c[..na].copy_from_slice(&env.expert[v * na..(v + 1) * na]);
-        return c;
+        return Some(c);
     }
     let mut memory = env.shadow[v].clone();
-    sc.controllers
-        .adaptive
-        .command(&control_input(sc, env, v), &mut memory)
-        .command
+    Some(
+        sc.controllers
+            .adaptive
+            .command(&control_input(sc, env, v), &mut memory)
+            .command,
+    )
 }
 
 /// The navigation filters' step (`[navigation]`): each vehicle's DVL reading, the prediction

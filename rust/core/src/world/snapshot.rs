@@ -17,6 +17,9 @@ pub struct SavedWorld {
     pub is_reset: bool,
     pub vehicles: Vec<VehicleState>,
     pub envs: Vec<EnvState>,
+    /// The vehicles the expert follows on request (`Scenario::expert`); `None`: every vehicle
+    /// (what a state saved before the request existed followed).
+    pub expert: Option<Vec<bool>>,
 }
 
 /// Every length, index and range of a saved state against its scenario: a tampered or
@@ -25,6 +28,12 @@ pub(super) fn validate(snap: &SavedWorld, sc: &Scenario) -> Result<(), ScenarioE
     let bad = |field: String, msg: String| Err(ScenarioError::invalid(field, msg));
     let (n, na) = (sc.num_vehicles(), sc.actuator.action_dim());
     let e = snap.num_envs;
+    if snap.expert.as_ref().is_some_and(|x| x.len() != n) {
+        return bad(
+            "state.expert".into(),
+            format!("must list {n} vehicles (one flag each)"),
+        );
+    }
     if e == 0
         || e.checked_mul(n)
             .is_none_or(|s| s > limits::MAX_VEHICLE_SLOTS)
