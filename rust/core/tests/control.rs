@@ -224,7 +224,13 @@ fn an_expert_nobody_reads_changes_nothing_observable_and_starts_fresh_when_asked
     assert!(off.expert_action(0, 1).is_ok());
     let (fresh, long) = (off.expert_memory(0, 1), on.expert_memory(0, 1));
     assert_ne!(fresh, long);
-    assert!(fresh.integral.iter().zip(&long.integral).any(|(a, b)| a.abs() < b.abs()));
+    assert!(
+        fresh
+            .integral
+            .iter()
+            .zip(&long.integral)
+            .any(|(a, b)| a.abs() < b.abs())
+    );
     assert!(off.expert_action(0, 2).is_err());
 }
 
