@@ -422,3 +422,28 @@ def test_human_render_mode_is_headless_safe() -> None:
     for _ in range(3):
         env.step(env.action_space.sample())
     env.close()
+
+
+@pytest.mark.parametrize("action_mode", ["absolute", "residual"])
+def test_the_vector_info_built_in_the_core_is_the_adapters_own(action_mode: str) -> None:
+    # The vector env's info of a step every env took comes from the core in one pass; it is
+    # the info the adapter would build (same keys, dtypes, shapes, values), and fresh.
+    from shoal.gym_env import FormationVectorEnv
+
+    env = FormationVectorEnv(num_envs=3, action_mode=action_mode)
+    env.reset(seed=1)
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        _, _, _, _, info = env.step(rng.uniform(-1, 1, (3, 3)).astype(np.float32))
+    task = env.task
+    everyone = np.ones(3, dtype=bool)
+    own = env._vector_info(task.outcome(), stepped=everyone, current=everyone)
+    assert list(info) == list(own)
+    for key, value in own.items():
+        assert info[key].dtype == value.dtype and info[key].shape == value.shape, key
+        np.testing.assert_array_equal(info[key], value, err_msg=key)
+        for internal in task._out.values():
+            if isinstance(internal, np.ndarray) and key != "vector_info":
+                assert not np.shares_memory(info[key], internal), key
+    info["time"][:] = -1.0
+    assert (task.time() >= 0).all()

@@ -187,9 +187,19 @@ class World:
         reward_length: float | None = None,
     ) -> None: ...
     def task_reset(
-        self, seed: int | Sequence[int] | None = None, envs: Sequence[int] | None = None
+        self,
+        seed: int | Sequence[int] | None = None,
+        envs: Sequence[int] | None = None,
+        *,
+        state: bool = True,
     ) -> dict[str, Any]: ...
-    def task_step(self, actions: NDArray[np.float64] | NDArray[np.float32]) -> dict[str, Any]: ...
+    def task_step(
+        self,
+        actions: NDArray[np.float64] | NDArray[np.float32],
+        *,
+        state: bool = True,
+        vector_info: bool = False,
+    ) -> dict[str, Any]: ...
     def task_observe(self) -> dict[str, Any]: ...
     def set_vehicle_state(
         self,

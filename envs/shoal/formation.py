@@ -249,7 +249,7 @@ class FormationTask:
             [np.tile(self.obs_low, self.num_learned), np.tile(-per_vehicle, v), [0.0]]
         ).astype(F32)
         self._out: dict[str, Any] = {}
-        self.state: dict[str, NDArray[Any]] = {}
+        self._state: dict[str, NDArray[Any]] | None = {}
 
     def observation_layout(self) -> list[dict[str, Any]]:
         """Every observation value in order (index, name, meaning, unit, frame, low, high):
@@ -268,7 +268,7 @@ class FormationTask:
         )
         self.max_episode_steps = n
         self._out = {}
-        self.state = {}
+        self._state = {}
 
     # -- reset / step -----------------------------------------------------------------------
 
@@ -278,12 +278,27 @@ class FormationTask:
         for i, s in enumerate(seeds):
             if not (type(s) is int and s >= 0):
                 check_seed(s, f"seeds[{i}]")
-        self._out = self.world.task_reset(seeds, None if envs is None else list(envs))
-        self.state = self._out["state"]
+        self._out = self.world.task_reset(
+            seeds, None if envs is None else list(envs), state=False
+        )
+        self._state = None
 
-    def step(self, action: NDArray[np.float64]) -> None:
-        self._out = self.world.task_step(np.asarray(action, dtype=np.float64))
-        self.state = self._out["state"]
+    def step(self, action: NDArray[np.float64], vector_info: bool = False) -> None:
+        """One step; ``vector_info``: the core also builds the Gymnasium vector env's info
+        of the step (``_out["vector_info"]``)."""
+        self._out = self.world.task_step(
+            np.asarray(action, dtype=np.float64), state=False, vector_info=vector_info
+        )
+        self._state = None
+
+    @property
+    def state(self) -> dict[str, NDArray[Any]]:
+        """The world's state dict now (``World.state()``; empty before reset), fetched when
+        first read after a step: the adapters' steps do not build what only rendering, traces
+        and the global state read."""
+        if self._state is None:
+            self._state = self.world.state()
+        return self._state
 
     # -- outputs ------------------------------------------------------------------------------
 

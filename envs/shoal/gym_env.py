@@ -284,6 +284,10 @@ def _autoreset_mode(mode: AutoresetMode | str) -> AutoresetMode:
     )
 
 
+#: The vector info's keys in order: the present values, then the step's (`_vector_info`).
+_VECTOR_KEYS = ("expert_action", "slot_distance", "time", *STEP_TERMS, *STEP_FLAGS)
+
+
 class FormationVectorEnv(VectorEnv):
     """``num_envs`` copies of `FormationEnv` stepped in one Rust call.
 
@@ -414,13 +418,17 @@ class FormationVectorEnv(VectorEnv):
                 f"envs {np.flatnonzero(pending).tolist()} have ended (autoreset_mode DISABLED): "
                 "reset them with reset(options={'reset_mask': mask}) before stepping"
             )
-        self.task.step(a[:, None])
+        self.task.step(a[:, None], vector_info=True)
         out = self.task.outcome()
         reward = out["reward"][:, 0].copy()
         terminated = out["terminated"].copy()
         truncated = out["truncated"].copy()
-        everyone = np.ones(self.num_envs, dtype=bool)
-        if mode == AutoresetMode.NEXT_STEP:
+        # Every env took the step: the core built the info (the same arrays, in one pass).
+        stepped_info = self.task._out["vector_info"]
+        if mode == AutoresetMode.NEXT_STEP and not pending.any():
+            self._autoreset = terminated | truncated
+            info = stepped_info
+        elif mode == AutoresetMode.NEXT_STEP:
             stepped = ~pending
             if pending.any():
                 # The envs that ended last step start their next episode: the step they were
@@ -430,10 +438,11 @@ class FormationVectorEnv(VectorEnv):
                 terminated[pending] = False
                 truncated[pending] = False
             self._autoreset = terminated | truncated
+            everyone = np.ones(self.num_envs, dtype=bool)
             info = self._vector_info(out, stepped=stepped, current=everyone)
         elif mode == AutoresetMode.SAME_STEP:
             done = terminated | truncated
-            info = self._vector_info(out, stepped=everyone, current=everyone)
+            info = stepped_info
             if done.any():
                 last = self.task.observations()[:, 0]
                 final_obs = np.full(self.num_envs, None, dtype=object)
@@ -446,12 +455,13 @@ class FormationVectorEnv(VectorEnv):
                         kept[done] = value[done]
                         final_info[key], final_info["_" + key] = kept, done.copy()
                 self._reset_envs(np.flatnonzero(done))
+                everyone = np.ones(self.num_envs, dtype=bool)
                 info = self._vector_info(out, stepped=~done, current=everyone)
                 info.update(final_obs=final_obs, _final_obs=done.copy(), final_info=final_info,
                             _final_info=done.copy())  # fmt: skip
         else:
             self._autoreset = terminated | truncated
-            info = self._vector_info(out, stepped=everyone, current=everyone)
+            info = stepped_info
         obs = self.task.observations()[:, 0]
         return obs, reward, terminated, truncated, info
 
@@ -463,31 +473,35 @@ class FormationVectorEnv(VectorEnv):
     ) -> dict[str, Any]:
         """The vector info: ``current`` masks the envs' present values (expert action, slot
         distance, time), ``stepped`` the values of the step just taken (reward terms, flags);
-        masked-out entries are 0."""
+        masked-out entries are 0. Every array is fresh (the masks rows of one fresh block)."""
         n = self.num_envs
+        task = self.task
         info: dict[str, Any] = {
-            "expert_action": self.task.expert_actions()[:, 0],
-            "slot_distance": self.task.slot_distance()[:, 0].copy(),
-            "time": self.task.time().copy(),
+            "expert_action": task._out["expert"][:, 0].copy(),
+            "slot_distance": task._out["slot_distance"][:, 0].copy(),
+            "time": task._out["time"].copy(),
         }
-        if not current.all():
-            for key in ("expert_action", "slot_distance", "time"):
-                info[key][~current] = 0
-        masks = {key: current for key in info}
+        every_current = bool(current.all())
+        if not every_current:
+            for value in info.values():
+                value[~current] = 0
         every = out is not None and bool(stepped.all())
         for key in STEP_TERMS:
             if out is None:
                 info[key] = np.zeros(n)
             else:
-                info[key] = (
-                    out[key][:, 0].copy() if every else np.where(stepped, out[key][:, 0], 0.0)
-                )
-            masks[key] = stepped
+                info[key] = out[key][:, 0].copy() if every else np.where(stepped, out[key][:, 0], 0.0)
         for key in STEP_FLAGS:
-            info[key] = np.zeros(n, dtype=bool) if out is None else out[key] & stepped
-            masks[key] = stepped
-        for key, mask in masks.items():
-            info["_" + key] = mask.copy()
+            if out is None:
+                info[key] = np.zeros(n, dtype=bool)
+            else:
+                info[key] = out[key].copy() if every else out[key] & stepped
+        # One block of masks: the present values' rows, then the step's.
+        masks = np.empty((len(_VECTOR_KEYS), n), dtype=bool)
+        masks[:3] = True if every_current else current
+        masks[3:] = True if every else stepped
+        for key, row in zip(_VECTOR_KEYS, masks, strict=True):
+            info["_" + key] = row
         return info
 
     def render(self) -> tuple[NDArray[np.uint8], ...] | None:

@@ -33,10 +33,68 @@ pub(crate) fn observation<'py>(py: Python<'py>, w: &CoreWorld) -> PyResult<Bound
     Ok(d)
 }
 
+/// The task's outputs as a dict of fresh arrays; with `state`, the world's state dict too
+/// (`"state"`; an adapter that reads it only now and then asks `World.state()` instead).
+/// The keys of the vector env's info, in order: the present values, then the step's.
+const VECTOR_KEYS: [&str; 10] = [
+    "expert_action",
+    "slot_distance",
+    "time",
+    "reward_formation",
+    "reward_effort",
+    "reward_smoothness",
+    "reward_collision",
+    "collision",
+    "out_of_workspace",
+    "diverged",
+];
+
+/// The Gymnasium vector env's info of a step every env took (one learned follower): every
+/// value as a fresh array, each with its `_key` mask (all true), the masks rows of one fresh
+/// block — what `FormationVectorEnv` hands out, built here in one pass.
+fn vector_info<'py>(
+    py: Python<'py>,
+    out: &TaskOutputs,
+    e: usize,
+    a: usize,
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item(
+        VECTOR_KEYS[0],
+        Array2::from_shape_vec((e, a), out.expert.clone())
+            .expect("shape")
+            .into_pyarray(py),
+    )?;
+    for (key, v) in VECTOR_KEYS[1..7].iter().zip([
+        &out.slot_distance,
+        &out.time,
+        &out.reward_formation,
+        &out.reward_effort,
+        &out.reward_smoothness,
+        &out.reward_collision,
+    ]) {
+        d.set_item(*key, Array1::from(v.clone()).into_pyarray(py))?;
+    }
+    for (key, v) in
+        VECTOR_KEYS[7..]
+            .iter()
+            .zip([&out.collision, &out.out_of_workspace, &out.diverged])
+    {
+        d.set_item(*key, Array1::from(v.clone()).into_pyarray(py))?;
+    }
+    let masks = Array2::from_elem((VECTOR_KEYS.len(), e), true).into_pyarray(py);
+    for (i, key) in VECTOR_KEYS.iter().enumerate() {
+        d.set_item(format!("_{key}"), masks.get_item(i)?)?;
+    }
+    Ok(d)
+}
+
 pub(crate) fn task_dict<'py>(
     py: Python<'py>,
     s: &Session,
     out: TaskOutputs,
+    state: bool,
+    vector: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let w = s.world();
     let e = w.num_envs();
@@ -44,6 +102,9 @@ pub(crate) fn task_dict<'py>(
     let a = w.action_dim();
     let dim = out.obs.len() / (e * l).max(1);
     let d = PyDict::new(py);
+    if vector && l == 1 {
+        d.set_item("vector_info", vector_info(py, &out, e, a)?)?;
+    }
     d.set_item(
         "obs",
         Array3::from_shape_vec((e, l, dim), out.obs)
@@ -81,6 +142,8 @@ pub(crate) fn task_dict<'py>(
         d.set_item(key, Array1::from(v).into_pyarray(py))?;
     }
     d.set_item("time", Array1::from(out.time).into_pyarray(py))?;
-    d.set_item("state", observation(py, w)?)?;
+    if state {
+        d.set_item("state", observation(py, w)?)?;
+    }
     Ok(d)
 }

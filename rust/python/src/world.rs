@@ -730,12 +730,13 @@ impl World {
 
     /// Reset the envs `envs` (all when None) with `seed` (an int: env i of the list gets the
     /// stream of (seed, i); or one int per env) and return the task outputs (see `task_step`).
-    #[pyo3(signature = (seed = None, envs = None))]
+    #[pyo3(signature = (seed = None, envs = None, *, state = true))]
     fn task_reset<'py>(
         &self,
         py: Python<'py>,
         seed: Option<&Bound<'py, PyAny>>,
         envs: Option<&Bound<'py, PyAny>>,
+        state: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
         let all = envs.is_none_or(PyAnyMethods::is_none);
         with_session(self, all, |s| {
@@ -749,7 +750,7 @@ impl World {
             let out = s
                 .task_reset(&seeds, envs.as_deref())
                 .map_err(|e| simulation_err(&e))?;
-            task_dict(py, s, out)
+            task_dict(py, s, out, state, false)
         })
     }
 
@@ -758,11 +759,16 @@ impl World {
     /// terms "reward_formation", "reward_effort", "reward_smoothness", "reward_collision",
     /// "slot_distance" (num_envs, learned), "expert" (num_envs, learned, action_dim) float32,
     /// "terminated", "truncated", "collision", "out_of_workspace", "diverged" (num_envs,) bool,
-    /// "time" (num_envs,), and "state": the world's state dict.
+    /// "time" (num_envs,), with `state` (the default) "state": the world's state dict, and
+    /// with `vector_info` and one learned follower "vector_info": the Gymnasium vector env's
+    /// info of the step (every value with its all-true `_key` mask).
+    #[pyo3(signature = (actions, *, state = true, vector_info = false))]
     fn task_step<'py>(
         &self,
         py: Python<'py>,
         actions: &Bound<'py, PyAny>,
+        state: bool,
+        vector_info: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
         let shape = with_session(self, false, |s| {
             let Some(task) = s.task() else {
@@ -779,14 +785,14 @@ impl World {
                 s.task_step(&acts).map_err(|e| simulation_err(&e))
             })
         })?;
-        with_session(self, false, |s| task_dict(py, s, out))
+        with_session(self, false, |s| task_dict(py, s, out, state, vector_info))
     }
 
     /// The task outputs for the current state without stepping (zero rewards).
     fn task_observe<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         with_session(self, false, |s| {
             let out = s.task_observe().map_err(|e| simulation_err(&e))?;
-            task_dict(py, s, out)
+            task_dict(py, s, out, true, false)
         })
     }
 
