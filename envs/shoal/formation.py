@@ -278,9 +278,7 @@ class FormationTask:
         for i, s in enumerate(seeds):
             if not (type(s) is int and s >= 0):
                 check_seed(s, f"seeds[{i}]")
-        self._out = self.world.task_reset(
-            seeds, None if envs is None else list(envs), state=False
-        )
+        self._out = self.world.task_reset(seeds, None if envs is None else list(envs), state=False)
         self._state = None
 
     def step(self, action: NDArray[np.float64], vector_info: bool = False) -> None:

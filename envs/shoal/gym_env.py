@@ -490,7 +490,8 @@ class FormationVectorEnv(VectorEnv):
             if out is None:
                 info[key] = np.zeros(n)
             else:
-                info[key] = out[key][:, 0].copy() if every else np.where(stepped, out[key][:, 0], 0.0)
+                value = out[key][:, 0]
+                info[key] = value.copy() if every else np.where(stepped, value, 0.0)
         for key in STEP_FLAGS:
             if out is None:
                 info[key] = np.zeros(n, dtype=bool)
