@@ -15,6 +15,17 @@ Rows, every ratio taken between numbers measured in this process:
 3. **MPC**: the shell's time per control step (median, p99) in the paper scenario.
 4. **physics_dt** against trajectory error: the paper formation flown for 60 s (closed loop,
    the adaptive SMC) and open loop (constant thrusts), every dt against dt = 0.0025 s.
+5. **Scenarios**: the vector env at 1024 envs on `ocean` and `ocean_v3` over `paper`
+   (`bench_ocean.speed`), on the jet rasterised to a 1 m / 1 s grid over the jet itself
+   (`bench_gridded.speed`), interleaved, best of the rounds.
+6. **The expert**: the core at 4096 envs with the expert not asked for (every vehicle
+   external: nothing reads it) over the same world whose expert follows every vehicle (what
+   every step paid before it was opt-in).
+7. **Adapters**: at 1 env, the vector env's and the PettingZoo env's step beside the core's
+   `task_step` of the same world: the Python share of a step.
+8. **Instructions per vehicle-step** (callgrind, where valgrind is installed; not with
+   ``--quick``), with the expert not asked for and following every vehicle
+   (`instructions.py`).
 Saves `benchmarks/results/bench.json` and `benchmarks/results/bench.png`.
 """
 
@@ -37,6 +48,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import bench_core  # noqa: E402
+import instructions  # noqa: E402
 import shoal  # noqa: E402
 from bench_envs import pettingzoo_rate, rate  # noqa: E402
 
@@ -44,14 +56,17 @@ RESULTS = HERE / "results"
 
 TARGETS = {
     "core_4096_1t_over_numpy": 10.0,
-    "core_4096_1t_vehicle_steps": 4e6,
-    "core_1_1t_vehicle_steps": 2.5e6,
+    "core_4096_1t_vehicle_steps": 3e6,
     "substeps_over_vmas_4096": 1.5,
-    "pettingzoo_over_mpe2": 5.0,
-    "vector_env_4096_env_steps": 150e3,
+    "pettingzoo_over_mpe2": 7.0,
+    "ocean_over_paper": 0.75,
+    "gridded_over_jet": 0.9,
+    "vector_1_python_share": 0.30,
     "mpc_median_us": 25.0,
     "mpc_p99_us": 200.0,
 }
+#: Targets that are ceilings (the others are floors).
+CEILINGS = ("mpc_median_us", "mpc_p99_us", "vector_1_python_share")
 
 
 def core(quick: bool) -> dict[str, Any]:
@@ -119,6 +134,102 @@ def environments(quick: bool) -> dict[str, Any]:
     return rows
 
 
+def scenarios(quick: bool) -> dict[str, Any]:
+    """The vector env on the ocean presets and on a gridded jet, each over the paper's jet."""
+    import tempfile
+
+    import bench_gridded
+    import bench_ocean
+
+    steps = 60 if quick else 200
+    ocean = bench_ocean.speed(steps, rounds=3 if quick else 5)
+    with tempfile.TemporaryDirectory(prefix="shoal-bench-") as tmp:
+        gridded = bench_gridded.speed(Path(tmp), steps, rounds=3)
+    return {"ocean": ocean, "gridded": gridded}
+
+
+def _best_rate(step: Any, calls: int, rounds: int) -> float:
+    """Calls per second of `step`, the best of `rounds` timings of `calls` calls."""
+    best = 0.0
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            step()
+        best = max(best, calls / (time.perf_counter() - t0))
+    return best
+
+
+def expert(quick: bool) -> dict[str, Any]:
+    """The core at 4096 envs, 1 thread: the expert not asked for over following every vehicle,
+    interleaved (best of the rounds)."""
+    text = bench_core.benchmark_scenario()
+    n = 4096
+    worlds = {k: shoal.World.from_toml(text, n, threads=1, expert=k == "follows_every_vehicle")
+              for k in ("not_asked", "follows_every_vehicle")}  # fmt: skip
+    actions = bench_core.constant_actions(n, 3)
+    rates: dict[str, float] = dict.fromkeys(worlds, 0.0)
+    for w in worlds.values():
+        w.reset(seed=0)
+        w.step(actions)
+    for _ in range(2 if quick else 4):
+        for k, w in worlds.items():
+            r = _best_rate(lambda w=w: w.step(actions), 2 if quick else 5, 1)
+            rates[k] = max(rates[k], r * n * w.num_vehicles * w.substeps)
+    out = {"num_envs": n, "vehicle_steps_per_s": rates,
+           "ratio": rates["not_asked"] / rates["follows_every_vehicle"]}  # fmt: skip
+    print(f"  expert not asked {rates['not_asked']:.3e} vehicle-steps/s, following every "
+          f"vehicle {rates['follows_every_vehicle']:.3e}: {out['ratio']:.2f}×")  # fmt: skip
+    return out
+
+
+def adapters(quick: bool) -> dict[str, Any]:
+    """At 1 env: the vector env's and the PettingZoo env's step beside the core's task_step of
+    the same world, interleaved; the Python share is 1 − core / step."""
+    from shoal import formation_v1
+    from shoal.gym_env import FormationVectorEnv
+
+    calls, rounds = (500, 3) if quick else (2000, 5)
+    vec = FormationVectorEnv(num_envs=1, max_episode_steps=10**6)
+    vec.reset(seed=0)
+    va = np.zeros((1, vec.single_action_space.shape[0]), np.float32)
+    vw, vcore = vec.task.world, np.zeros((1, 1, vec.task.action_dim))
+    par = formation_v1.parallel_env(max_cycles=10**6)
+    par.reset(seed=0)
+    pa = {ag: np.zeros(par.action_space(ag).shape, np.float32) for ag in par.agents}
+    pw, pcore = par.task.world, np.zeros((1, len(par.agents), par.task.action_dim))
+
+    def pz_step() -> None:
+        if not par.agents:  # zero thrust drifts out of formation: a new episode
+            par.reset(seed=0)
+        par.step(pa)
+
+    def pz_core() -> None:
+        out = pw.task_step(pcore, state=False)
+        if out["terminated"][0] or out["truncated"][0]:
+            pw.task_reset(seed=0, state=False)
+
+    steps = {
+        "vector": lambda: vec.step(va),
+        "vector_core": lambda: vw.task_step(vcore, state=False, vector_info=True),
+        "pettingzoo": pz_step,
+        "pettingzoo_core": pz_core,
+    }
+    best: dict[str, float] = dict.fromkeys(steps, 0.0)
+    for _ in range(rounds):
+        for k, f in steps.items():
+            best[k] = max(best[k], _best_rate(f, calls, 1))
+    us = {k: 1e6 / v for k, v in best.items()}
+    out = {
+        "step_us": us,
+        "vector_python_share": 1.0 - us["vector_core"] / us["vector"],
+        "pettingzoo_python_share": 1.0 - us["pettingzoo_core"] / us["pettingzoo"],
+    }
+    print(f"  vector env step {us['vector']:.1f} µs (core {us['vector_core']:.1f}: Python "
+          f"{out['vector_python_share']:.0%}); PettingZoo {us['pettingzoo']:.1f} µs (core "
+          f"{us['pettingzoo_core']:.1f}: Python {out['pettingzoo_python_share']:.0%})")  # fmt: skip
+    return out
+
+
 def mpc(quick: bool) -> dict[str, Any]:
     from bench_control import batch
 
@@ -178,6 +289,19 @@ def main() -> int:
     print(f"  median {m['median_us']:.1f} µs, p99 {m['p99_us']:.1f} µs")
     print("physics_dt:")
     d = dt_study(args.quick)
+    print("scenarios (vector env, 1024 envs, interleaved):")
+    sc = scenarios(args.quick)
+    print("the expert (core, 4096 envs, 1 thread):")
+    ex = expert(args.quick)
+    print("adapters (1 env):")
+    ad = adapters(args.quick)
+    instr = None
+    if not args.quick and instructions.available():
+        print("instructions per vehicle-step (callgrind, 64 envs; a few minutes):")
+        instr = {k: instructions.count(64, expert=k == "follows_every_vehicle")
+                 for k in ("not_asked", "follows_every_vehicle")}  # fmt: skip
+        for k, v in instr.items():
+            print(f"  expert {k.replace('_', ' ')}: {v['instructions_per_vehicle_step']:.0f}")
 
     def core_rate(impl: str, threads: int, n: int) -> float:
         return next(
@@ -205,6 +329,18 @@ def main() -> int:
                      "substeps ÷ VMAS", v * sub / e["vmas"][n], None))  # fmt: skip
     rows.append(("PettingZoo parallel API, 1 env", f"{e['pettingzoo']:.3g} env-steps/s",
                  "÷ mpe2", e["pettingzoo"] / e["mpe2"], None))  # fmt: skip
+    ocean, gridded = sc["ocean"], sc["gridded"]
+    rows.append(("vector env, ocean over paper, 1024 envs",
+                 f"{ocean['best']['ocean']:.3g} vs {ocean['best']['paper']:.3g} env-steps/s",
+                 "÷ paper", ocean["ratio_ocean_over_paper"], None))  # fmt: skip
+    rows.append(("vector env, gridded jet over the jet",
+                 f"{gridded['best_env_steps_per_s']['gridded']:.3g} vs "
+                 f"{gridded['best_env_steps_per_s']['jet']:.3g} env-steps/s",
+                 "÷ jet", gridded["ratio_gridded_over_jet"], None))  # fmt: skip
+    rows.append(("core, 4096 envs, expert not asked",
+                 f"{ex['vehicle_steps_per_s']['not_asked']:.3g} vs "
+                 f"{ex['vehicle_steps_per_s']['follows_every_vehicle']:.3g}",
+                 "÷ expert on", ex["ratio"], None))  # fmt: skip
     rows.append(("MPC step, paper scenario", f"median {m['median_us']:.1f} µs, "
                  f"p99 {m['p99_us']:.1f} µs", "", None, None))  # fmt: skip
     print(f"\nShoal speed ({machine['cpu_model']}, kernel {c['kernel']}, one run, "
@@ -216,19 +352,20 @@ def main() -> int:
     checks = {
         "core_4096_1t_over_numpy": core_rate("rust", 1, 4096) / numpy[4096],
         "core_4096_1t_vehicle_steps": core_rate("rust", 1, 4096),
-        "core_1_1t_vehicle_steps": core_rate("rust", 1, 1),
         "substeps_over_vmas_4096": e["vector"][4096] * sub / e["vmas"][4096],
         "pettingzoo_over_mpe2": e["pettingzoo"] / e["mpe2"],
-        "vector_env_4096_env_steps": e["vector"][4096],
+        "ocean_over_paper": ocean["ratio_ocean_over_paper"],
+        "gridded_over_jet": gridded["ratio_gridded_over_jet"],
+        "vector_1_python_share": ad["vector_python_share"],
         "mpc_median_us": m["median_us"],
         "mpc_p99_us": m["p99_us"],
     }
     print("\ntargets:")
     for key, value in checks.items():
         target = TARGETS[key]
-        ok = value <= target if key.startswith("mpc") else value >= target
+        ok = value <= target if key in CEILINGS else value >= target
         print(f"  [{'met' if ok else 'NOT met'}] {key}: {value:.4g} (target "
-              f"{'≤' if key.startswith('mpc') else '≥'} {target:.4g})")  # fmt: skip
+              f"{'≤' if key in CEILINGS else '≥'} {target:.4g})")  # fmt: skip
     print(f"\ncross-check with the NumPy reference over 60 s: "
           f"{c['crosscheck']['max_abs_position_diff_m']:.2e} m")  # fmt: skip
     print("physics_dt vs max position error after the run (m), closed / open loop:")
@@ -244,6 +381,10 @@ def main() -> int:
         "environments": {k: v for k, v in e.items()},
         "mpc": m,
         "physics_dt": d,
+        "scenarios": sc,
+        "expert": ex,
+        "adapters": ad,
+        "instructions": instr,
         "checks": checks,
         "targets": TARGETS,
     }

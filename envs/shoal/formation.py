@@ -284,9 +284,9 @@ class FormationTask:
     def step(self, action: NDArray[np.float64], vector_info: bool = False) -> None:
         """One step; ``vector_info``: the core also builds the Gymnasium vector env's info
         of the step (``_out["vector_info"]``)."""
-        self._out = self.world.task_step(
-            np.asarray(action, dtype=np.float64), state=False, vector_info=vector_info
-        )
+        if not (isinstance(action, np.ndarray) and action.dtype in (np.float32, np.float64)):
+            action = np.asarray(action, dtype=np.float64)
+        self._out = self.world.task_step(action, state=False, vector_info=vector_info)
         self._state = None
 
     @property

@@ -24,8 +24,19 @@ from shoal.formation import (
 )
 from shoal.render import Renderer, TaskRendering, episode_state, require_reset
 
+_FLOATS = (np.dtype(np.float32), np.dtype(np.float64))
 
-def _check_action(action: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
+
+def _check_action(action: Any, shape: tuple[int, ...]) -> NDArray[np.float64] | NDArray[np.float32]:
+    """The action as a float array of `shape`, checked finite: a float32 or float64 array of
+    that shape as it is (the core reads both), anything else converted to float64."""
+    if (
+        type(action) is np.ndarray
+        and action.dtype in _FLOATS
+        and action.shape == shape
+        and np.isfinite(action).all()
+    ):
+        return action
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as e:

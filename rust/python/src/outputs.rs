@@ -49,6 +49,20 @@ const VECTOR_KEYS: [&str; 10] = [
     "diverged",
 ];
 
+/// Their masks' keys.
+const VECTOR_MASKS: [&str; 10] = [
+    "_expert_action",
+    "_slot_distance",
+    "_time",
+    "_reward_formation",
+    "_reward_effort",
+    "_reward_smoothness",
+    "_reward_collision",
+    "_collision",
+    "_out_of_workspace",
+    "_diverged",
+];
+
 /// The Gymnasium vector env's info of a step every env took (one learned follower): every
 /// value as a fresh array, each with its `_key` mask (all true), the masks rows of one fresh
 /// block — what `FormationVectorEnv` hands out, built here in one pass.
@@ -83,8 +97,8 @@ fn vector_info<'py>(
         d.set_item(*key, Array1::from(v.clone()).into_pyarray(py))?;
     }
     let masks = Array2::from_elem((VECTOR_KEYS.len(), e), true).into_pyarray(py);
-    for (i, key) in VECTOR_KEYS.iter().enumerate() {
-        d.set_item(format!("_{key}"), masks.get_item(i)?)?;
+    for (i, key) in VECTOR_MASKS.iter().enumerate() {
+        d.set_item(*key, masks.get_item(i)?)?;
     }
     Ok(d)
 }

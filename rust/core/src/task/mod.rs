@@ -78,6 +78,21 @@ pub struct TaskState {
     noise: Vec<rand_pcg::Pcg64>,
     /// The leader's inertial velocity over the last `leader_delay + 1` steps, per env.
     leader: Vec<VecDeque<[f64; 3]>>,
+    /// The observation's bounds, worked out once (they follow from the config and the
+    /// world's scenario, which do not change under a task).
+    #[serde(skip)]
+    bounds: BoundsCache,
+}
+
+/// A cache of the observation bounds: not part of the task's state (never saved, equal
+/// whatever it holds).
+#[derive(Debug, Clone, Default)]
+struct BoundsCache(std::sync::OnceLock<(Vec<f32>, Vec<f32>)>);
+
+impl PartialEq for BoundsCache {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
 }
 
 /// Everything a step (or a reset) gives the adapters, env-major.
@@ -189,6 +204,7 @@ impl TaskState {
             noise: (0..e).map(|i| stream(i as u64, Purpose::Task)).collect(),
             leader: vec![VecDeque::new(); e],
             config,
+            bounds: BoundsCache::default(),
         })
     }
 
@@ -349,7 +365,10 @@ impl TaskState {
         let (e, a, l) = (world.num_envs(), world.action_dim(), self.learned_len());
         let extras = observation::observation_extras(world);
         let dim = self.observation_dim(world);
-        let (lo, hi) = observation::spec_bounds(a, extras, &self.config.observation);
+        let (lo, hi) = self
+            .bounds
+            .0
+            .get_or_init(|| observation::spec_bounds(a, extras, &self.config.observation));
         let mut out = vec![0.0f32; obs.len()];
         for env in 0..e {
             for li in 0..l {
