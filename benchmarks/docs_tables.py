@@ -467,6 +467,35 @@ def speed_table(r: Results) -> str:
     rows.append(["PettingZoo parallel API, 1 env, actions drawn up front",
                  f"{rate(env['pettingzoo'])} env-steps/s",
                  f"{ratio(env['pettingzoo'] / env['mpe2'])} mpe2 `simple_spread`"])  # fmt: skip
+    sc, ex, ad = b["scenarios"], b["expert"], b["adapters"]
+    oc, gr = sc["ocean"], sc["gridded"]
+    rows.append([f"native vector env, `ocean` / `ocean_v3` over `paper`, {oc['num_envs']} envs",
+                 f"{rate(oc['best']['ocean'])} / {rate(oc['best']['ocean_v3'])} vs "
+                 f"{rate(oc['best']['paper'])} env-steps/s",
+                 f"{ratio(oc['ratio_ocean_over_paper'])} / "
+                 f"{ratio(oc['ratio_ocean_v3_over_paper'])}"])  # fmt: skip
+    rows.append([f"native vector env, the jet on a 1 m / 1 s grid over the jet, "
+                 f"{gr['num_envs']} envs",
+                 f"{rate(gr['best_env_steps_per_s']['gridded'])} vs "
+                 f"{rate(gr['best_env_steps_per_s']['jet'])} env-steps/s",
+                 ratio(gr["ratio_gridded_over_jet"])])  # fmt: skip
+    vs = ex["vehicle_steps_per_s"]
+    rows.append(["core, 4096 envs, 1 thread: the expert not asked for over following every "
+                 "vehicle", f"{rate(vs['not_asked'])} vs {rate(vs['follows_every_vehicle'])}",
+                 ratio(ex["ratio"])])  # fmt: skip
+    us = ad["step_us"]
+    rows.append(["1 env: vector env step / PettingZoo step (the core's `task_step` in it)",
+                 f"{us['vector']:.0f} µs ({us['vector_core']:.0f}) / {us['pettingzoo']:.0f} µs "
+                 f"({us['pettingzoo_core']:.0f})",
+                 f"Python {100 * ad['vector_python_share']:.0f} % / "
+                 f"{100 * ad['pettingzoo_python_share']:.0f} %"])  # fmt: skip
+    if b.get("instructions"):
+        ins = b["instructions"]
+        rows.append(["instructions per vehicle-step (callgrind, 64 envs): expert not asked for / "
+                     "following every vehicle",
+                     f"{ins['not_asked']['instructions_per_vehicle_step']:,.0f} / "
+                     f"{ins['follows_every_vehicle']['instructions_per_vehicle_step']:,.0f}",
+                     ""])  # fmt: skip
     rows.append(["MPC shell, paper scenario",
                  f"median {b['mpc']['median_us']:.0f} µs, p99 {b['mpc']['p99_us']:.0f} µs per "
                  "control step", ""])  # fmt: skip
@@ -486,13 +515,20 @@ def crosscheck(r: Results) -> str:
 SPEED_TARGETS = (  # bench.json's checks key → what the README calls it
     ("core_4096_1t_over_numpy", "≥ {t:g}× NumPy at 4096 envs", ratio),
     ("core_4096_1t_vehicle_steps", "≥ {T} vehicle-steps/s at 4096 envs on one core", rate),
-    ("core_1_1t_vehicle_steps", "a single env ≥ {T}", rate),
     ("substeps_over_vmas_4096", "≥ {t:g}× VMAS per physics substep at 4096 envs", ratio),
     ("pettingzoo_over_mpe2", "PettingZoo ≥ {t:g}× mpe2", ratio),
-    ("vector_env_4096_env_steps", "the vector env ≥ {T} env-steps/s at 4096 envs", rate),
+    ("ocean_over_paper", "`ocean` ≥ {t:g}× `paper`", ratio),
+    ("gridded_over_jet", "the gridded jet ≥ {t:g}× the jet", ratio),
+    (
+        "vector_1_python_share",
+        "Python ≤ {P} of the 1-env vector step",
+        lambda v: f"{100 * v:.0f} %",
+    ),
     ("mpc_median_us", "MPC median ≤ {t:g} µs", lambda v: f"{v:.0f} µs"),
     ("mpc_p99_us", "MPC p99 ≤ {t:g} µs", lambda v: f"{v:.0f} µs"),
 )
+#: Targets that are ceilings (the others are floors).
+SPEED_CEILINGS = ("mpc_median_us", "mpc_p99_us", "vector_1_python_share")
 
 
 def speed_targets(r: Results) -> str:
@@ -500,8 +536,9 @@ def speed_targets(r: Results) -> str:
     parts = []
     for key, text, fmt in SPEED_TARGETS:
         target, value = b["targets"][key], b["checks"][key]
-        ok = value <= target if key.startswith("mpc") else value >= target
-        parts.append(f"{text.format(t=target, T=rate(target))} {met(ok)} ({fmt(value)})")
+        ok = value <= target if key in SPEED_CEILINGS else value >= target
+        label = text.format(t=target, T=rate(target), P=f"{100 * target:.0f} %")
+        parts.append(f"{label} {met(ok)} ({fmt(value)})")
     return "Targets of the speed work and what they measured: " + "; ".join(parts) + "."
 
 
