@@ -159,7 +159,9 @@ def test_missing_values_are_refused_or_still_water_by_policy(tmp_path) -> None:
     write_field(tmp_path / "f.nc", time=TIME, depth=DEPTH, north=NORTH, east=EAST, velocity=vel)
     with xr.open_dataset(tmp_path / "f.nc", mask_and_scale=False) as ds:
         assert float(ds["uo"][0, 5, 5, 5]) == -999.0  # stored as the _FillValue
-    with pytest.raises(shoal.ScenarioError, match=r"f\.nc: variable vo: \d+ missing values"):
+    with pytest.raises(
+        shoal.ScenarioError, match=r"f\.nc: the northward velocity has \d+ missing values"
+    ):
         shoal.World(scenario(tmp_path, 'path = "f.nc"\n'), 1)
     world = shoal.World(scenario(tmp_path, 'path = "f.nc"\nland = "zero"\n'), 1)
     n, e = NORTH[5], EAST[5]
@@ -174,7 +176,7 @@ def test_missing_values_are_refused_or_still_water_by_policy(tmp_path) -> None:
 @pytest.mark.parametrize(
     ("north", "duration", "match"),
     [
-        (np.arange(10.0, 111.0, 10.0), 120.0, r"f\.nc: the field covers 10–80 m along north"),
+        (np.arange(10.0, 111.0, 10.0), 120.0, r"f\.nc: the field covers 10–110 m along north"),
         (NORTH, 300.0, r"covers 0–180 s along time, but .* need 0–300 s"),
     ],
 )
@@ -203,7 +205,7 @@ def test_bad_files_and_keys_get_clear_errors(tmp_path) -> None:
         'path = "f.nc"\nfiles = ["f.nc"]\n': "either `path` or `files`",
         'path = "f.nc"\nrandom_start = -1.0\n': "flow.random_start",
         'path = "f.nc"\nsplit = "test"\n': "held-out `test_files`",
-        'files = ["f.nc"]\ntest_files = ["f.nc"]\n': "also a training file",
+        'files = ["f.nc"]\ntest_files = ["f.nc"]\n': "is the same file as the training file",
         'path = "f.nc"\nspeed = 1.0\n': r"in \[flow\]: an unknown field, expected one of `path`",
         'path = "f.nc"\nland = "ice"\n': r"in \[flow\]: an unknown variant, expected `error`",
         'path = "f.nc"\nstart_time = "yesterday"\n': "not an ISO 8601 date",

@@ -26,6 +26,7 @@ __all__ = [
     "OBS_LEADER_VELOCITY",
     "OBS_PREVIOUS_ACTION",
     "REWARD_WEIGHTS",
+    "STATUS_BEYOND_DATA",
     "STATUS_FAILED",
     "STATUS_NON_FINITE",
     "STATUS_PITCH_SINGULARITY",
@@ -48,6 +49,7 @@ STATUS_RUNNING: int
 STATUS_NON_FINITE: int
 STATUS_PITCH_SINGULARITY: int
 STATUS_FAILED: int
+STATUS_BEYOND_DATA: int
 MAX_VEHICLE_SLOTS: int
 MAX_VEHICLES: int
 MAX_STEP_WORK: int
@@ -239,4 +241,6 @@ def observation_layout(
 def scenario_presets() -> list[str]: ...
 def vehicle_presets() -> list[str]: ...
 def preset_toml(name: str) -> str: ...
-def _register_field_reader(reader: Any, data_dir: str | os.PathLike[str] | None = None) -> None: ...
+def _register_field_reader(
+    reader: Any, data_dir: str | os.PathLike[str] | None = None, digest: Any = None
+) -> None: ...

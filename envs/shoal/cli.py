@@ -457,6 +457,19 @@ def main(argv: list[str] | None = None) -> int:
     try:
         probe = World(args.scenario, 1)
         cfg = tomllib.loads(probe.scenario_toml)
+        flow = cfg.get("flow", {})
+        if (
+            args.steps is not None
+            and flow.get("kind") == "gridded"
+            and flow.get("beyond", "error") == "error"
+            and args.steps * probe.control_dt > probe.duration + 1e-9
+        ):
+            raise ScenarioError(
+                f"--steps {args.steps} flies to {args.steps * probe.control_dt:g} s, past the last "
+                f"record of the current loaded for this scenario (its duration, "
+                f'{probe.duration:g} s): lengthen [time] duration, or set [flow] beyond = "hold" '
+                "to hold the last record"
+            )
         has_formation = "formation" in cfg
         if has_formation and is_ocean(cfg):
             result = run_ocean(args.scenario, args.out, args.seed, args.steps, args.seeds)

@@ -73,19 +73,67 @@ impl Variables {
     }
 }
 
+/// One field of a flow's list: a file, a glob of files (`daily/2024-03-*.nc`, matched in the
+/// file name's folder, sorted), or a list of files: several files are chained along time, in
+/// order (checked monotonic and contiguous by the reader).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum FileSpec {
+    One(String),
+    Chain(Vec<String>),
+}
+
+impl FileSpec {
+    /// The files, in time order.
+    pub fn members(&self) -> &[String] {
+        match self {
+            Self::One(s) => std::slice::from_ref(s),
+            Self::Chain(v) => v,
+        }
+    }
+}
+
+/// What the flow does past the last record of its data (only reachable past the episode's
+/// duration, which the data must cover: `World.step` beyond it, `shoal run --steps`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Beyond {
+    /// The env stops before a step that would fly past the data, with status `beyond_data`.
+    #[default]
+    Error,
+    /// The last record's current holds (the field is frozen).
+    Hold,
+}
+
+/// A field summed onto the flow's own (`[[flow.components]]`): tides, Stokes drift, a second
+/// product. Interpolated onto the flow's grid (linearly in each axis) at load.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Component {
+    /// The component's file (or glob, or chain), applied to every field of the flow.
+    pub path: FileSpec,
+    #[serde(default, skip_serializing_if = "Variables::is_empty")]
+    pub variables: Variables,
+    /// For a component without depth (surface Stokes drift): its value decays as
+    /// exp(−depth / depth_decay) below the surface (m > 0); without it, uniform in depth.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_decay: Option<f64>,
+}
+
 /// `[flow] kind = "gridded"`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct GriddedFlow {
-    /// One field file (shorthand for `files = [path]`).
+    /// One field (shorthand for `files = [path]`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub path: Option<String>,
+    pub path: Option<FileSpec>,
     /// The training fields: each env draws one at reset (seeded).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub files: Vec<String>,
-    /// Held-out fields, flown instead with `split = "test"`.
+    pub files: Vec<FileSpec>,
+    /// Held-out fields, flown instead with `split = "test"`: none may be a training file, by
+    /// path, link or content.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub test_files: Vec<String>,
+    pub test_files: Vec<FileSpec>,
     #[serde(default)]
     pub split: Split,
     /// Geographic files: the (latitude, longitude) in degrees of the workspace's origin
@@ -99,6 +147,11 @@ pub struct GriddedFlow {
     pub variables: Variables,
     #[serde(default)]
     pub land: LandPolicy,
+    #[serde(default)]
+    pub beyond: Beyond,
+    /// Fields summed onto this one (tides, Stokes drift …).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub components: Vec<Component>,
     /// Each env's episode starts a uniform draw in [0, random_start] s later in the field.
     #[serde(default)]
     pub random_start: f64,
@@ -113,7 +166,7 @@ pub struct GriddedFlow {
 
 impl GriddedFlow {
     /// The files of the split in use.
-    pub fn flown(&self) -> &[String] {
+    pub fn flown(&self) -> &[FileSpec] {
         match self.split {
             Split::Train => &self.files,
             Split::Test => &self.test_files,
@@ -163,8 +216,12 @@ pub struct RawField {
 /// What the core asks of a field reader.
 #[derive(Debug, Clone, Serialize)]
 pub struct FieldRequest<'a> {
-    /// The file, absolute.
+    /// The field's first file, absolute (what messages name).
     pub file: &'a Path,
+    /// Its files in time order (one, or a chain), absolute.
+    pub files: &'a [PathBuf],
+    /// Each of `config.components`' files (absolute), in the same order.
+    pub components: &'a [Vec<PathBuf>],
     pub config: &'a GriddedFlow,
     /// The region the field must cover; the reader may cut the file down to it (keeping one
     /// node beyond each side where the file has one).
@@ -184,6 +241,11 @@ impl FieldRequest<'_> {
 pub trait FieldReader: Send + Sync {
     /// Read one file for `request`; errors name the file and the variable.
     fn read(&self, request: &FieldRequest<'_>) -> Result<RawField, ScenarioError>;
+    /// The SHA-256 (hex) of a file's bytes, when the reader computes one: worlds built from
+    /// the same content, configuration and region then share one field in memory.
+    fn digest(&self, _file: &Path) -> Result<Option<String>, ScenarioError> {
+        Ok(None)
+    }
     /// The folder that relative field paths of presets and of TOML text without a folder
     /// resolve against.
     fn data_dir(&self) -> Option<PathBuf> {
@@ -445,6 +507,12 @@ impl GridField {
         ]
     }
 
+    /// The time of the last record (s on the field's axis), or `None` for a steady field.
+    pub fn last_time(&self) -> Option<f64> {
+        let t = &self.time.nodes;
+        (t.len() > 1).then(|| t[t.len() - 1])
+    }
+
     /// Stored velocity components.
     pub fn len(&self) -> usize {
         self.values.len()
@@ -579,6 +647,7 @@ pub struct GridFields {
     pub fields: Vec<Arc<GridField>>,
     pub random_start: f64,
     pub random_offset: [f64; 2],
+    pub beyond: Beyond,
 }
 
 impl GridFields {
@@ -622,6 +691,16 @@ impl GridFields {
         cell.map(|(_, _, w)| w)
     }
 
+    /// Whether flying to time `t` under window `w` would pass the last record of its field
+    /// while the flow refuses to (`beyond = "error"`).
+    pub fn ends_before(&self, t: f64, w: &[f64; 4]) -> bool {
+        let i = (w[3] as usize).min(self.fields.len() - 1);
+        self.beyond == Beyond::Error
+            && self.fields[i]
+                .last_time()
+                .is_some_and(|last| t + w[0] > last + 1e-9 * last.abs().max(1.0))
+    }
+
     /// The field, the position and the time in it that window `w` maps (`p`, `t`) to.
     #[inline(always)]
     pub fn locate(&self, p: [f64; 3], t: f64, w: &[f64; 4]) -> (&GridField, [f64; 3], f64) {
@@ -630,15 +709,64 @@ impl GridFields {
     }
 }
 
+/// Whether a file name is a glob pattern (`*`, `?` or `[…]` in its last component).
+fn is_pattern(name: &str) -> bool {
+    Path::new(name)
+        .file_name()
+        .and_then(|f| f.to_str())
+        .is_some_and(|f| f.contains(['*', '?', '[']))
+}
+
+/// Shell-style matching of one file name: `*` any run, `?` one character, `[abc]`/`[a-z]`
+/// (`[!…]` negated) one of a set.
+fn matches(pattern: &[char], name: &[char]) -> bool {
+    match pattern.first() {
+        None => name.is_empty(),
+        Some('*') => (0..=name.len()).any(|i| matches(&pattern[1..], &name[i..])),
+        Some('?') => !name.is_empty() && matches(&pattern[1..], &name[1..]),
+        Some('[') => {
+            let Some(end) = pattern.iter().skip(2).position(|&c| c == ']').map(|i| i + 2) else {
+                return name.first() == Some(&'[') && matches(&pattern[1..], &name[1..]);
+            };
+            let Some(&c) = name.first() else {
+                return false;
+            };
+            let (neg, set) = match pattern[1] {
+                '!' | '^' => (true, &pattern[2..end]),
+                _ => (false, &pattern[1..end]),
+            };
+            let mut hit = false;
+            let mut i = 0;
+            while i < set.len() {
+                if i + 2 < set.len() && set[i + 1] == '-' {
+                    hit |= set[i] <= c && c <= set[i + 2];
+                    i += 3;
+                } else {
+                    hit |= set[i] == c;
+                    i += 1;
+                }
+            }
+            hit != neg && matches(&pattern[end + 1..], &name[1..])
+        }
+        Some(&p) => name.first() == Some(&p) && matches(&pattern[1..], &name[1..]),
+    }
+}
+
+/// Whether a path is a field a reader can open: a file, or a Zarr store (a folder).
+fn is_field(p: &Path) -> bool {
+    p.is_file() || (p.is_dir() && p.extension().is_some_and(|e| e == "zarr"))
+}
+
 /// Resolve a field path: absolute as given; relative against the scenario's folder, then
 /// against the reader's data folder (where the shipped fields live; presets and text without a
-/// folder have only that).
+/// folder have only that). A glob resolves to the files it matches in the first folder where
+/// it matches any, sorted by name.
 fn resolve(
     name: &str,
     base_dir: Option<&Path>,
     reader: &Reader,
     field: &str,
-) -> Result<PathBuf, ScenarioError> {
+) -> Result<Vec<PathBuf>, ScenarioError> {
     let p = Path::new(name);
     let candidates: Vec<PathBuf> = if p.is_absolute() {
         vec![p.to_path_buf()]
@@ -656,8 +784,55 @@ fn resolve(
             format!("{name:?} is relative and there is no folder to resolve it against"),
         ));
     }
-    match candidates.iter().find(|c| c.is_file()) {
-        Some(c) => Ok(std::path::absolute(c).unwrap_or_else(|_| c.clone())),
+    let absolute = |c: &Path| std::path::absolute(c).unwrap_or_else(|_| c.to_path_buf());
+    if is_pattern(name) {
+        for c in &candidates {
+            let (Some(dir), Some(pat)) = (c.parent(), c.file_name().and_then(|f| f.to_str()))
+            else {
+                continue;
+            };
+            let pat: Vec<char> = pat.chars().collect();
+            let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
+                .into_iter()
+                .flatten()
+                .flatten()
+                .map(|e| e.path())
+                .filter(|f| {
+                    f.file_name()
+                        .and_then(|n| n.to_str())
+                        .is_some_and(|n| matches(&pat, &n.chars().collect::<Vec<_>>()))
+                        && is_field(f)
+                })
+                .map(|f| absolute(&f))
+                .collect();
+            if !found.is_empty() {
+                found.sort();
+                if found.len() > MAX_FILES {
+                    return Err(ScenarioError::invalid(
+                        field,
+                        format!(
+                            "{name:?} matches {} files, more than the limit of {MAX_FILES}",
+                            found.len()
+                        ),
+                    ));
+                }
+                return Ok(found);
+            }
+        }
+        return Err(ScenarioError::invalid(
+            field,
+            format!(
+                "no field file matches {name:?} (looked in {})",
+                candidates
+                    .iter()
+                    .filter_map(|c| c.parent().map(|d| d.display().to_string()))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        ));
+    }
+    match candidates.iter().find(|c| is_field(c)) {
+        Some(c) => Ok(vec![absolute(c)]),
         None => Err(ScenarioError::invalid(
             field,
             format!(
@@ -680,19 +855,29 @@ pub(crate) fn absolutize(flow: &mut toml::Table, dir: &Path) {
     }
     let fix = |s: &mut String| {
         let p = Path::new(s.as_str());
-        if p.is_relative() && dir.join(p).is_file() {
-            *s = dir.join(p).display().to_string();
+        let j = dir.join(p);
+        let here = is_field(&j) || (is_pattern(s) && j.parent().is_some_and(Path::is_dir));
+        if p.is_relative() && here {
+            *s = j.display().to_string();
         }
     };
-    if let Some(toml::Value::String(s)) = flow.get_mut("path") {
-        fix(s);
+    // A string, or an array of strings and arrays of strings (chains), at any depth.
+    fn walk(v: &mut toml::Value, fix: &dyn Fn(&mut String)) {
+        match v {
+            toml::Value::String(s) => fix(s),
+            toml::Value::Array(a) => a.iter_mut().for_each(|v| walk(v, fix)),
+            _ => {}
+        }
     }
-    for key in ["files", "test_files"] {
-        if let Some(toml::Value::Array(a)) = flow.get_mut(key) {
-            for v in a.iter_mut() {
-                if let toml::Value::String(s) = v {
-                    fix(s);
-                }
+    for key in ["path", "files", "test_files"] {
+        if let Some(v) = flow.get_mut(key) {
+            walk(v, &fix);
+        }
+    }
+    if let Some(toml::Value::Array(parts)) = flow.get_mut("components") {
+        for part in parts {
+            if let Some(v) = part.get_mut("path") {
+                walk(v, &fix);
             }
         }
     }
@@ -722,9 +907,117 @@ fn check_config(g: &GriddedFlow) -> Result<(), ScenarioError> {
     Ok(())
 }
 
+/// Most files a flow lists (over its fields' chains, its test fields and its components).
+pub const MAX_FILES: usize = 1024;
+
+/// Fields already in memory, by content and request: worlds built from the same files,
+/// configuration and region (vector envs of Gymnasium envs, resets, tests) share one copy.
+/// Held weakly: a field lives as long as a world flies it.
+static SHARED: std::sync::Mutex<Vec<(String, std::sync::Weak<GridField>)>> =
+    std::sync::Mutex::new(Vec::new());
+
+fn shared(key: &str) -> Option<Arc<GridField>> {
+    let mut cache = SHARED
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    cache.retain(|(_, w)| w.strong_count() > 0);
+    cache
+        .iter()
+        .find(|(k, _)| k == key)
+        .and_then(|(_, w)| w.upgrade())
+}
+
+fn share(key: String, field: &Arc<GridField>) {
+    SHARED
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+        .push((key, Arc::downgrade(field)));
+}
+
+/// Whether two files hold the same bytes (files of equal size only are read).
+fn same_content(a: &Path, b: &Path) -> std::io::Result<bool> {
+    use std::io::Read;
+    if std::fs::metadata(a)?.len() != std::fs::metadata(b)?.len() {
+        return Ok(false);
+    }
+    let (mut fa, mut fb) = (std::fs::File::open(a)?, std::fs::File::open(b)?);
+    let (mut ba, mut bb) = (vec![0u8; 1 << 20], vec![0u8; 1 << 20]);
+    loop {
+        let n = fa.read(&mut ba)?;
+        if n == 0 {
+            return Ok(true);
+        }
+        fb.read_exact(&mut bb[..n])?;
+        if ba[..n] != bb[..n] {
+            return Ok(false);
+        }
+    }
+}
+
+/// Refuse held-out fields that are training fields under another name: the same file by a
+/// resolved real path (`..`, symlinks, hard links) or by content (a copy).
+fn check_held_out(train: &[FileSpec], test: &[FileSpec]) -> Result<(), ScenarioError> {
+    let real = |f: &String| std::fs::canonicalize(f).unwrap_or_else(|_| PathBuf::from(f));
+    let trained: Vec<(&String, PathBuf)> = train
+        .iter()
+        .flat_map(FileSpec::members)
+        .map(|f| (f, real(f)))
+        .collect();
+    for t in test.iter().flat_map(FileSpec::members) {
+        let rt = real(t);
+        for (f, rf) in &trained {
+            let why = if rt == *rf {
+                Some("is the same file as")
+            } else if rt.is_file() && rf.is_file() && same_content(&rt, rf).unwrap_or(false) {
+                Some("holds the same bytes as")
+            } else {
+                None
+            };
+            if let Some(why) = why {
+                return Err(ScenarioError::invalid(
+                    "flow.test_files",
+                    format!(
+                        "{t} {why} the training file {f}: held-out fields must not be trained on"
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Resolve a list of fields (globs expanded; a glob of several files becomes a chain).
+fn resolve_all(
+    list: &mut [FileSpec],
+    name: &str,
+    base_dir: Option<&Path>,
+    reader: &Reader,
+) -> Result<(), ScenarioError> {
+    for (i, spec) in list.iter_mut().enumerate() {
+        let mut out = Vec::new();
+        for (j, f) in spec.members().iter().enumerate() {
+            let field = match spec {
+                FileSpec::One(_) => format!("{name}[{i}]"),
+                FileSpec::Chain(_) => format!("{name}[{i}][{j}]"),
+            };
+            out.extend(
+                resolve(f, base_dir, reader, &field)?
+                    .into_iter()
+                    .map(|p| p.display().to_string()),
+            );
+        }
+        *spec = if out.len() == 1 {
+            FileSpec::One(out.remove(0))
+        } else {
+            FileSpec::Chain(out)
+        };
+    }
+    Ok(())
+}
+
 /// Resolve the files of a gridded flow, read them through the registered reader and check
-/// them; the configuration comes back self-contained (absolute paths, `path` folded into
-/// `files`, every flown file's SHA-256 pinned).
+/// them; the configuration comes back self-contained (absolute paths, globs expanded, `path`
+/// folded into `files`, every file's SHA-256 pinned).
 pub fn load(
     g: &mut GriddedFlow,
     base_dir: Option<&Path>,
@@ -755,27 +1048,28 @@ pub fn load(
         ));
     }
     let reader = reader()?;
-    let absolute = |list: &mut Vec<String>, name: &str| -> Result<(), ScenarioError> {
-        if list.len() > 1024 {
-            return Err(ScenarioError::invalid(
-                format!("flow.{name}"),
-                format!("{} files, more than the limit of 1024", list.len()),
-            ));
-        }
-        for (i, f) in list.iter_mut().enumerate() {
-            let p = resolve(f, base_dir, &reader, &format!("flow.{name}[{i}]"))?;
-            *f = p.display().to_string();
-        }
-        Ok(())
-    };
-    absolute(&mut g.files, "files")?;
-    absolute(&mut g.test_files, "test_files")?;
-    if let Some(f) = g.test_files.iter().find(|f| g.files.contains(f)) {
+    resolve_all(&mut g.files, "flow.files", base_dir, &reader)?;
+    resolve_all(&mut g.test_files, "flow.test_files", base_dir, &reader)?;
+    for (i, c) in g.components.iter_mut().enumerate() {
+        let mut one = [c.path.clone()];
+        resolve_all(&mut one, &format!("flow.components[{i}].path"), base_dir, &reader)?;
+        let [p] = one;
+        c.path = p;
+    }
+    let listed = g
+        .files
+        .iter()
+        .chain(&g.test_files)
+        .chain(g.components.iter().map(|c| &c.path))
+        .map(|f| f.members().len())
+        .sum::<usize>();
+    if listed > MAX_FILES {
         return Err(ScenarioError::invalid(
-            "flow.test_files",
-            format!("{f} is also a training file: held-out fields must not be trained on"),
+            "flow.files",
+            format!("{listed} files, more than the limit of {MAX_FILES}"),
         ));
     }
+    check_held_out(&g.files, &g.test_files)?;
     // Pins given with relative paths resolve like the files.
     let mut pins = BTreeMap::new();
     for (k, v) in std::mem::take(&mut g.sha256) {
@@ -794,40 +1088,96 @@ pub fn load(
         pins.insert(key, v);
     }
     let region = g.region(lo, hi, duration);
+    let components: Vec<Vec<PathBuf>> = g
+        .components
+        .iter()
+        .map(|c| c.path.members().iter().map(PathBuf::from).collect())
+        .collect();
+    let mut unpinned = g.clone();
+    unpinned.sha256.clear();
+    let config = serde_json::to_string(&unpinned).expect("a flow configuration serialises");
     let mut budget = MAX_GRID_VALUES;
     let mut fields = Vec::new();
-    for f in g.flown().to_vec() {
-        let path = PathBuf::from(&f);
-        let request = FieldRequest {
-            file: &path,
-            config: g,
-            region,
-            max_values: budget,
+    for spec in g.flown().to_vec() {
+        let files: Vec<PathBuf> = spec.members().iter().map(PathBuf::from).collect();
+        let path = files[0].clone();
+        // The content of every file this field is made of, checked against the pins.
+        let mut digests = Vec::new();
+        for f in files.iter().chain(components.iter().flatten()) {
+            let key = f.display().to_string();
+            let Some(d) = reader.digest(f)? else {
+                digests.clear();
+                break;
+            };
+            check_pin(&pins, &key, &d)?;
+            digests.push(d);
+        }
+        let key = (!digests.is_empty())
+            .then(|| format!("{}|{config}|{region:?}", digests.join(",")));
+        let field = if let Some(f) = key.as_deref().and_then(shared) {
+            f
+        } else {
+            let request = FieldRequest {
+                file: &path,
+                files: &files,
+                components: &components,
+                config: g,
+                region,
+                max_values: budget,
+            };
+            let raw = reader.read(&request)?;
+            if files.len() == 1 && components.is_empty() {
+                check_pin(&pins, &spec.members()[0], &raw.sha256)?;
+            }
+            let f = Arc::new(GridField::new(&path, raw, &region)?);
+            if let Some(k) = key {
+                share(k, &f);
+            }
+            f
         };
-        let raw = reader.read(&request)?;
-        if let Some(want) = pins.get(&f)
-            && !want.eq_ignore_ascii_case(&raw.sha256)
-        {
+        if field.len() > budget {
             return Err(ScenarioError::invalid(
-                "flow.sha256",
+                "flow.files",
                 format!(
-                    "{f} changed since it was pinned (SHA-256 {} ≠ {want}): restore the file \
-                     or build a new world from the scenario",
-                    raw.sha256
+                    "{}: the fields of this flow hold more than the limit of {MAX_GRID_VALUES} \
+                     values together; cut the files down to the workspace and the episode",
+                    path.display()
                 ),
             ));
         }
-        let field = GridField::new(&path, raw, &region)?;
-        budget = budget.saturating_sub(field.len());
-        pins.insert(f.clone(), field.sha256.clone());
-        fields.push(Arc::new(field));
+        budget -= field.len();
+        for (f, d) in files.iter().chain(components.iter().flatten()).zip(&digests) {
+            pins.insert(f.display().to_string(), d.clone());
+        }
+        if digests.is_empty() && files.len() == 1 {
+            pins.insert(spec.members()[0].clone(), field.sha256.clone());
+        }
+        fields.push(field);
     }
     g.sha256 = pins;
     Ok(GridFields {
         fields,
         random_start: g.random_start,
         random_offset: g.random_offset,
+        beyond: g.beyond,
     })
+}
+
+fn check_pin(
+    pins: &BTreeMap<String, String>,
+    file: &str,
+    digest: &str,
+) -> Result<(), ScenarioError> {
+    match pins.get(file) {
+        Some(want) if !want.eq_ignore_ascii_case(digest) => Err(ScenarioError::invalid(
+            "flow.sha256",
+            format!(
+                "{file} changed since it was pinned (SHA-256 {digest} ≠ {want}): restore the \
+                 file or build a new world from the scenario"
+            ),
+        )),
+        _ => Ok(()),
+    }
 }
 
 #[cfg(test)]

@@ -37,6 +37,10 @@ pub enum Status {
     /// An internal error (a bug) while stepping this env: its vehicles hold their state from
     /// before the step; the other envs stepped normally (docs/robustness.md).
     Failed = 3,
+    /// The next step would fly past the last record of the env's gridded current (`[flow]
+    /// beyond = "error"`, the default): the env stops before it; its state is the last one
+    /// inside the data.
+    BeyondData = 4,
 }
 
 /// The randomised parameters of one episode.

@@ -11,7 +11,29 @@ use shoal_core::grid::{FieldReader, FieldRequest, RawField};
 
 struct PyReader {
     func: Py<PyAny>,
+    digest: Option<Py<PyAny>>,
     data_dir: Option<PathBuf>,
+}
+
+/// A Python error from the reader as the core's error: the reader's own `ScenarioError`s
+/// name the file already; Ctrl-C, SystemExit and MemoryError are stashed for the caller as
+/// they are; anything else (a corrupt file, an I/O error) is named here.
+fn reader_error(py: Python<'_>, file: &std::path::Path, e: PyErr) -> CoreScenarioError {
+    let msg = e.value(py).to_string();
+    let passes = !e.is_instance_of::<pyo3::exceptions::PyException>(py)
+        || e.is_instance_of::<pyo3::exceptions::PyMemoryError>(py);
+    if passes {
+        crate::error::stash(e);
+        return CoreScenarioError::Memory(format!("{}: reading was interrupted", file.display()));
+    }
+    if e.is_instance_of::<crate::error::ScenarioError>(py) {
+        return CoreScenarioError::invalid("flow.files", msg);
+    }
+    let kind = e
+        .get_type(py)
+        .name()
+        .map_or("error".into(), |n| n.to_string());
+    invalid(file, format!("cannot be read ({kind}: {msg})"))
 }
 
 fn invalid(file: &std::path::Path, msg: impl std::fmt::Display) -> CoreScenarioError {
@@ -23,6 +45,15 @@ impl PyReader {
         let json = py.import("json")?;
         let request = PyDict::new(py);
         request.set_item("file", r.file.display().to_string())?;
+        let text = |f: &PathBuf| f.display().to_string();
+        request.set_item("files", r.files.iter().map(text).collect::<Vec<_>>())?;
+        request.set_item(
+            "components",
+            r.components
+                .iter()
+                .map(|c| c.iter().map(text).collect::<Vec<_>>())
+                .collect::<Vec<_>>(),
+        )?;
         request.set_item("config", json.call_method1("loads", (r.config_json(),))?)?;
         let region = PyDict::new(py);
         region.set_item("north", r.region.north.to_vec())?;
@@ -45,30 +76,7 @@ impl FieldReader for PyReader {
         Python::attach(|py| {
             let out = match self.call(py, r) {
                 Ok(o) => o,
-                Err(e) => {
-                    // The reader's own errors name the file already; anything else (a
-                    // corrupt file, an I/O error) is named here.
-                    let is_ours = e.is_instance_of::<crate::error::ScenarioError>(py);
-                    let msg = e.value(py).to_string();
-                    let passes = !e.is_instance_of::<pyo3::exceptions::PyException>(py)
-                        || e.is_instance_of::<pyo3::exceptions::PyMemoryError>(py);
-                    if passes {
-                        // Ctrl-C, SystemExit, MemoryError: the caller gets them as they are.
-                        crate::error::stash(e);
-                        return Err(CoreScenarioError::Memory(format!(
-                            "{}: reading was interrupted",
-                            r.file.display()
-                        )));
-                    }
-                    if is_ours {
-                        return Err(CoreScenarioError::invalid("flow.files", msg));
-                    }
-                    let kind = e
-                        .get_type(py)
-                        .name()
-                        .map_or("error".into(), |n| n.to_string());
-                    return Err(invalid(r.file, format!("cannot be read ({kind}: {msg})")));
-                }
+                Err(e) => return Err(reader_error(py, r.file, e)),
             };
             let get = || -> PyResult<RawField> {
                 let v: PyReadonlyArrayDyn<'_, f32> = out.get_item("velocity")?.extract()?;
@@ -100,18 +108,38 @@ impl FieldReader for PyReader {
         })
     }
 
+    fn digest(&self, file: &std::path::Path) -> Result<Option<String>, CoreScenarioError> {
+        let Some(f) = &self.digest else {
+            return Ok(None);
+        };
+        Python::attach(|py| {
+            f.bind(py)
+                .call1((file.display().to_string(),))
+                .and_then(|d| d.extract::<String>())
+                .map(Some)
+                .map_err(|e| reader_error(py, file, e))
+        })
+    }
+
     fn data_dir(&self) -> Option<PathBuf> {
         self.data_dir.clone()
     }
 }
 
 /// Register the callable that reads gridded flow files: `reader(request) -> dict` (see
-/// `shoal.currents.read_field`); relative field paths of presets resolve against `data_dir`.
+/// `shoal.currents.read_field`), and `digest(path) -> str`, the SHA-256 of a file's content
+/// (worlds of the same content, configuration and region share one field); relative field
+/// paths of presets resolve against `data_dir`.
 #[pyfunction]
-#[pyo3(signature = (reader, data_dir = None))]
-pub(crate) fn _register_field_reader(reader: Py<PyAny>, data_dir: Option<PathBuf>) {
+#[pyo3(signature = (reader, data_dir = None, digest = None))]
+pub(crate) fn _register_field_reader(
+    reader: Py<PyAny>,
+    data_dir: Option<PathBuf>,
+    digest: Option<Py<PyAny>>,
+) {
     shoal_core::grid::set_reader(std::sync::Arc::new(PyReader {
         func: reader,
+        digest,
         data_dir,
     }));
 }

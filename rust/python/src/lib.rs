@@ -57,6 +57,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("SimulationError", py.get_type::<SimulationError>())?;
     m.add("InternalError", py.get_type::<InternalError>())?;
     m.add("STATUS_FAILED", 3u8)?;
+    m.add("STATUS_BEYOND_DATA", 4u8)?;
     limits(m)?;
     m.add("STATUS_RUNNING", 0u8)?;
     m.add("STATUS_NON_FINITE", 1u8)?;

@@ -420,7 +420,7 @@ impl TaskState {
             diverged: world
                 .envs()
                 .iter()
-                .map(|s| s.status != Status::Running)
+                .map(|s| !matches!(s.status, Status::Running | Status::BeyondData))
                 .collect(),
             time: (0..e).map(|i| world.time(i)).collect(),
             ..TaskOutputs::default()
@@ -472,7 +472,8 @@ impl TaskState {
         out.truncated = (0..e)
             .map(|i| {
                 action.is_some()
-                    && self.steps[i] >= self.config.max_episode_steps
+                    && (self.steps[i] >= self.config.max_episode_steps
+                        || world.envs()[i].status == Status::BeyondData)
                     && !out.terminated[i]
             })
             .collect();

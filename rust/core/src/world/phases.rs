@@ -35,6 +35,13 @@ pub(crate) fn control_phase(sc: &Scenario, env: &mut EnvState, actions: &[f64]) 
     if env.status != Status::Running {
         return false;
     }
+    if let Some(g) = sc.flow.grid() {
+        let end = (env.step + sc.substeps as u64) as f64 * sc.physics_dt();
+        if g.ends_before(end, &env.gm) {
+            env.status = Status::BeyondData;
+            return false;
+        }
+    }
     assert!(
         env.fault != Some(Fault::Control),
         "injected fault in the controllers (test)"
