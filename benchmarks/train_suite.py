@@ -39,8 +39,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import shoal.tasks
-
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results" / "suite"
 CLI = [str(Path(sys.executable).with_name("shoal-agents"))]
@@ -165,53 +163,20 @@ TRAIN = {
 
 
 def rebench(labels: list[str], results: Path) -> None:
-    """Re-fly the rows ``labels`` of ``results/bench.json`` and keep the others: it first
-    re-flies the reference (adaptive SMC) row and refuses unless its episodes equal the stored
-    ones (the kept rows are then what this code flies), then writes what the whole bench
-    command would (every interval is bootstrapped from its own seed)."""
-    import tempfile
+    """Re-fly the rows ``labels`` of ``results/bench.json`` and keep the others
+    (``shoal_agents.bench.rebench``: the same as ``shoal-agents bench --rebench LABEL --out
+    RESULTS``): it first re-flies the reference (adaptive SMC) row and refuses unless its
+    episodes equal the stored ones, then writes the three files as one set. A missing or
+    damaged bench.json, an unknown row or a row whose models are gone is one line on stderr,
+    exit status 2."""
+    from shoal_agents.bench import rebench as refly
 
-    from shoal_agents.bench import (
-        METRICS,
-        REFERENCE,
-        bench,
-        parse_entries,
-        summarize,
-        write_results,
-    )
-    from shoal_agents.evaluation import json_safe
-
-    stored = json.loads((results / "bench.json").read_text())
-    entries = parse_entries([f"{x['label']}={x['spec']}" for x in stored["policies"]])
-    unknown = set(labels) - {e.label for e in entries}
-    if unknown:
-        raise SystemExit(f"no rows {sorted(unknown)} in {results / 'bench.json'}")
-    fly = [f"{e.label}={e.spec}" for e in entries if e.label in labels or e.label == REFERENCE]
-    tasks = list(stored["tasks"])
-    with tempfile.TemporaryDirectory() as tmp:
-        fresh = json_safe(bench(tasks, fly, Path(tmp), episodes=stored["episodes"],
-                                reps=stored["reps"], skip_missing=True))  # fmt: skip
-    rows: dict[str, dict[str, list[dict[str, object]]]] = {}
-    for t in tasks:
-        ref = stored["results"][t][REFERENCE]["episodes"]
-        if fresh["results"][t][REFERENCE]["episodes"] != ref:
-            raise SystemExit(f"{t}: the reference's episodes differ from the stored ones: the "
-                             "stored suite is stale, run the whole bench command")  # fmt: skip
-        rows[t] = {}
-        for e in entries:
-            src = fresh if e.label in labels else stored
-            cell = src["results"][t].get(e.label)
-            if cell is None:
-                continue
-            # JSON's None is an ended episode's ∞ (json_safe); summarize wants the ∞ back.
-            rows[t][e.label] = [{k: (math.inf if k in METRICS and v is None else v)
-                                 for k, v in x.items()} for x in cell["episodes"]]  # fmt: skip
-    result = summarize([shoal.tasks.get(t) for t in tasks], entries, rows, stored["episodes"],
-                       stored["reps"])  # fmt: skip
-    if "episode_nodes" in stored:
-        result["episode_nodes"] = stored["episode_nodes"]
-    write_results(result, results)
-    print(f"re-flew {labels} on {len(tasks)} tasks into {results}")
+    try:
+        result = refly(labels, results)
+    except (ValueError, OSError) as err:
+        print(f"train_suite.py: {' '.join(str(err).split())}", file=sys.stderr)
+        raise SystemExit(2) from None
+    print(f"re-flew {labels} on {len(result['tasks'])} tasks into {results}")
 
 
 def plot_curves(results: Path) -> Path | None:

@@ -86,8 +86,9 @@ FLOORS: dict[str, dict[str, int]] = {
     },
     "agents/shoal_agents": {
         # Being restructured concurrently (the dataset package, loading.py are new): edit freely.
-        # 1 ground: versions, configs, the Ray cluster helper, the policy classes, the MLP
-        "version": 1, "config": 1, "cluster": 1, "policies": 1, "mlp": 1,
+        # 1 ground: versions, configs, the Ray cluster helper, the policy classes, the MLP, the
+        # atomic writer of results files
+        "version": 1, "config": 1, "cluster": 1, "policies": 1, "mlp": 1, "files": 1,
         # 2 evaluation; 3 the dataset's modules (along the floor, acyclic), 4 its package
         "evaluation": 2,
         "dataset.*": 3, "dataset": 4,

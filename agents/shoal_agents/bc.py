@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from shoal_agents.dataset import load, load_minari
+from shoal_agents.files import atomic_write
 from shoal_agents.mlp import (
     STD_FLOOR,
     MemoryAct,
@@ -219,7 +220,7 @@ def train_bc(
         "dagger": int(dagger),
         "samples": len(x),
     }
-    torch.save(blob, out)
+    atomic_write(out, lambda f: torch.save(blob, f))
     return {"samples": len(x), "losses": losses, "bc_epochs": bc_epochs, "out": str(out)}
 
 

@@ -23,14 +23,17 @@ IQM and its bootstrap run over all of them (runs = training seeds × episodes).
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import math
+import numbers
+import os
 import sys
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 from shoal.tasks import LOWER_IS_BETTER, METRICS, Task, get, world_seed
@@ -44,8 +47,9 @@ from shoal_agents.evaluation import (
     run_episode,
     run_episodes,
 )
+from shoal_agents.files import check_out_folder, replace_set
 from shoal_agents.loading import load_policy, policy_on_node, policy_ref
-from shoal_agents.policies import Policy
+from shoal_agents.policies import Policy, PolicyError
 from shoal_agents.version import versions
 
 #: The reference policy of the probability-of-improvement matrix.
@@ -54,7 +58,11 @@ REFERENCE = "adaptive_smc"
 #: and move a CI bound by well under its width here).
 REPS = 2000
 CI_SEED = 0
-BENCH_FORMAT = "shoal-bench.results/1"
+#: Format 2 records the run id (``run_id``) bench.md and bench.png carry.
+BENCH_FORMAT = "shoal-bench.results/2"
+READABLE_BENCH_FORMATS = (BENCH_FORMAT, "shoal-bench.results/1")
+#: The most bootstrap resamples ``bench`` takes (each CI's cost grows with them).
+MAX_REPS = 1_000_000
 
 
 @dataclass
@@ -73,8 +81,10 @@ class Entry:
             return [self.spec]
         return [s.replace("{task}", task) for s in self.spec.split(",")]
 
-    def load(self, spec: str) -> Policy:
-        return self.policy if self.policy is not None else load_policy(spec)
+    def load(self, spec: str, inference_budget: float | None = None) -> Policy:
+        if self.policy is not None:
+            return self.policy
+        return load_policy(spec, inference_budget=inference_budget)
 
 
 PolicyItem = str | tuple[str, Any]
@@ -105,6 +115,9 @@ def parse_entries(items: list[PolicyItem]) -> list[Entry]:
                 raise ValueError(f"policy {item!r}: expected (LABEL, a Python policy)")
             out.append(Entry(item[0], "<python>", as_policy(item[0], item[1])))
             continue
+        if not isinstance(item, str):
+            raise TypeError(f"a policy is SPEC, LABEL=SPEC or (LABEL, a Python policy), got "
+                            f"{type(item).__name__} {item!r:.60}")  # fmt: skip
         label, sep, spec = item.partition("=")
         if not sep:
             label, spec = item, item
@@ -293,44 +306,80 @@ def improvement_seeds(
     return point, lo, hi
 
 
-def bench(
-    tasks: list[str], policies: list[PolicyItem], out: Path, *, episodes: int = 10,
-    reps: int = REPS, progress: bool | None = None, backend: str = "local",
-    address: str | None = None, skip_missing: bool = False,
-) -> dict[str, Any]:  # fmt: skip
-    """Fly ``policies`` on ``tasks`` and write ``out/bench.json``, ``bench.md``, ``bench.png``.
-    Every task and policy is loaded and checked before anything is flown or written: a
-    ``ValueError`` (an unknown task, a policy that cannot act in a task) leaves ``out`` alone.
+def _count(name: str, value: Any, low: int, high: int | None = None) -> int:
+    """An int argument of ``bench`` within [low, high]: a ``TypeError`` for a bool or a
+    non-integer, a ``ValueError`` naming ``name`` outside the range."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an int, got {type(value).__name__} {value!r}")
+    value = int(value)
+    if value < low or (high is not None and value > high):
+        top = "" if high is None else f" and ≤ {high:_}"
+        raise ValueError(f"{name} must be an int ≥ {low}{top}, got {value!r}")
+    return value
 
-    ``backend="ray"``: every (task, policy, seed) episode is a Ray task on the cluster
-    ``address`` (or ``RAY_ADDRESS``, or a local Ray) reaches; model files are shipped by
-    value. An episode's numbers depend on the policy, the task and the seeds it is flown with
-    (``EPISODE_BATCH`` at a time, on both backends), so ``bench.json`` is the local backend's,
-    byte for byte, but for the nodes recorded.
 
-    ``skip_missing``: a row whose model files (its specs with ``{task}`` expanded) do not exist
-    for a task is left out of that task (a learned baseline trained on some tasks only); a row
-    with some of its files missing is still an error."""
-    if backend not in ("local", "ray"):
+def _names(name: str, value: Any) -> list[Any]:
+    """A list argument of ``bench`` (``tasks``, ``policies``): a list or tuple, not a string."""
+    if isinstance(value, str) or not isinstance(value, list | tuple):
+        hint = f" (one: [{value!r}])" if isinstance(value, str) else ""
+        raise TypeError(f"{name} must be a list, got {type(value).__name__}{hint}")
+    return list(value)
+
+
+def _row(e: Entry, spec: str) -> str:
+    """A row of the run, as its errors name it: its label, and its spec if that differs."""
+    return f"row {e.label!r}" + ("" if spec == e.label else f" ({spec})")
+
+
+@dataclass
+class _Flown:
+    """What ``_fly`` flew: the tasks, the rows, every episode's metrics and the Ray nodes."""
+
+    tasks: list[Task]
+    entries: list[Entry]
+    rows: dict[str, dict[str, list[dict[str, Any]]]]
+    nodes: list[str]
+
+
+def _fly(
+    tasks: list[str], policies: list[PolicyItem], out: Path, *, episodes: int, reps: int,
+    progress: bool | None, backend: str, address: str | None, skip_missing: bool,
+    inference_budget: float | None,
+) -> _Flown:  # fmt: skip
+    """``bench``'s checks, then its episodes (nothing written)."""
+    if not isinstance(backend, str) or backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    tasks = _names("tasks", tasks)
+    policies = _names("policies", policies)
     if not tasks:
         raise ValueError("no tasks to run")
     if not policies:
         raise ValueError("no policies to compare")
+    for t in tasks:
+        if not isinstance(t, str):
+            raise TypeError(f"a task is named by a str, got {type(t).__name__} {t!r}")
     if len(set(tasks)) != len(tasks):
         raise ValueError(f"tasks repeat: {tasks}")
     chosen = [get(t) for t in tasks]
-    if not (isinstance(episodes, int) and episodes >= 1):
-        raise ValueError(f"episodes must be an int ≥ 1, got {episodes!r}")
+    episodes = _count("episodes", episodes, 1)
     for t in chosen:
         if episodes > len(t.test_seeds):
             raise ValueError(f"task {t.name} has {len(t.test_seeds)} test seeds, not {episodes}")
-    if not (isinstance(reps, int) and reps >= 100):
-        raise ValueError(f"reps must be an int ≥ 100, got {reps!r}")
+    reps = _count("reps", reps, 100, MAX_REPS)
+    if progress is not None and not isinstance(progress, bool):
+        raise TypeError(f"progress must be a bool or None, got {type(progress).__name__}")
+    if not isinstance(skip_missing, bool):
+        raise TypeError(f"skip_missing must be a bool, got {type(skip_missing).__name__}")
+    if address is not None and not isinstance(address, str):
+        raise TypeError(f"address must be a str or None, got {type(address).__name__}")
+    if inference_budget is not None:
+        from shoal_agents.deploy import inference_budget as budget_of
+
+        inference_budget = budget_of(inference_budget)
+    if not isinstance(out, str | os.PathLike):
+        raise TypeError(f"out must be a folder's path, got {type(out).__name__}")
+    check_out_folder(out)  # before anything flies: a result that cannot be written is lost
     entries = parse_entries(policies)
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"{out} exists and is not a folder")
     plan: list[tuple[Task, Entry, int, Policy]] = []
     for t in chosen:
         t.check_frozen()
@@ -345,8 +394,11 @@ def bench(
                     raise ValueError(f"row {e.label!r} on {t.name}: {', '.join(gone)} missing "
                                      "(some of its models exist, not all)")  # fmt: skip
             for k, spec in enumerate(specs):
-                policy = e.load(spec)
-                make_task(policy, t.test_scenario, t.kwargs)  # ValueError if it cannot act
+                policy = e.load(spec, inference_budget)
+                try:  # a ValueError if it cannot act in the task
+                    make_task(policy, t.test_scenario, t.kwargs)
+                except ValueError as err:
+                    raise ValueError(f"{_row(e, spec)} on {t.name}: {err}") from None
                 plan.append((t, e, k, policy))
     show = sys.stderr.isatty() if progress is None else progress
     rows: dict[str, dict[str, list[dict[str, Any]]]] = {t.name: {} for t in chosen}
@@ -360,23 +412,267 @@ def bench(
                 bar.set_postfix_str(f"{t.name} · {e.label}")
                 eps = rows[t.name].setdefault(e.label, [])
                 for part in chunks(list(t.test_seeds)[:episodes]):
-                    eps += [{**row, "model": k} for row in batch_metrics(policy, t, part)]
+                    try:
+                        batch = batch_metrics(policy, t, part)
+                    except PolicyError as err:
+                        spec = e.specs_for(t.name)[k]
+                        raise PolicyError(f"{_row(e, spec)} on {t.name}, test seeds "
+                                          f"{part[0]}–{part[-1]}: {err}; nothing "
+                                          "written") from None  # fmt: skip
+                    eps += [{**row, "model": k} for row in batch]
                     bar.update(len(part))
         finally:
             bar.close()
-    result = summarize(chosen, entries, rows, episodes, reps)
+    return _Flown(chosen, entries, rows, nodes)
+
+
+def bench(
+    tasks: list[str], policies: list[PolicyItem], out: Path, *, episodes: int = 10,
+    reps: int = REPS, progress: bool | None = None, backend: str = "local",
+    address: str | None = None, skip_missing: bool = False,
+    inference_budget: float | None = None,
+) -> dict[str, Any]:  # fmt: skip
+    """Fly ``policies`` on ``tasks`` and write ``out/bench.json``, ``bench.md``, ``bench.png``.
+    Every argument, task and policy is loaded and checked before anything is flown or written,
+    ``out`` included (a folder that exists or can be created, writable): a ``TypeError`` (an
+    argument of the wrong type: ``episodes=True``, a string of tasks) or a ``ValueError`` (an
+    unknown task or policy, a count out of range, a policy that cannot act in a task, an
+    ``out`` under a file) leaves ``out`` alone. A policy that fails while it flies (raises,
+    returns actions of another shape or not finite, an ONNX call past ``inference_budget``
+    seconds) stops the run with a ``PolicyError`` naming the row, the task and the seeds;
+    nothing is written. The three files are written as one set (``write_results``).
+
+    ``backend="ray"``: every (task, policy, seed) episode is a Ray task on the cluster
+    ``address`` (or ``RAY_ADDRESS``, or a local Ray) reaches; model files are shipped by
+    value. An episode's numbers depend on the policy, the task and the seeds it is flown with
+    (``EPISODE_BATCH`` at a time, on both backends), so ``bench.json`` is the local backend's,
+    byte for byte, but for the nodes recorded.
+
+    ``skip_missing``: a row whose model files (its specs with ``{task}`` expanded) do not exist
+    for a task is left out of that task (a learned baseline trained on some tasks only); a row
+    with some of its files missing is still an error."""
+    flown = _fly(tasks, policies, out, episodes=episodes, reps=reps, progress=progress,
+                 backend=backend, address=address, skip_missing=skip_missing,
+                 inference_budget=inference_budget)  # fmt: skip
+    result = summarize(flown.tasks, flown.entries, flown.rows, episodes, reps)
     if backend == "ray":
-        result["episode_nodes"] = sorted(set(nodes))
-    write_results(result, out)
+        result["episode_nodes"] = sorted(set(flown.nodes))
+    return write_results(result, Path(out))
+
+
+def run_id(result: dict[str, Any]) -> str:
+    """The run id of a result: the SHA-256 of its canonical JSON (sorted keys, no spaces, ∞ as
+    null), ``run_id`` itself and the Ray nodes that flew it (``episode_nodes``: not part of what
+    bench.md and bench.png show) left out. The same result has the same id on either backend
+    (bench.json stays the same bytes for the same arguments); bench.md and bench.png carry
+    it."""
+    body = {k: v for k, v in json_safe(result).items() if k not in ("run_id", "episode_nodes")}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def write_results(result: dict[str, Any], out: Path) -> dict[str, Any]:
+    """``out/bench.json`` (∞ written as null), ``bench.md`` and ``bench.png`` of a result,
+    written as one set (``files.replace_set``): all three rendered to temporary files first,
+    then renamed with SIGINT and SIGTERM held, bench.json last. bench.json records the run id
+    (``run_id``), bench.md ends with it and bench.png carries it in its metadata
+    (``check_results`` pairs them). Returns the result with its ``run_id``."""
+    out = check_out_folder(out)
+    out.mkdir(parents=True, exist_ok=True)
+    result = {k: v for k, v in result.items() if k != "run_id"}
+    rid = run_id(result)
+    items = list(result.items())
+    result = dict([items[0], ("run_id", rid), *items[1:]])  # after "format"
+    text = json.dumps(json_safe(result), indent=1) + "\n"
+    replace_set([
+        (out / "bench.md", markdown(result)),
+        (out / "bench.png", lambda f: plot(result, f)),
+        (out / "bench.json", text),
+    ])  # fmt: skip
     return result
 
 
-def write_results(result: dict[str, Any], out: Path) -> None:
-    """``out/bench.json`` (∞ written as null), ``bench.md`` and ``bench.png`` of a result."""
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "bench.json").write_text(json.dumps(json_safe(result), indent=1) + "\n")
-    (out / "bench.md").write_text(markdown(result))
-    plot(result, out / "bench.png")
+def read_results(path: Path) -> dict[str, Any]:
+    """A ``bench.json`` (or the folder holding one), every field ``rebench`` uses checked: a
+    one-line ``ValueError`` naming the file and what is wrong (missing, truncated, not JSON, not
+    bench's, a run id its content does not give, a task this Shoal does not have or whose
+    scenarios changed since, a row or episode missing a field)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "bench.json"
+    try:
+        stored = json.loads(path.read_text())
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read it ({err.strerror or err})") from None
+    except (ValueError, RecursionError) as err:
+        first = " ".join(str(err).split()) or type(err).__name__
+        raise ValueError(f"{path} is not JSON (truncated or damaged? {first})") from None
+    bad = _invalid(stored)
+    if bad:
+        raise ValueError(f"{path} is not a bench.json written by shoal-agents bench: {bad}")
+    if stored["format"] == BENCH_FORMAT and stored["run_id"] != run_id(stored):
+        raise ValueError(f"{path}: its content does not give its run_id (edited or damaged "
+                         "after it was written)")  # fmt: skip
+    for name, task in stored["tasks"].items():
+        mine = get(name)
+        if task.get("scenario_sha256") != list(mine.scenario_sha256):
+            raise ValueError(f"{path}: task {name} was flown with scenarios of sha256 "
+                             f"{task.get('scenario_sha256')}, this Shoal's are "
+                             f"{list(mine.scenario_sha256)}: not the same task")  # fmt: skip
+    return stored
+
+
+def _invalid(stored: Any) -> str | None:
+    """What is wrong with a parsed bench.json (None: nothing ``rebench`` needs)."""
+    if not isinstance(stored, dict):
+        return "not a JSON object"
+    if stored.get("format") not in READABLE_BENCH_FORMATS:
+        return f"format {stored.get('format')!r}"
+    if stored["format"] == BENCH_FORMAT and not isinstance(stored.get("run_id"), str):
+        return "no run_id"
+    for key, low in (("episodes", 1), ("reps", 100)):
+        v = stored.get(key)
+        if type(v) is not int or v < low:
+            return f"{key} is {v!r}, not an int ≥ {low}"
+    tasks, policies, results = (stored.get(k) for k in ("tasks", "policies", "results"))
+    if not (isinstance(tasks, dict) and tasks and all(isinstance(t, dict) for t in tasks.values())):
+        return "no tasks"
+    if not (isinstance(policies, list) and policies and all(
+            isinstance(p, dict) and isinstance(p.get("label"), str) and p["label"]
+            and isinstance(p.get("spec"), str) and p["spec"] for p in policies)):  # fmt: skip
+        return "policies is not a list of {label, spec}"
+    if not (isinstance(results, dict) and set(results) == set(tasks)):
+        return "its results are not those of its tasks"
+    labels = {p["label"] for p in policies}
+    for name, per in results.items():
+        if not isinstance(per, dict) or not set(per) <= labels:
+            return f"the rows of {name} are not its policies"
+        if REFERENCE not in per:
+            return f"{name} has no {REFERENCE} row (the rows are re-flown against it)"
+        for label, cell in per.items():
+            eps = cell.get("episodes") if isinstance(cell, dict) else None
+            if not (isinstance(eps, list) and eps):
+                return f"{name} · {label} has no episodes"
+            for x in eps:
+                ok = (isinstance(x, dict) and type(x.get("seed")) is int
+                      and type(x.get("model", 0)) is int
+                      and isinstance(x.get("ended_early"), bool)
+                      and all(k in x and (x[k] is None or (type(x[k]) in (int, float)))
+                              for k in METRICS))  # fmt: skip
+                if not ok:
+                    return f"an episode of {name} · {label} lacks a metric, its seed or model"
+    return None
+
+
+def rebench(labels: list[str], out: Path, *, progress: bool | None = None,
+            inference_budget: float | None = None) -> dict[str, Any]:  # fmt: skip
+    """Re-fly the rows ``labels`` of ``out/bench.json`` and keep the others: it first re-flies
+    the reference (adaptive SMC) row and refuses unless its episodes equal the stored ones
+    (the kept rows are then what this code flies), then writes what the whole bench command
+    would (every interval is bootstrapped from its own seed), as one set. Everything is
+    checked before anything flies: bench.json (``read_results``), the labels (rows of it), and
+    the models of every row re-flown on every task it has there (a row whose models are gone
+    is an error, never a row silently dropped)."""
+    labels = _names("labels", labels)
+    if not labels or not all(isinstance(x, str) and x for x in labels):
+        raise ValueError("rebench needs the labels of the rows to re-fly")
+    stored = read_results(out)
+    where = Path(out) / "bench.json" if Path(out).is_dir() else Path(out)
+    out = where.parent
+    entries = parse_entries([f"{x['label']}={x['spec']}" for x in stored["policies"]])
+    unknown = sorted(set(labels) - {e.label for e in entries})
+    if unknown:
+        raise ValueError(f"no rows {unknown} in {where} (its rows: "
+                         f"{', '.join(e.label for e in entries)})")  # fmt: skip
+    tasks = list(stored["tasks"])
+    for e in entries:
+        if e.label not in labels:
+            continue
+        for t in tasks:
+            if e.label not in stored["results"][t]:
+                continue
+            gone = [x for x in e.specs_for(t) if _missing(x)]
+            if gone:
+                raise ValueError(f"row {e.label!r} on {t}: {', '.join(gone)} missing (its "
+                                 f"models in {where}); nothing re-flown")  # fmt: skip
+    fly = [f"{e.label}={e.spec}" for e in entries if e.label in labels or e.label == REFERENCE]
+    flown = _fly(tasks, fly, out, episodes=stored["episodes"], reps=stored["reps"],
+                 progress=progress, backend="local", address=None, skip_missing=True,
+                 inference_budget=inference_budget)  # fmt: skip
+    rows: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    for t in tasks:
+        if json_safe(flown.rows[t][REFERENCE]) != stored["results"][t][REFERENCE]["episodes"]:
+            raise ValueError(f"{t}: the reference's episodes differ from those in {where}: the "
+                             "stored suite is stale, run the whole bench command")  # fmt: skip
+        rows[t] = {}
+        for e in entries:
+            if e.label in labels:
+                eps = flown.rows[t].get(e.label)
+            else:
+                cell = stored["results"][t].get(e.label)
+                # JSON's None is an ended episode's ∞ (json_safe); summarize wants the ∞ back.
+                eps = None if cell is None else [
+                    {k: (math.inf if k in METRICS and v is None else v) for k, v in x.items()}
+                    for x in cell["episodes"]]  # fmt: skip
+            if eps is not None:
+                rows[t][e.label] = eps
+    result = summarize(flown.tasks, entries, rows, stored["episodes"], stored["reps"])
+    if "episode_nodes" in stored:
+        result["episode_nodes"] = stored["episode_nodes"]
+    return write_results(result, out)
+
+
+def check_results(out: Path) -> str:
+    """The run id of ``out``'s bench.json once bench.md and bench.png are shown to be of the
+    same run (bench.md ends with it, bench.png's metadata carries it); a ``ValueError`` naming
+    the file that is not."""
+    out = Path(out)
+    stored = read_results(out / "bench.json")
+    rid = stored.get("run_id")
+    if rid is None:
+        raise ValueError(f"{out / 'bench.json'} is of format {stored['format']}: no run id "
+                         "ties its bench.md and bench.png to it")  # fmt: skip
+    try:
+        md = (out / "bench.md").read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        raise ValueError(f"{out / 'bench.md'}: cannot read it ({err})") from None
+    if not md.rstrip().endswith(_run_line(rid)):
+        raise ValueError(f"{out / 'bench.md'} is not of the run of {out / 'bench.json'} "
+                         f"(run {rid[:16]}…)")  # fmt: skip
+    if png_text(out / "bench.png").get(PNG_RUN_KEY) != rid:
+        raise ValueError(f"{out / 'bench.png'} is not of the run of {out / 'bench.json'} "
+                         f"(run {rid[:16]}…)")  # fmt: skip
+    return rid
+
+
+PNG_RUN_KEY = "Shoal-Bench run"
+
+
+def _run_line(rid: str) -> str:
+    return f"Run `{rid}` (bench.json's `run_id`; bench.png carries it too)."
+
+
+def png_text(path: Path) -> dict[str, str]:
+    """The tEXt entries of a PNG file (a ``ValueError`` if it is not one)."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read it ({err.strerror or err})") from None
+    if not data.startswith(b"\x89PNG\r\n\x1a\n"):
+        raise ValueError(f"{path} is not a PNG file")
+    found: dict[str, str] = {}
+    i = 8
+    while i + 8 <= len(data):
+        size = int.from_bytes(data[i : i + 4], "big")
+        kind = data[i + 4 : i + 8]
+        chunk = data[i + 8 : i + 8 + size]
+        if kind == b"tEXt" and b"\0" in chunk:
+            key, _, value = chunk.partition(b"\0")
+            found[key.decode("latin-1")] = value.decode("latin-1")
+        if kind == b"IEND":
+            break
+        i += 12 + size
+    return found
 
 
 def _ray_batch(ref: tuple[str, Any], task_name: str, seeds: list[int]) -> tuple[list[Any], str]:
@@ -527,6 +823,8 @@ def markdown(result: dict[str, Any]) -> str:
             lines.append(f"| {label}{ended} | {cols} | {p} |")
         lines.append("")
     lines += poi_matrix(result)
+    if result.get("run_id"):
+        lines += [_run_line(result["run_id"]), ""]
     return "\n".join(lines)
 
 
@@ -548,7 +846,7 @@ def poi_matrix(result: dict[str, Any]) -> list[str]:
     return [*lines, ""]
 
 
-def plot(result: dict[str, Any], path: Path) -> None:
+def plot(result: dict[str, Any], path: Path | IO[bytes]) -> None:
     """``bench.png``: per task, each policy's slot RMSE and p95 distance (IQM, 95 % CI), log
     scale; an infinite IQM (more than a quarter of the episodes ended early) is marked ∞ at the
     panel's right edge."""
@@ -602,7 +900,8 @@ def plot(result: dict[str, Any], path: Path) -> None:
     fig.suptitle(f"Shoal-Bench: IQM and 95 % CI over {result['episodes']} test episodes "
                  "(lower is better; ∞: more than a quarter ended early)", fontsize=10)  # fmt: skip
     fig.tight_layout(rect=(0, 0.05, 1, 0.97))
-    fig.savefig(path, dpi=110)
+    meta = {PNG_RUN_KEY: result["run_id"]} if result.get("run_id") else {}
+    fig.savefig(path, dpi=110, format="png", metadata=meta)
     plt.close(fig)
 
 

@@ -8,11 +8,13 @@ shows its traceback), 128 + the signal number when interrupted.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import signal
 import sys
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -71,6 +73,13 @@ def non_negative_float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not (value >= 0 and value != float("inf")):
         raise argparse.ArgumentTypeError(f"must be a finite number ≥ 0, got {text}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    value = non_negative_float(text)
+    if value == 0:
+        raise argparse.ArgumentTypeError("must be a finite number > 0, got 0")
     return value
 
 
@@ -224,7 +233,11 @@ def _evaluate(args: argparse.Namespace) -> int:
     from shoal_agents.evaluation import evaluate
     from shoal_agents.loading import load_policy
 
-    policy = load_policy(args.policy, seed=args.seed)
+    if args.json is not None:
+        from shoal_agents.files import check_out_file
+
+        check_out_file(args.json, what="--json")
+    policy = load_policy(args.policy, seed=args.seed, inference_budget=args.inference_budget)
     _torch_threads(args)
     r = evaluate(policy, scenario=args.scenario, episodes=args.episodes, seed=args.seed,
                  steps=args.steps)  # fmt: skip
@@ -250,8 +263,10 @@ def _evaluate(args: argparse.Namespace) -> int:
         f"episodes with collisions {r.collisions}, ended early {r.ended_early}"
     )
     if args.json is not None:
+        from shoal_agents.files import atomic_write
+
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(r.to_dict(), indent=2) + "\n")
+        atomic_write(args.json, json.dumps(r.to_dict(), indent=2) + "\n")
     return 0
 
 
@@ -374,9 +389,10 @@ def _leaderboard(args: argparse.Namespace) -> int:
 
     if args.backend != "ray" and args.address is not None:
         raise ValueError("--address is for --backend ray")
-    r = leaderboard(args.policies, args.out, episodes=args.episodes, steps=args.steps,
-                    scenario=args.scenario, backend=args.backend,
-                    address=args.address)  # fmt: skip
+    with terminate_as_interrupt():
+        r = leaderboard(args.policies, args.out, episodes=args.episodes, steps=args.steps,
+                        scenario=args.scenario, backend=args.backend,
+                        address=args.address)  # fmt: skip
     print(r["table"], end="")
     print(f"wrote {args.out}/leaderboard.md, .json and .png")
     return 0
@@ -401,24 +417,76 @@ def _bench(args: argparse.Namespace) -> int:
         raise ValueError("bench needs --out (or --list)")
     if args.backend != "ray" and args.address is not None:
         raise ValueError("--address is for --backend ray")
-    r = bench.bench(args.tasks or bench_task_names(), args.policies, args.out,
-                    episodes=args.episodes, reps=args.reps, backend=args.backend,
-                    address=args.address, skip_missing=args.skip_missing)  # fmt: skip
+    if args.rebench is not None:
+        given = [f"--{k.replace('_', '-')}" for k in ("tasks", "policies", "episodes", "reps")
+                 if getattr(args, k) is not None]  # fmt: skip
+        if given or args.skip_missing or args.backend != "local":
+            extra = given + (["--skip-missing"] if args.skip_missing else []) + (
+                ["--backend"] if args.backend != "local" else [])  # fmt: skip
+            raise ValueError(f"--rebench reads the tasks, policies, episodes and resamples "
+                             f"from --out's bench.json: drop {' '.join(extra)}")  # fmt: skip
+        with terminate_as_interrupt():
+            r = bench.rebench(args.rebench, args.out, inference_budget=args.inference_budget)
+        print(bench.markdown(r), end="")
+        print(f"re-flew {', '.join(args.rebench)}: wrote {args.out}/bench.json, bench.md and "
+              "bench.png")  # fmt: skip
+        return 0
+    with terminate_as_interrupt():
+        r = bench.bench(args.tasks or bench_task_names(), args.policies or DEFAULT_BENCH,
+                        args.out, episodes=10 if args.episodes is None else args.episodes,
+                        reps=2000 if args.reps is None else args.reps, backend=args.backend,
+                        address=args.address, skip_missing=args.skip_missing,
+                        inference_budget=args.inference_budget)  # fmt: skip
     print(bench.markdown(r), end="")
     print(f"wrote {args.out}/bench.json, bench.md and bench.png")
     return 0
 
 
+DEFAULT_BENCH = ["adaptive_smc", "pid"]
+
+
 def _export(args: argparse.Namespace) -> int:
     from shoal_agents.deploy import export_onnx
+    from shoal_agents.files import check_out_file
     from shoal_agents.loading import load_policy
 
-    contract = export_onnx(load_policy(args.policy), args.out)
+    if args.out.suffix != ".onnx":
+        raise ValueError(f"--out must end in .onnx, got {args.out}")
+    check_out_file(args.out)  # before the policy (and torch) loads
+    check_out_file(args.out.with_suffix(".json"), what="the contract")
+    with terminate_as_interrupt():
+        contract = export_onnx(load_policy(args.policy), args.out)
     print(f"wrote {args.out} and {args.out.with_suffix('.json')} (observation "
           f"{contract['input']['shape'][1]}, action {contract['output']['shape'][1]}; "
           f"max |ONNX − source| {contract['max_abs_difference']:.2g} over "
           f"{contract['checked_observations']} observations)")  # fmt: skip
     return 0
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM inside ``terminate_as_interrupt``: unwinds like Ctrl-C (temporary files are
+    removed, nothing half written stays), exit status 143."""
+
+    signum = signal.SIGTERM
+
+
+@contextlib.contextmanager
+def terminate_as_interrupt() -> Iterator[None]:
+    """Inside the block SIGTERM raises ``Terminated`` (if nobody else handles it and this is
+    the main thread): a command that writes results unwinds and leaves the old ones whole."""
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL):  # fmt: skip
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        raise Terminated("SIGTERM")
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def bench_task_names() -> list[str]:
@@ -618,6 +686,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="control steps per episode (default: the scenario's duration)",
     )
     e.add_argument("--json", type=Path, default=None, help="write the full result here")
+    e.add_argument("--inference-budget", type=positive_float, default=None, metavar="S",
+                   help="seconds each inference call of an .onnx policy may take (default: "
+                   "$SHOAL_ONNX_BUDGET_S, else 1)")  # fmt: skip
     e.set_defaults(run=_evaluate)
 
     d = sub.add_parser(
@@ -752,14 +823,31 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--list", action="store_true", help="list the tasks and exit")
     bn.add_argument("--json", action="store_true", help="with --list: as JSON")
     bn.add_argument("--tasks", nargs="+", default=None, help="task names (default: all)")
-    bn.add_argument("--policies", nargs="+", default=["adaptive_smc", "pid"],
+    bn.add_argument("--policies", nargs="+", default=None,
                     help=POLICY_HELP + ", or of an .onnx written by export; LABEL=SPEC names "
-                    "one, and {task} in SPEC is each task's name")  # fmt: skip
-    bn.add_argument("--episodes", type=episodes_int, default=10,
-                    help="test episodes per task and policy (the first test seeds)")  # fmt: skip
-    bn.add_argument("--reps", type=positive_int, default=2000,
-                    help="bootstrap resamples per confidence interval")  # fmt: skip
-    bn.add_argument("--out", type=Path, default=None, help="folder for bench.json, .md, .png")
+                    "one, and {task} in SPEC is each task's name (default: adaptive_smc "
+                    "pid)")  # fmt: skip
+    bn.add_argument("--episodes", type=episodes_int, default=None,
+                    help="test episodes per task and policy (the first test seeds; default "
+                    "10)")  # fmt: skip
+    bn.add_argument(
+        "--reps",
+        type=positive_int,
+        default=None,
+        help="bootstrap resamples per confidence interval (default 2000)",
+    )
+    bn.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="folder for bench.json, .md, .png (checked before anything flies)",
+    )
+    bn.add_argument("--rebench", nargs="+", metavar="LABEL", default=None,
+                    help="re-fly these rows of --out's bench.json and keep the others (after "
+                    "checking that the adaptive SMC's episodes are the stored ones)")  # fmt: skip
+    bn.add_argument("--inference-budget", type=positive_float, default=None, metavar="S",
+                    help="seconds each inference call of an .onnx policy may take (default: "
+                    "$SHOAL_ONNX_BUDGET_S, else 1)")  # fmt: skip
     bn.add_argument("--skip-missing", action="store_true",
                     help="leave a row out of a task where its model files (SPEC with {task}) "
                     "do not exist, rather than fail")  # fmt: skip
@@ -909,9 +997,10 @@ def main(argv: list[str] | None = None) -> int:
         msg = " ".join(str(err).split()) or type(err).__name__
         print(f"{PROG}: {msg}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as err:
+        signum = int(getattr(err, "signum", signal.SIGINT))
+        print(f"{PROG}: interrupted by {signal.Signals(signum).name}", file=sys.stderr)
+        return 128 + signum
     except Exception as err:
         if args.verbose:
             log.exception("unexpected error")

@@ -41,7 +41,7 @@ from shoal.formation import FormationTask
 from shoal.stats import mean_ci
 from tqdm import tqdm
 
-from shoal_agents.policies import Policy
+from shoal_agents.policies import ActFn, Policy, PolicyError
 
 log = logging.getLogger(__name__)
 
@@ -200,7 +200,58 @@ def make_task(
             task.world.set_controller(name, policy.controller)
     else:
         policy.check_task(task.obs_dim, task.action_dim, str(scenario))
+        if policy.check_env is not None:
+            policy.check_env(task, str(scenario))
     return task
+
+
+def actions(policy: Policy, act: ActFn, obs: NDArray[np.float32], action_dim: int, step: int,
+            seeds: list[int]) -> NDArray[np.float64]:  # fmt: skip
+    """``act(obs)`` as the (rows, ``action_dim``) float64 actions a task steps with; a
+    ``PolicyError`` naming the policy, the control step and the episodes' world seeds if it
+    raises or returns anything else — another shape, no numbers, NaN or ∞ (never flown)."""
+    rows = len(obs)
+
+    def where() -> str:  # formatted only for an error: this runs at every control step
+        return f"at control step {step} of the episodes of world seeds {seeds}"
+
+    try:
+        raw = act(obs)
+    except PolicyError as err:
+        raise PolicyError(f"policy {policy.name} failed {where()}: {err}") from None
+    except Exception as err:
+        msg = " ".join(str(err).split()) or "(no message)"
+        raise PolicyError(f"policy {policy.name} raised {type(err).__name__} {where()}: "
+                          f"{msg}") from None  # fmt: skip
+    try:
+        a = np.asarray(raw, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise PolicyError(f"policy {policy.name} returned {type(raw).__name__}, not numbers, "
+                          f"{where()} ({' '.join(str(err).split())})") from None  # fmt: skip
+    if a.shape != (rows, action_dim):
+        raise PolicyError(f"policy {policy.name} returned actions of shape {a.shape} {where()}; "
+                          f"{rows} observations take ({rows}, {action_dim})")  # fmt: skip
+    bad = ~np.isfinite(a)
+    if bad.any():
+        row, col = (int(i) for i in np.argwhere(bad)[0])
+        raise PolicyError(f"policy {policy.name} returned a non-finite action ({a[row, col]}, "
+                          f"row {row}, component {col}) {where()}: actions are never flown "
+                          "unless finite")  # fmt: skip
+    return a
+
+
+def reset_policy(policy: Policy, seed: int) -> None:
+    """``policy.reset(seed)``, a ``PolicyError`` naming it if it raises."""
+    if policy.reset is None:
+        return
+    try:
+        policy.reset(seed)
+    except PolicyError:
+        raise
+    except Exception as err:
+        msg = " ".join(str(err).split()) or "(no message)"
+        raise PolicyError(f"policy {policy.name}: reset({seed}) raised "
+                          f"{type(err).__name__}: {msg}") from None  # fmt: skip
 
 
 def run_episode(
@@ -214,19 +265,19 @@ def run_episode(
     out of the workspace or divergence ends the episode (``ended_early``)."""
     task = task if task is not None else make_task(policy, scenario, task_kwargs)
     act = None if policy.is_analytic else policy.act_in(task.action_dim)
-    if policy.reset is not None:  # a stateful policy (memory, a seeded random one) restarts
-        policy.reset(seed)
+    reset_policy(policy, seed)  # a stateful policy (memory, a seeded random one) restarts
     zeros = np.zeros((1, task.num_learned, task.action_dim))
     trace = SlotErrors(task.world)
     task.reset([seed])
     trace.record(task.state)
     n = task.max_episode_steps if steps is None else steps
     ended = False
-    for _ in range(n):
+    for k in range(n):
         if act is None:
             task.step(zeros)
         else:
-            task.step(np.asarray(act(task.observations()[0]), dtype=np.float64)[None])
+            obs = task.observations()[0]
+            task.step(actions(policy, act, obs, task.action_dim, k, [seed])[None])
         trace.record(task.state)
         if task.outcome()["terminated"][0]:
             ended = True
@@ -254,8 +305,7 @@ def run_episodes(
         return []
     task = make_task(policy, scenario, task_kwargs, num_envs=len(seeds))
     act = None if policy.is_analytic else policy.act_in(task.action_dim)
-    if policy.reset is not None:
-        policy.reset(seeds[0])
+    reset_policy(policy, seeds[0])
     e_, l_ = len(seeds), task.num_learned
     zeros = np.zeros((e_, l_, task.action_dim))
     traces = [SlotErrors(task.world, env=e) for e in range(e_)]
@@ -271,12 +321,12 @@ def run_episodes(
         results[e] = {"metrics": task.world.metrics(e), "errors": traces[e].summary(),
                       "ended_early": ended, "packets": _packets(task.world, e)}  # fmt: skip
 
-    for _ in range(n):
+    for k in range(n):
         if act is None:
             task.step(zeros)
         else:
             obs = task.observations()
-            a = np.asarray(act(obs.reshape(e_ * l_, -1)), dtype=np.float64)
+            a = actions(policy, act, obs.reshape(e_ * l_, -1), task.action_dim, k, seeds)
             task.step(a.reshape(e_, l_, -1))
         refs = task.world.references()["eta"]
         terminated = task.outcome()["terminated"]

@@ -15,7 +15,7 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from shoal.formation import scenario_base
 
@@ -27,6 +27,7 @@ from shoal_agents.evaluation import (
     metrics_config,
     summarize,
 )
+from shoal_agents.files import atomic_write, check_out_folder, replace_set
 from shoal_agents.loading import load_policy, policy_on_node, policy_ref
 from shoal_agents.policies import Policy
 
@@ -99,6 +100,7 @@ def leaderboard(
         raise ValueError(f"steps must be an int ≥ 1, got {steps!r}")
     from shoal.formation import FormationTask
 
+    out = check_out_folder(out)  # before anything flies
     probe = FormationTask(scenario=scenario, num_envs=1, learned="all")  # ScenarioError early
     loaded: list[tuple[str, Policy]] = []
     for spec in policies:
@@ -106,13 +108,9 @@ def leaderboard(
         if not policy.is_analytic:
             policy.check_task(probe.obs_dim, probe.action_dim, scenario)
         loaded.append((spec, policy))
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"{out} exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
     unseen_text = f"base = {json.dumps(scenario_base(scenario))}\n{UNSEEN}"
-    unseen = out / "unseen.toml"
-    unseen.write_text(unseen_text)
+    unseen = atomic_write(out / "unseen.toml", unseen_text)
     conditions = (("scenario", scenario), ("unseen", os.fspath(unseen)))
     rows = []
     if backend == "ray":
@@ -147,7 +145,6 @@ def leaderboard(
             f" | {p['chattering_index']:.1f} | {p['collisions'] + u['collisions']} |"
         )
     table = "\n".join(lines) + "\n"
-    (out / "leaderboard.md").write_text(table)
     result = {
         "episodes": episodes,
         "steps": steps,
@@ -159,8 +156,12 @@ def leaderboard(
         "backend": backend,
         "rows": rows,
     }
-    (out / "leaderboard.json").write_text(json.dumps(json_safe(result), indent=2) + "\n")
-    _plot(rows, out / "leaderboard.png", episodes)
+    # One set (files.replace_set): every file rendered first, the renames back to back.
+    replace_set([
+        (out / "leaderboard.md", table),
+        (out / "leaderboard.png", lambda f: _plot(rows, f, episodes)),
+        (out / "leaderboard.json", json.dumps(json_safe(result), indent=2) + "\n"),
+    ])  # fmt: skip
     extra = {"episode_nodes": nodes} if backend == "ray" else {}
     return {"table": table, **result, **extra}
 
@@ -231,7 +232,7 @@ def _ray_results(
     return results, nodes
 
 
-def _plot(rows: list[dict[str, Any]], path: Path, episodes: int) -> None:
+def _plot(rows: list[dict[str, Any]], path: Path | IO[bytes], episodes: int) -> None:
     """Three panels, one point per policy and condition with its 95 % CI whiskers: the
     steady-state RMSE and the max error after convergence (log scales, m) and the ℓ = 0.25 m
     score. An episode that ended before convergence (∞) is marked at the panel's right edge."""
@@ -281,5 +282,5 @@ def _plot(rows: list[dict[str, Any]], path: Path, episodes: int) -> None:
     fig.suptitle(f"ranked by steady-state RMSE (lower is better); points: mean over {episodes} "
                  "held-out seeds, whiskers: 95 % CI", fontsize=10)  # fmt: skip
     fig.tight_layout(rect=(0, 0.06, 1, 1))
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, format="png")
     plt.close(fig)

@@ -28,13 +28,18 @@ def _action_dim(obs: NDArray[np.float32], action_dim: int | None) -> int:
     return obs.shape[-1] - OBS_DIM_WITHOUT_ACTION if action_dim is None else action_dim
 
 
-def load_policy(spec: str, *, action_dim: int | None = None, seed: int = 0) -> Policy:
+def load_policy(spec: str, *, action_dim: int | None = None, seed: int = 0,
+                inference_budget: float | None = None) -> Policy:  # fmt: skip
     """A policy from its name: an analytic controller, ``zero``, ``random``, or the path of an
     SB3 ``model.zip`` (PPO or SAC) or of a behaviour-cloned ``.pt``.
 
     ``zero`` and ``random`` act in ``action_dim`` dimensions; by default in the evaluated
     scenario's (3 thrusts for ``paper``, 6 wrench components for ``paper_wrench``), read off
-    each observation. Raises ``ValueError`` (one line) for anything else."""
+    each observation. ``inference_budget``: the seconds each inference call of an ``.onnx``
+    may take (``deploy.inference_budget``). Raises ``ValueError`` (one line) for anything
+    else."""
+    if not isinstance(spec, str):
+        raise TypeError(f"a policy spec is a name or a path (str), got {type(spec).__name__}")
     if spec in ANALYTIC:
         return Policy(spec, controller=spec)
     if spec == "zero":
@@ -73,7 +78,7 @@ def load_policy(spec: str, *, action_dim: int | None = None, seed: int = 0) -> P
     if path.suffix == ".onnx" and path.is_file():
         from shoal_agents.deploy import load_onnx
 
-        return load_onnx(path)
+        return load_onnx(path, budget_s=inference_budget)
     raise ValueError(
         f"unknown policy {spec!r}: expected one of {', '.join(ANALYTIC + BASELINES)}, "
         "the path of an SB3 model.zip, of an RLlib checkpoint folder (train --backend "

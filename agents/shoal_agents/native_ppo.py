@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from shoal_agents.files import atomic_write
 from shoal_agents.mlp import CLIP, STD_FLOOR, RunningStats, follower_module, mlp
 from shoal_agents.policies import Policy
 from shoal_agents.version import versions
@@ -491,7 +492,7 @@ def train_native(
     record["time_to_skill"] = time_to_skill(curve, smc)
     out.mkdir(parents=True, exist_ok=True)
     save(out / "model.pt", agent, obs_stats, cfg, task.obs_dim, a_, record)
-    (out / "config.json").write_text(json.dumps(_plain(record), indent=1) + "\n")
+    atomic_write(out / "config.json", json.dumps(_plain(record), indent=1) + "\n")
     return record
 
 
@@ -599,7 +600,7 @@ def save(
         "task": record["task"],
         "record": _plain(record),
     }
-    torch.save(blob, path)
+    atomic_write(path, lambda f: torch.save(blob, f))
 
 
 def _plain(x: Any) -> Any:

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from shoal.formation import ANALYTIC
 
 __all__ = ["ANALYTIC", "BASELINES", "EVAL_TASK_KEYS", "MODEL_FORMAT", "MODEL_KEY", "TASK_KEYS",
-           "ActFn", "Policy"]  # fmt: skip
+           "ActFn", "Policy", "PolicyError"]  # fmt: skip
 
 BASELINES = ("zero", "random")
 # The FormationTask arguments saved with a learned policy (what it was trained on) ...
@@ -39,6 +39,12 @@ MODEL_KEY = "shoal_agents"
 MODEL_FORMAT = "shoal-agents.model/1"
 
 ActFn = Callable[[NDArray[np.float32]], NDArray[np.float32]]
+
+
+class PolicyError(ValueError):
+    """A policy that failed while it flew: it raised, ran past its time budget, or returned
+    actions of the wrong shape or not finite. The message names the policy (a ``ValueError``:
+    the CLIs report it in one line, exit status 2)."""
 
 
 @dataclass
@@ -70,6 +76,10 @@ class Policy:
     #: between calls of ``act`` (one row per follower, in the order it is given them) and
     #: starts each episode from zeros at ``reset``.
     memory_dim: int = 0
+    #: Called with the ``FormationTask`` the policy is about to fly and the scenario's name
+    #: (``make_task``): a ``ValueError`` naming what of the policy's own record (an ONNX
+    #: contract's action limits, control period, observation) the task contradicts.
+    check_env: Callable[[Any, str], None] | None = None
 
     def act_in(self, action_dim: int) -> ActFn:
         """The act function in a task of ``action_dim`` actions."""

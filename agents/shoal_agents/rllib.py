@@ -47,6 +47,7 @@ from shoal.formation import FormationTask
 from shoal_agents.cluster import connect, require_ray
 from shoal_agents.config import read_config
 from shoal_agents.evaluation import evaluate, json_safe
+from shoal_agents.files import atomic_write
 from shoal_agents.policies import Policy
 from shoal_agents.version import __version__
 
@@ -686,7 +687,7 @@ def _train_loop(algo: Any, cluster: Any, task: dict[str, Any], hyper: dict[str, 
         "best_checkpoint": None if not best else {k: v for k, v in best.items() if k != "rank"},
         "reproduce": reproduce,
     }
-    (out / "config.json").write_text(json.dumps(json_safe(config), indent=2) + "\n")
+    atomic_write(out / "config.json", json.dumps(json_safe(config), indent=2) + "\n")
     return config
 
 

@@ -51,6 +51,7 @@ from pathlib import Path
 from typing import Any
 
 from shoal_agents.cluster import connect, require_ray
+from shoal_agents.files import atomic_write
 
 BACKENDS = ("sb3", "rllib")
 METRICS = {"formation_score": "max", "formation_score_tight": "max", "position_rmse_ss": "min"}
@@ -193,7 +194,7 @@ def _trial(config: dict[str, Any], setup: dict[str, Any]) -> None:
     trial.mkdir(parents=True, exist_ok=True)
     hyper_file = trial / "hyper.toml"
     header = {"algo": sweep["algo"]} if sweep["backend"] == "sb3" else {}
-    hyper_file.write_text(toml_text({**header, **hyper}))
+    atomic_write(hyper_file, toml_text({**header, **hyper}))
     run = trial / "run"
     common = {"scenario": sweep["scenario"], "timesteps": sweep["timesteps"],
               "seed": sweep["seed"], "out": run, "action_mode": sweep["action_mode"],
@@ -279,12 +280,13 @@ def sweep(config_path: str | Path, out: Path, *, address: str | None = None) -> 
     best_model = _keep_best_model(best, out, s["backend"])
     header = {"algo": s["algo"]} if s["backend"] == "sb3" else {}
     task = {k: s[k] for k in TASK_KEYS if s.get(k) is not None}
-    (out / "best.toml").write_text(
+    atomic_write(
+        out / "best.toml",
         f"# best of {len(trials)} trials by {metric} ({mode}): {best[metric]:.6g}\n"
         f"# {train_command(task, out / 'best.toml')}\n"
         + toml_text({**header, **best["config"]})
         + "\n[task]  # the task and run the trials trained (read by you, skipped by train)\n"
-        + toml_text(task)
+        + toml_text(task),
     )
     result = {
         "config": str(config_path),
@@ -297,7 +299,7 @@ def sweep(config_path: str | Path, out: Path, *, address: str | None = None) -> 
         "best_model": best_model,
         "trials": ok + failed,
     }
-    (out / "sweep.json").write_text(json.dumps(result, indent=2, default=str) + "\n")
+    atomic_write(out / "sweep.json", json.dumps(result, indent=2, default=str) + "\n")
     return result
 
 

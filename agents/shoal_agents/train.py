@@ -30,6 +30,7 @@ import shoal
 
 from shoal_agents.config import read_config
 from shoal_agents.evaluation import evaluate, json_safe
+from shoal_agents.files import atomic_write
 from shoal_agents.policies import MODEL_FORMAT, MODEL_KEY, Policy
 from shoal_agents.version import __version__
 
@@ -154,7 +155,7 @@ def train(
             rank = (entry["position_rmse_ss"], -entry["formation_score"])
             if not best or rank < best["rank"]:
                 best.update(rank=rank, **entry)
-                model.save(out / "best_model.zip")
+                atomic_write(out / "best_model.zip", model.save)
             log.info(
                 "evaluation at %d timesteps: steady-state RMSE %.4g m, score %.4f",
                 self.num_timesteps,
@@ -184,7 +185,7 @@ def train(
     wall = time.perf_counter() - t0
     trained = int(model.num_timesteps)
     record["timesteps"] = trained
-    model.save(out / "model.zip")
+    atomic_write(out / "model.zip", model.save)
     reproduce = (f"shoal-agents train --algo {algo} --scenario {scenario} --timesteps "
                  f"{timesteps} --seed {seed} --out {out} --action-mode {action_mode}")  # fmt: skip
     if residual_scale is not None:
@@ -213,7 +214,7 @@ def train(
         "best_model": (None if not best else {k: v for k, v in best.items() if k != "rank"}),
         "reproduce": reproduce,
     }
-    (out / "config.json").write_text(json.dumps(json_safe(config), indent=2) + "\n")
+    atomic_write(out / "config.json", json.dumps(json_safe(config), indent=2) + "\n")
     return config
 
 

@@ -168,13 +168,15 @@ def test_export_refuses_what_it_cannot_export(tiny_ppo, tmp_path, capsys) -> Non
     good = tmp_path / "good.onnx"
     assert main(["export", "--policy", str(tiny_ppo), "--out", str(good)]) == 0
     contract = json.loads(good.with_suffix(".json").read_text())
-    contract["input"]["shape"] = ["batch", 30]
+    contract["input"].update(shape=["batch", 30], low=[0.0] * 30, high=[0.0] * 30,
+                             values=contract["input"]["values"] * 2)  # fmt: skip
+    contract["input"]["values"] = contract["input"]["values"][:30]
     good.with_suffix(".json").write_text(json.dumps(contract))
     with pytest.raises(ValueError, match="does not match its contract"):
         load_policy(str(good))
     contract["input"]["shape"] = None
     good.with_suffix(".json").write_text(json.dumps(contract))
-    with pytest.raises(ValueError, match="unreadable input/output shapes"):
+    with pytest.raises(ValueError, match=r"input\.shape must be \['batch', N\]"):
         load_policy(str(good))
     (tmp_path / "lone.onnx").write_bytes(b"x")
     with pytest.raises(ValueError, match="contract"):

@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from shoal_agents.files import atomic_write
+
 FORMAT = "shoal.multiagent/1"
 MANIFEST = "manifest.json"
 PARTIAL = ".partial-"
@@ -86,23 +88,20 @@ def sha256(path: Path) -> str:
 
 
 def write_file(path: Path, write: Any, sums: dict[str, str] | None = None) -> int:
-    """``write(f)`` into ``path`` through ``path.tmp`` and ``os.replace``, fsynced; the size.
-    ``sums``, if given, gets the file's SHA-256 under its name."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-            size = f.tell()
-        if sums is not None:
-            sums[path.name] = sha256(tmp)
-        os.replace(tmp, path)
-    except OSError as err:
-        if err.filename is None or err.filename == str(tmp):
-            err.filename = str(path)  # name the file being written in the error
-        raise
-    return size
+    """``write(f)`` into ``path`` atomically (``shoal_agents.files.atomic_write``: a temporary
+    beside it, fsynced, ``os.replace``); the size. ``sums``, if given, gets the file's SHA-256
+    under its name."""
+    size = [0]
+
+    def fill(f: Any) -> None:
+        write(f)
+        f.flush()
+        size[0] = f.tell()
+
+    atomic_write(path, fill)
+    if sums is not None:
+        sums[path.name] = sha256(path)
+    return size[0]
 
 
 def load(path: Path, *, verify: bool = True) -> tuple[dict[str, Any], list[dict[str, np.ndarray]]]:
