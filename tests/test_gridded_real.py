@@ -135,6 +135,22 @@ def test_a_curvilinear_file_with_index_axes_is_regridded_exactly(tmp_path) -> No
     assert "curvilinear (nav_lat, nav_lon), regridded to 8 m" in info["description"]
 
 
+def test_a_roms_field_on_rho_points_sliced_to_depth_levels_is_read(tmp_path) -> None:
+    """ROMS' u_eastward/v_northward on the rho grid (after zslice): a curvilinear file."""
+    curvilinear(tmp_path / "c.nc", angle_deg=-35.0)
+    with xr.open_dataset(tmp_path / "c.nc") as ds:
+        ds = ds.load()
+    names = {"y": "eta_rho", "x": "xi_rho", "nav_lat": "lat_rho", "nav_lon": "lon_rho",
+             "uo": "u_eastward", "vo": "v_northward", "time": "ocean_time"}  # fmt: skip
+    roms = ds.rename(names).drop_vars(["eta_rho", "xi_rho"])
+    for v in ("u_eastward", "v_northward"):
+        roms[v].encoding.pop("coordinates", None)
+        roms[v].attrs["coordinates"] = "lat_rho lon_rho"
+    roms.to_netcdf(tmp_path / "roms.nc")
+    world = shoal.World(scenario(tmp_path, f'path = "roms.nc"\norigin = {list(ORIGIN)}\n'), 1)
+    check_linear(world, components=2)
+
+
 def test_index_axes_without_2d_coordinates_are_refused_naming_the_axis(tmp_path) -> None:
     curvilinear(tmp_path / "c.nc")
     with xr.open_dataset(tmp_path / "c.nc") as ds:

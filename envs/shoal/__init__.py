@@ -151,8 +151,10 @@ def flow_velocity(
     The inputs broadcast against each other; the three outputs have the broadcast shape.
     ``scenario`` is a preset name, a path to a scenario TOML file, or a :class:`World` (whose
     env ``env`` is queried as it is now). For a scenario, a one-env world is reset with
-    ``seed`` (this matters only for the seeded Gauss–Markov current, which is returned in its
-    reset state).
+    ``seed``, which matters for the flows with per-episode random state: the Gauss–Markov
+    current (returned in its reset state), a gridded flow's window (its file, start time and
+    offset: ``random_start``, ``random_offset``, several ``files``) and ``[randomize]
+    flow_speed``.
     """
     if isinstance(scenario, World):
         world = scenario

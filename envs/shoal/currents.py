@@ -57,7 +57,8 @@ COMMON_NAMES: dict[str, tuple[str, ...]] = {
     "up": ("wo", "water_w", "w", "vovecrtz"),
 }
 #: ROMS' native grid (staggered Arakawa-C, terrain-following s-coordinates): refused.
-_ROMS_DIMS = ("xi_rho", "xi_u", "xi_v", "eta_rho", "eta_u", "eta_v", "s_rho", "s_w")
+#: (A field on ROMS' rho points, sliced to depth levels, is a curvilinear grid and is read.)
+_ROMS_DIMS = ("xi_u", "xi_v", "xi_psi", "eta_u", "eta_v", "eta_psi", "s_rho", "s_w")
 
 _TIME_UNITS = {
     "seconds": 1.0, "second": 1.0, "secs": 1.0, "sec": 1.0, "s": 1.0,

@@ -725,7 +725,12 @@ fn matches(pattern: &[char], name: &[char]) -> bool {
         Some('*') => (0..=name.len()).any(|i| matches(&pattern[1..], &name[i..])),
         Some('?') => !name.is_empty() && matches(&pattern[1..], &name[1..]),
         Some('[') => {
-            let Some(end) = pattern.iter().skip(2).position(|&c| c == ']').map(|i| i + 2) else {
+            let Some(end) = pattern
+                .iter()
+                .skip(2)
+                .position(|&c| c == ']')
+                .map(|i| i + 2)
+            else {
                 return name.first() == Some(&'[') && matches(&pattern[1..], &name[1..]);
             };
             let Some(&c) = name.first() else {
@@ -847,6 +852,16 @@ fn resolve(
     }
 }
 
+/// Apply `fix` to a string, or to the strings of an array of strings and arrays of strings
+/// (chains), at any depth.
+fn walk(v: &mut toml::Value, fix: &dyn Fn(&mut String)) {
+    match v {
+        toml::Value::String(s) => fix(s),
+        toml::Value::Array(a) => a.iter_mut().for_each(|v| walk(v, fix)),
+        _ => {}
+    }
+}
+
 /// In a base file's `[flow]` table, make the relative field paths that exist next to the file
 /// absolute (the base's own files resolve against its folder, like its vehicle files).
 pub(crate) fn absolutize(flow: &mut toml::Table, dir: &Path) {
@@ -861,14 +876,6 @@ pub(crate) fn absolutize(flow: &mut toml::Table, dir: &Path) {
             *s = j.display().to_string();
         }
     };
-    // A string, or an array of strings and arrays of strings (chains), at any depth.
-    fn walk(v: &mut toml::Value, fix: &dyn Fn(&mut String)) {
-        match v {
-            toml::Value::String(s) => fix(s),
-            toml::Value::Array(a) => a.iter_mut().for_each(|v| walk(v, fix)),
-            _ => {}
-        }
-    }
     for key in ["path", "files", "test_files"] {
         if let Some(v) = flow.get_mut(key) {
             walk(v, &fix);
@@ -1052,7 +1059,12 @@ pub fn load(
     resolve_all(&mut g.test_files, "flow.test_files", base_dir, &reader)?;
     for (i, c) in g.components.iter_mut().enumerate() {
         let mut one = [c.path.clone()];
-        resolve_all(&mut one, &format!("flow.components[{i}].path"), base_dir, &reader)?;
+        resolve_all(
+            &mut one,
+            &format!("flow.components[{i}].path"),
+            base_dir,
+            &reader,
+        )?;
         let [p] = one;
         c.path = p;
     }
@@ -1112,8 +1124,8 @@ pub fn load(
             check_pin(&pins, &key, &d)?;
             digests.push(d);
         }
-        let key = (!digests.is_empty())
-            .then(|| format!("{}|{config}|{region:?}", digests.join(",")));
+        let key =
+            (!digests.is_empty()).then(|| format!("{}|{config}|{region:?}", digests.join(",")));
         let field = if let Some(f) = key.as_deref().and_then(shared) {
             f
         } else {
@@ -1146,7 +1158,11 @@ pub fn load(
             ));
         }
         budget -= field.len();
-        for (f, d) in files.iter().chain(components.iter().flatten()).zip(&digests) {
+        for (f, d) in files
+            .iter()
+            .chain(components.iter().flatten())
+            .zip(&digests)
+        {
             pins.insert(f.display().to_string(), d.clone());
         }
         if digests.is_empty() && files.len() == 1 {
@@ -1276,5 +1292,66 @@ mod tests {
         let raw = linear(&[0.0, 2.0], &[0.0, 7.0], &[0.0, 11.0], &[0.0, 10.0]);
         let e = GridField::new(Path::new("a.nc"), raw, &region()).unwrap_err();
         assert!(e.to_string().contains("along time"), "{e}");
+    }
+
+    #[test]
+    fn globs_match_like_the_shell() {
+        let m = |p: &str, n: &str| {
+            matches(
+                &p.chars().collect::<Vec<_>>(),
+                &n.chars().collect::<Vec<_>>(),
+            )
+        };
+        assert!(m("day_*.nc", "day_01.nc") && m("day_*.nc", "day_.nc"));
+        assert!(!m("day_*.nc", "day_01.nc4") && !m("day_*.nc", "night_01.nc"));
+        assert!(m("d?.nc", "d1.nc") && !m("d?.nc", "d10.nc"));
+        assert!(m("d[0-2].nc", "d1.nc") && !m("d[0-2].nc", "d3.nc"));
+        assert!(m("d[!0-2].nc", "d3.nc") && !m("d[!0-2].nc", "d1.nc"));
+        assert!(m("[ab]*", "b.nc") && !m("[ab]*", "c.nc"));
+        assert!(is_pattern("x/d_*.nc") && !is_pattern("x*/d.nc") && !is_pattern("d.nc"));
+    }
+
+    #[test]
+    fn a_held_out_file_may_not_be_a_training_file_under_another_name() {
+        let dir = std::env::temp_dir().join(format!("shoal-held-out-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("sub")).unwrap();
+        let f = |n: &str| dir.join(n).display().to_string();
+        std::fs::write(f("a.nc"), b"field a").unwrap();
+        std::fs::write(f("b.nc"), b"field b").unwrap();
+        std::fs::write(f("copy.nc"), b"field a").unwrap();
+        let _ = std::fs::remove_file(f("link.nc"));
+        std::os::unix::fs::symlink(f("a.nc"), f("link.nc")).unwrap();
+        let train = [FileSpec::One(f("a.nc"))];
+        let held = |n: &str| check_held_out(&train, &[FileSpec::One(f(n))]);
+        assert!(held("b.nc").is_ok());
+        for (name, why) in [
+            ("sub/../a.nc", "is the same file as"),
+            ("link.nc", "is the same file as"),
+            ("copy.nc", "holds the same bytes as"),
+        ] {
+            let err = held(name).unwrap_err().to_string();
+            assert!(err.contains(why), "{name}: {err}");
+        }
+        // A chain is checked file by file.
+        let chain = [FileSpec::Chain(vec![f("b.nc"), f("copy.nc")])];
+        assert!(check_held_out(&train, &chain).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_field_ends_at_its_last_record_unless_it_holds() {
+        let field = Arc::new(small());
+        let last = field.last_time().unwrap();
+        let mut g = GridFields {
+            fields: vec![field],
+            random_start: 0.0,
+            random_offset: [0.0; 2],
+            beyond: Beyond::Error,
+        };
+        let w = [0.5, 0.0, 0.0, 0.0]; // this env starts 0.5 s into the field
+        assert!(!g.ends_before(last - 0.5, &w));
+        assert!(g.ends_before(last - 0.4, &w));
+        g.beyond = Beyond::Hold;
+        assert!(!g.ends_before(last + 100.0, &w));
     }
 }
