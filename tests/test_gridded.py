@@ -207,7 +207,7 @@ def test_bad_files_and_keys_get_clear_errors(tmp_path) -> None:
         'path = "f.nc"\nsplit = "test"\n': "held-out `test_files`",
         'files = ["f.nc"]\ntest_files = ["f.nc"]\n': "is the same file as the training file",
         'path = "f.nc"\nspeed = 1.0\n': r"in \[flow\]: an unknown field, expected one of `path`",
-        'path = "f.nc"\nland = "ice"\n': r"in \[flow\]: an unknown variant, expected `error`",
+        'path = "f.nc"\nland = "ice"\n': r"in \[flow\].*: an unknown variant, expected .*`error`",
         'path = "f.nc"\nstart_time = "yesterday"\n': "not an ISO 8601 date",
         'path = "f.nc"\norigin = [5.0, 5.0]\n': None,  # metric files take an origin in m
     }

@@ -602,3 +602,78 @@ def test_a_world_keeps_one_copy_of_its_field_and_worlds_share_it(tmp_path) -> No
     other = shoal.World(path, 1)
     assert _rss() - again < 0.2 * 4 * values  # the second world shares the first's field
     del world, other
+
+
+# -- 7. Land ------------------------------------------------------------------------------------
+
+
+def coast(tmp_path):
+    """Land east of 60 m (every depth) and a seabed at 14 m: missing values, as products
+    store them."""
+    vel = field()
+    vel[:, :, :, EAST > 60.0, :] = np.nan
+    vel[:, DEPTH > 14.0, :, :, :] = np.nan
+    write_field(tmp_path / "coast.nc", time=TIME, depth=DEPTH, north=NORTH, east=EAST, velocity=vel)
+
+
+def test_free_slip_keeps_the_flow_along_the_coast_and_none_across_it(tmp_path) -> None:
+    coast(tmp_path)
+    zero = shoal.World(scenario(tmp_path, 'path = "coast.nc"\nland = "zero"\n'), 1)
+    slip = shoal.World(
+        scenario(tmp_path, 'path = "coast.nc"\nland = "free_slip"\n', name="f.toml"), 1
+    )
+    # At the first land node east of the coast (75 m east), 5 m down, 40 m north.
+    at = (np.array([40.0]), np.array([75.0]), np.array([5.0]), np.array([30.0]))
+    assert [float(c[0]) for c in zero.flow_velocity(*at)] == [0.0, 0.0, 0.0]
+    u, v, w = (float(c[0]) for c in slip.flow_velocity(*at))
+    water = linear(30.0, 5.0, 40.0, 60.0)  # its one water neighbour, to the west
+    assert v == 0.0  # nothing flows into the coast
+    assert abs(u - water[0]) < 1e-6 and abs(w - water[2]) < 1e-6  # along it: the water's flow
+    assert "filled by free slip" in slip.flow_fields[0]["description"]
+
+
+def test_a_vehicle_over_land_or_below_the_seabed_stops_aground(tmp_path) -> None:
+    coast(tmp_path)
+    world = shoal.World(scenario(tmp_path, 'path = "coast.nc"\nland = "zero"\n'), 3)
+    world.reset(seed=[0, 1, 2])
+    level = [0.0, 0.0, 0.0]
+    still = [0.0] * 6
+    world.set_vehicle_state(1, 0, [40.0, 71.0, 5.0], level, still)  # nearest node 75 m east
+    world.set_vehicle_state(2, 1, [40.0, 30.0, 22.0], level, still)  # nearest level 25 m
+    zeros = np.zeros((3, world.num_vehicles, world.action_dim))
+    world.step(zeros)
+    assert list(world.state()["status"]) == [0, shoal.STATUS_AGROUND, shoal.STATUS_AGROUND]
+    frozen = world.state()["position"].copy()
+    world.step(zeros)
+    np.testing.assert_array_equal(world.state()["position"][1:], frozen[1:])
+    assert world.state()["status"][0] == 0
+
+
+def test_malformed_files_on_the_new_surfaces_are_one_line_errors(tmp_path) -> None:
+    write_field(tmp_path / "f.nc", time=TIME, depth=DEPTH, north=NORTH, east=EAST, velocity=field())
+    with xr.open_dataset(tmp_path / "f.nc") as ds:
+        ds = ds.load()
+    east = EAST.copy()
+    east[3] = east[2]  # a duplicate node
+    ds.assign_coords(x=("x", east, ds["x"].attrs)).to_netcdf(tmp_path / "dup.nc")
+    text = ds.assign(uo=ds["uo"].astype(str))
+    text.to_netcdf(tmp_path / "text.nc")
+    (tmp_path / "fake.zarr").mkdir()
+    (tmp_path / "fake.zarr" / "junk").write_text("not zarr")
+    os.symlink(tmp_path / "loop.nc", tmp_path / "loop.nc")
+    cases = {
+        'path = "dup.nc"\n': r"dup\.nc: coordinate x is not strictly monotonic",
+        'path = "text.nc"\n': r"text\.nc: variable uo holds .* values, not numbers",
+        'path = "fake.zarr"\n': r"fake\.zarr: not a Zarr store",
+        'path = "loop.nc"\n': r"no field file \"loop\.nc\"",
+        'files = [["f.nc", "f.nc"]]\n': r"f\.nc: its first record .* does not follow",
+        'path = "f.nc"\n[[flow.components]]\npath = "f.nc"\ndepth_decay = 2.0\n':
+            r"depth_decay: .*f\.nc has depth levels of its own",
+        'path = "f.nc"\n[[flow.components]]\npath = "nope.nc"\n':
+            r"flow.components\[0\].path\[0\].*no field file",
+        'path = "f.nc"\nbeyond = "wrap"\n': r"an unknown variant, expected `error` or `hold`",
+    }  # fmt: skip
+    for i, (flow, match) in enumerate(cases.items()):
+        with pytest.raises(shoal.ScenarioError, match=match) as err:
+            shoal.World(scenario(tmp_path, flow, name=f"c{i}.toml"), 1)
+        assert "\n" not in str(err.value), str(err.value)

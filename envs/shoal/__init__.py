@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from shoal import currents as _currents
 from shoal._core import (
+    STATUS_AGROUND,
     STATUS_BEYOND_DATA,
     STATUS_FAILED,
     STATUS_NON_FINITE,
@@ -38,6 +39,7 @@ from shoal._core import (
 _register_field_reader(_currents.read_field, str(_currents.data_dir()), _currents.sha256)
 
 __all__ = [
+    "STATUS_AGROUND",
     "STATUS_BEYOND_DATA",
     "STATUS_FAILED",
     "STATUS_NON_FINITE",

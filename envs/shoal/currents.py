@@ -303,6 +303,8 @@ def _role(ds: Any, dim: str) -> str | None:
 
 def _sizes_check(ds: Any, name: str, path: str) -> None:
     """Refuse, from the metadata alone, axes and storage chunks too large to be a field."""
+    if ds[name].dtype.kind not in "fiu":
+        raise ScenarioError(f"{path}: variable {name} holds {ds[name].dtype} values, not numbers")
     for d in ds[name].dims:
         if ds.sizes[d] > MAX_AXIS:
             raise ScenarioError(
@@ -941,7 +943,7 @@ def read_field(request: Mapping[str, Any]) -> dict[str, Any]:
     land = cfg.get("land", "error")
     axes, comps, described = _read_chain(files, cfg, cfg.get("variables") or {}, region,
                                          max_values)  # fmt: skip
-    filled = _land(comps, axes, land, files[0], cfg.get("variables") or {})
+    filled, land_nodes = _land(comps, axes, land, files[0])
     shape = comps[0].shape
     for i, (part, paths) in enumerate(
         zip(cfg.get("components") or [], request.get("components") or [], strict=True)
@@ -950,7 +952,7 @@ def read_field(request: Mapping[str, Any]) -> dict[str, Any]:
             [str(p) for p in paths], cfg, part.get("variables") or {}, region, max_values,
             component=True,
         )  # fmt: skip
-        filled += _land(c_comps, c_axes, land, str(paths[0]), part.get("variables") or {})
+        filled += _land(c_comps, c_axes, land, str(paths[0]))[0]
         decay = part.get("depth_decay")
         if decay is not None and c_axes.get("depth", np.zeros(1)).size > 1:
             raise ScenarioError(
@@ -970,7 +972,8 @@ def read_field(request: Mapping[str, Any]) -> dict[str, Any]:
         velocity[..., k] = comps[k]
         comps[k] = None  # free as it goes
     if filled:
-        described += f"; {filled} missing values set to 0 (land)"
+        how = "filled by free slip" if land == "free_slip" else "set to 0"
+        described += f"; {filled} missing values {how} (land)"
     return {
         "time": np.asarray(axes.get("time", np.zeros(1)), dtype=np.float64),
         "depth": np.asarray(axes.get("depth", np.zeros(1)), dtype=np.float64),
@@ -979,19 +982,25 @@ def read_field(request: Mapping[str, Any]) -> dict[str, Any]:
         "velocity": velocity,
         "sha256": sha256(files[0]),
         "description": described,
+        "land": None if land_nodes is None else np.ascontiguousarray(land_nodes, dtype=bool),
     }
 
 
-def _land(comps: list[Any], axes: Mapping[str, Any], land: str, path: str, given: Any) -> int:
-    """Missing values: refused naming the first, or still water (``land = "zero"``)."""
-    filled = 0
+def _land(comps: list[Any], axes: Mapping[str, Any], land: str, path: str) -> tuple[int, Any]:
+    """Missing values: refused naming the first, or land (``land = "zero"`` still water,
+    ``"free_slip"`` the coast's tangential flow). Returns the count filled and the land nodes
+    (depth, north, east: missing at some record), or None."""
+    missing = [np.isnan(c) for c in comps]
+    mask = np.logical_or.reduce([m.any(axis=0) for m in missing])
+    if not mask.any():
+        return 0, None
+    if land in ("zero", "free_slip"):
+        filled = int(sum(m.sum() for m in missing))
+        _fill(comps, mask, free_slip=land == "free_slip")
+        return filled, mask
     for comp, role in zip(comps, ROLES, strict=True):
         bad = np.isnan(comp)
         if not bad.any():
-            continue
-        if land == "zero":
-            filled += int(bad.sum())
-            comp[bad] = 0.0
             continue
         i = np.unravel_index(int(np.argmax(bad)), bad.shape)
         where = ", ".join(
@@ -1000,9 +1009,44 @@ def _land(comps: list[Any], axes: Mapping[str, Any], land: str, path: str, given
         raise ScenarioError(
             f"{path}: the {role}ward velocity has {int(bad.sum())} missing values (land, below "
             f"the sea floor or _FillValue) in the region flown, the first at {where} (s, m); "
-            'set [flow] land = "zero" for still water there, or move the workspace'
+            'set [flow] land = "zero" (or "free_slip") for land there, or move the workspace'
         )
-    return filled
+    return 0, None
+
+
+def _fill(comps: list[Any], land: Any, *, free_slip: bool) -> None:
+    """Values at land nodes (every record): zero (no slip), or for free slip, at a land node
+    next to water, the mean of its water neighbours' values with the component along each axis
+    on which it has a water neighbour set to zero (no flow into the coast, the flow along it
+    kept); land nodes without water neighbours are still water either way."""
+    water = ~land
+    total = [np.zeros_like(c) for c in comps]
+    count = np.zeros(land.shape)
+    across = [np.zeros(land.shape, dtype=bool) for _ in range(3)]  # depth, north, east
+    for axis in range(3):
+        for step in (-1, 1):
+            if free_slip and land.shape[axis] > 1:
+                src = [slice(None)] * 3
+                dst = [slice(None)] * 3
+                src[axis] = slice(1, None) if step == 1 else slice(None, -1)
+                dst[axis] = slice(None, -1) if step == 1 else slice(1, None)
+                nb = np.zeros_like(water)
+                nb[tuple(dst)] = water[tuple(src)]
+                across[axis] |= land & nb
+                count += nb
+                for k, c in enumerate(comps):
+                    v = np.zeros_like(c)
+                    v[(slice(None), *dst)] = np.nan_to_num(c[(slice(None), *src)])
+                    total[k] += np.where(nb, v, 0.0)
+    # The component normal to each axis: north ↔ north axis, east ↔ east axis, down ↔ depth.
+    normal_of = {0: 1, 1: 2, 2: 0}
+    for k, c in enumerate(comps):
+        value = np.zeros_like(c)
+        if free_slip:
+            mean = total[k] / np.maximum(count, 1)
+            value = np.where((count > 0) & ~across[normal_of[k]], mean, 0.0)
+        c[:, land] = value[:, land]
+        c[np.isnan(c)] = 0.0  # missing at some records only: still water then
 
 
 def _onto(values: Any, src: Mapping[str, Any], dst: Mapping[str, Any], shape: Sequence[int]) -> Any:

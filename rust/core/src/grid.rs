@@ -41,8 +41,13 @@ pub enum LandPolicy {
     /// Refuse the field, naming the file, the variable and the first missing node.
     #[default]
     Error,
-    /// Still water at missing nodes (counted in the field's description).
+    /// Still water at missing nodes, no slip (counted in the field's description); a vehicle
+    /// nearest a land node stops (status `Aground`).
     Zero,
+    /// Free slip: a land node next to water carries the water's flow along the coast and none
+    /// across it (the components along the axes on which it has water neighbours are zero, the
+    /// others the neighbours' mean); a vehicle nearest a land node stops (status `Aground`).
+    FreeSlip,
 }
 
 /// The time origin of an episode in the file: seconds after its first record, or a date.
@@ -211,6 +216,8 @@ pub struct RawField {
     pub sha256: String,
     /// A one-line description (variables used, nodes filled as land).
     pub description: String,
+    /// Land nodes (missing at some record), C order (depth, north, east); empty: none.
+    pub land: Vec<bool>,
 }
 
 /// What the core asks of a field reader.
@@ -347,10 +354,16 @@ pub struct GridField {
     east: Axis,
     values: Vec<f32>,
     strides: [usize; 4],
+    /// Land nodes, (depth, north, east) C order; empty: none.
+    land: Vec<bool>,
     /// The file it came from and its content hash.
     pub file: PathBuf,
     pub sha256: String,
     pub description: String,
+}
+
+fn nz_nn_ne(dims: &[usize; 4]) -> usize {
+    dims[1] * dims[2] * dims[3]
 }
 
 fn axis(file: &Path, name: &str, a: &[f64]) -> Result<(), ScenarioError> {
@@ -462,6 +475,17 @@ impl GridField {
                 ),
             ));
         }
+        if !raw.land.is_empty() && raw.land.len() != nz_nn_ne(&dims) {
+            return Err(ScenarioError::invalid(
+                "flow.files",
+                format!(
+                    "{}: {} land flags for {:?} (depth, north, east) nodes",
+                    file.display(),
+                    raw.land.len(),
+                    &dims[1..]
+                ),
+            ));
+        }
         covers(file, "time", &raw.time, region.time, " s")?;
         covers(file, "north", &raw.north, region.north, " m")?;
         covers(file, "east", &raw.east, region.east, " m")?;
@@ -491,6 +515,7 @@ impl GridField {
             east: Axis::new(raw.east),
             values,
             strides,
+            land: raw.land,
             file: file.to_path_buf(),
             sha256: raw.sha256,
             description: raw.description,
@@ -505,6 +530,24 @@ impl GridField {
             self.north.nodes.len(),
             self.east.nodes.len(),
         ]
+    }
+
+    /// Whether the node nearest `p` (north, east, down) is land.
+    pub fn on_land(&self, p: [f64; 3]) -> bool {
+        if self.land.is_empty() {
+            return false;
+        }
+        let near = |a: &Axis, q: f64| {
+            let (lo, hi, w) = a.bracket(q);
+            if w < 0.5 { lo } else { hi }
+        };
+        let (z, n, e) = (
+            near(&self.depth, p[2]),
+            near(&self.north, p[0]),
+            near(&self.east, p[1]),
+        );
+        let (nn, ne) = (self.north.nodes.len(), self.east.nodes.len());
+        self.land[(z * nn + n) * ne + e]
     }
 
     /// The time of the last record (s on the field's axis), or `None` for a steady field.
@@ -689,6 +732,12 @@ impl GridFields {
             };
         }
         cell.map(|(_, _, w)| w)
+    }
+
+    /// Whether a vehicle at `p` under window `w` is nearest a land node of its field.
+    pub fn aground(&self, p: [f64; 3], w: &[f64; 4]) -> bool {
+        let (f, q, _) = self.locate(p, 0.0, w);
+        f.on_land(q)
     }
 
     /// Whether flying to time `t` under window `w` would pass the last record of its field
@@ -1221,6 +1270,7 @@ mod tests {
             velocity: v,
             sha256: "0".into(),
             description: String::new(),
+            land: Vec::new(),
         }
     }
 

@@ -41,6 +41,9 @@ pub enum Status {
     /// beyond = "error"`, the default): the env stops before it; its state is the last one
     /// inside the data.
     BeyondData = 4,
+    /// A vehicle is nearest a land node of the env's gridded current (`[flow] land = "zero"` or
+    /// `"free_slip"`): the env stops after the step that took it there.
+    Aground = 5,
 }
 
 /// The randomised parameters of one episode.

@@ -53,6 +53,7 @@ impl FieldReader for Linear {
             velocity,
             sha256: "linear".into(),
             description: "a linear test field".into(),
+            land: Vec::new(),
         })
     }
 

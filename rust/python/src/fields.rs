@@ -102,6 +102,13 @@ impl FieldReader for PyReader {
                     },
                     sha256: out.get_item("sha256")?.extract()?,
                     description: out.get_item("description")?.extract()?,
+                    land: match out.get_item("land") {
+                        Ok(l) if !l.is_none() => {
+                            let l: PyReadonlyArrayDyn<'_, bool> = l.extract()?;
+                            l.as_array().iter().copied().collect()
+                        }
+                        _ => Vec::new(),
+                    },
                 })
             };
             get().map_err(|e| invalid(r.file, format!("the reader's arrays: {}", e.value(py))))

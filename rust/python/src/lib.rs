@@ -58,6 +58,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("InternalError", py.get_type::<InternalError>())?;
     m.add("STATUS_FAILED", 3u8)?;
     m.add("STATUS_BEYOND_DATA", 4u8)?;
+    m.add("STATUS_AGROUND", 5u8)?;
     limits(m)?;
     m.add("STATUS_RUNNING", 0u8)?;
     m.add("STATUS_NON_FINITE", 1u8)?;

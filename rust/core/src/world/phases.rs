@@ -123,6 +123,13 @@ pub(crate) fn bookkeeping_phase(sc: &Scenario, env: &mut EnvState, vehicles: &[V
     }
     env.previous.copy_from_slice(&commands);
     env.commands = commands;
+    if let Some(g) = sc.flow.grid()
+        && vehicles
+            .iter()
+            .any(|v| g.aground([v.eta[0], v.eta[1], v.eta[2]], &env.gm))
+    {
+        env.status = Status::Aground;
+    }
     observe(sc, env, vehicles);
 }
 
