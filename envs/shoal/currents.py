@@ -778,26 +778,13 @@ def _read_chain(
         _budget(path, shape, max_values)
         dim_of = {"time": "time", "depth": "depth", "north": "hy", "east": "hx"}
         dims = [first.roles[dim_of[k]] for k in AXES if k in axes]
-        # The records each file contributes, in the chain's order.
-        lengths = [lay.raw_time.size if lay.raw_time is not None else 1 for lay in layouts]
-        starts = np.cumsum([0, *lengths])
+        index = {first.roles[dim_of[key]]: order[key] for key in order if key != "time"}
         comps = []
         for role in ROLES:
             if first.names[role] is None:
                 comps.append(np.zeros(shape))
                 continue
-            pieces = []
-            t_index = order.get("time", np.zeros(1, dtype=int))
-            for k, lay in enumerate(layouts):
-                mine = t_index[(t_index >= starts[k]) & (t_index < starts[k + 1])] - starts[k]
-                if mine.size == 0 and "time" in axes:
-                    continue
-                index = {first.roles[dim_of[key]]: order[key] for key in order if key != "time"}
-                if "time" in axes:
-                    index[first.roles["time"]] = mine
-                pieces.append(lay.velocity(role, index, dims))
-            a = np.concatenate(pieces, axis=0) if "time" in axes else pieces[0]
-            a = a.reshape(shape)
+            a = _gather(layouts, role, order.get("time"), index, dims).reshape(shape)
             comps.append(-a if role == "up" else a)
         grid = "latitude/longitude" if first.geographic else "x/y"
         described = (
@@ -806,6 +793,27 @@ def _read_chain(
             + (f"up {first.names['up']}" if first.names["up"] else "no vertical velocity")
         )
         return axes, comps, described
+
+
+def _gather(
+    layouts: Sequence[_Layout],
+    role: str,
+    records: Any,
+    index: Mapping[str, Any],
+    dims: Sequence[str],
+) -> Any:
+    """One component over a chain: ``records`` (indices on the chain's time axis, or None
+    without one) read from the files that hold them, with ``index`` on the other axes."""
+    if records is None:
+        return layouts[0].velocity(role, index, dims)
+    lengths = [lay.raw_time.size for lay in layouts]
+    starts = np.cumsum([0, *lengths])
+    pieces = []
+    for k, lay in enumerate(layouts):
+        mine = records[(records >= starts[k]) & (records < starts[k + 1])] - starts[k]
+        if mine.size:
+            pieces.append(lay.velocity(role, {**index, lay.roles["time"]: mine}, dims))
+    return np.concatenate(pieces, axis=0)
 
 
 def _budget(path: str, shape: Sequence[int], max_values: int) -> None:
@@ -892,26 +900,15 @@ def _read_curvilinear(
     _budget(path, shape, max_values)
     hy, hx = first.roles["hy"], first.roles["hx"]
     dims = [first.roles[k] for k in ("time", "depth") if k in axes] + [hy, hx]
-    lengths = [lay.raw_time.size if lay.raw_time is not None else 1 for lay in layouts]
-    starts = np.cumsum([0, *lengths])
+    index: dict[str, Any] = {hy: r, hx: c}
+    if "depth" in order:
+        index[first.roles["depth"]] = order["depth"]
     comps = []
     for role in ROLES:
         if first.names[role] is None:
             comps.append(np.zeros(shape))
             continue
-        pieces = []
-        t_index = order.get("time", np.zeros(1, dtype=int))
-        for k, lay in enumerate(layouts):
-            mine = t_index[(t_index >= starts[k]) & (t_index < starts[k + 1])] - starts[k]
-            if mine.size == 0 and "time" in axes:
-                continue
-            index: dict[str, Any] = {hy: r, hx: c}
-            if "depth" in order:
-                index[first.roles["depth"]] = order["depth"]
-            if "time" in axes:
-                index[first.roles["time"]] = mine
-            pieces.append(lay.velocity(role, index, dims))
-        a = np.concatenate(pieces, axis=0) if "time" in axes else pieces[0]
+        a = _gather(layouts, role, order.get("time"), index, dims)
         flat = a.reshape(-1, r.size * c.size).T  # (nodes, records × levels)
         out = LinearNDInterpolator(tri, flat)(q)  # (query points, records × levels)
         a = out.T.reshape(shape)
