@@ -440,7 +440,7 @@ def test_ctrl_c_while_a_field_is_read_reaches_the_caller(tmp_path) -> None:
             shoal.World(path, 1)
     finally:
         shoal._core._register_field_reader(
-            shoal.currents.read_field, str(shoal.currents.data_dir())
+            shoal.currents.read_field, str(shoal.currents.data_dir()), shoal.currents.sha256
         )
     # Read cut down to the workspace and the episode, one node beyond each side.
     assert shoal.World(path, 1).flow_fields[0]["shape"] == [9, 6, 9, 7]

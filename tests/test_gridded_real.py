@@ -566,6 +566,13 @@ def test_a_rewritten_file_of_the_same_size_and_time_is_read_again(tmp_path) -> N
 
 
 def _rss() -> int:
+    """Resident memory, after the allocator hands back what it only caches (glibc keeps up to
+    64 MiB of freed heap once earlier tests raised its thresholds: live memory is measured)."""
+    import ctypes
+    import gc
+
+    gc.collect()
+    ctypes.CDLL("libc.so.6").malloc_trim(0)
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
