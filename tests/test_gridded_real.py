@@ -684,3 +684,31 @@ def test_malformed_files_on_the_new_surfaces_are_one_line_errors(tmp_path) -> No
         with pytest.raises(shoal.ScenarioError, match=match) as err:
             shoal.World(scenario(tmp_path, flow, name=f"c{i}.toml"), 1)
         assert "\n" not in str(err.value), str(err.value)
+
+
+def test_a_chained_field_with_a_component_pickles_and_pins_every_file(tmp_path) -> None:
+    import pickle
+
+    split_in_time(tmp_path, "day", 3, units_per_piece=True)
+    write_field(tmp_path / "tide.nc", time=TIME, depth=DEPTH, north=NORTH, east=EAST,
+                velocity=0.1 * field())  # fmt: skip
+    flow = 'path = "day_*.nc"\n[[flow.components]]\npath = "tide.nc"\n'
+    world = shoal.World(scenario(tmp_path, flow), 2)
+    pins = [line for line in world.scenario_toml.splitlines() if '" = "' in line]
+    assert sorted(Path(line.split('"')[1]).name for line in pins) == [
+        "day_0.nc", "day_1.nc", "day_2.nc", "tide.nc"
+    ]  # fmt: skip
+    world.reset(seed=[1, 2])
+    zeros = np.zeros((2, world.num_vehicles, world.action_dim))
+    for _ in range(3):
+        world.step(zeros)
+    blob = pickle.dumps(world)
+    copy = pickle.loads(blob)
+    for _ in range(3):
+        a = world.step(zeros)["position"].copy()
+        b = copy.step(zeros)["position"].copy()
+    np.testing.assert_array_equal(a, b)
+    write_field(tmp_path / "tide.nc", time=TIME, depth=DEPTH, north=NORTH, east=EAST,
+                velocity=0.2 * field())  # fmt: skip
+    with pytest.raises(shoal.ScenarioError, match=r"tide\.nc changed since it was pinned"):
+        pickle.loads(blob)
