@@ -17,27 +17,28 @@ use crate::rng::normal3;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AcousticConfig {
-    /// Seconds between the leader's broadcasts (rounded to whole control steps, at least one).
+    /// Seconds between the leader's broadcasts (rounded to whole control steps, at least one):
+    /// in (0, 3600] s and at least half a control step.
     #[serde(default = "default_period")]
     pub period: f64,
-    /// Processing delay (s) added to the travel time range / `sound_speed`.
+    /// Processing delay (s) added to the travel time range / `sound_speed`, in [0, 60] s.
     #[serde(default = "default_processing")]
     pub processing_delay: f64,
-    /// Speed of sound (m/s).
+    /// Speed of sound (m/s), in [100, 10000] m/s.
     #[serde(default = "default_sound_speed")]
     pub sound_speed: f64,
-    /// Probability that a packet is lost at zero range.
+    /// Probability that a packet is lost at zero range, in [0, 1].
     #[serde(default = "default_loss")]
     pub loss: f64,
     /// Range (m) at which every packet is lost; in between the loss probability grows as
-    /// loss + (1 − loss)(r / max_range)².
+    /// loss + (1 − loss)(r / max_range)². In (0, 1e6] m.
     #[serde(default = "default_max_range")]
     pub max_range: f64,
     /// Noise of the broadcast position (m, per axis, standard deviation): the packet's
-    /// quantisation, on top of the leader's own navigation error.
+    /// quantisation, on top of the leader's own navigation error. In [0, 100] m.
     #[serde(default)]
     pub position_noise: f64,
-    /// Noise of the broadcast velocity (m/s, per axis, standard deviation).
+    /// Noise of the broadcast velocity (m/s, per axis, standard deviation), in [0, 10] m/s.
     #[serde(default)]
     pub velocity_noise: f64,
     /// How a follower turns the packets it hears into the leader now: `"filter"` (an extended
@@ -46,13 +47,16 @@ pub struct AcousticConfig {
     #[serde(default)]
     pub tracking: Tracking,
     /// The filter's model of the packets: the standard deviation of their position (m) and
-    /// velocity (m/s) errors (the leader's navigation error and the packet's own).
+    /// velocity (m/s) errors (the leader's navigation error and the packet's own), in
+    /// [[`MIN_TRACK_NOISE`], 100] m and [[`MIN_TRACK_NOISE`], 10] m/s (their squares are
+    /// variances the filter inverts: never 0, nor so small that they underflow).
     #[serde(default = "default_track_position")]
     pub track_position_noise: f64,
     #[serde(default = "default_track_velocity")]
     pub track_velocity_noise: f64,
     /// The filter's model of the leader: white noise on its acceleration (speed and depth
-    /// rate change, m/s² per √Hz) and on its turn rate's rate (rad/s² per √Hz).
+    /// rate change, m/s² per √Hz) and on its turn rate's rate (rad/s² per √Hz), each in
+    /// [[`MIN_TRACK_NOISE`], 10].
     #[serde(default = "default_track_acceleration")]
     pub track_acceleration: f64,
     #[serde(default = "default_track_turn")]
@@ -64,7 +68,8 @@ pub struct AcousticConfig {
     /// broadcast's).
     #[serde(default)]
     pub relative: bool,
-    /// The relative fix's range noise (m) and bearing noise (rad), standard deviations.
+    /// The relative fix's range noise (m) and bearing noise (rad), standard deviations, in
+    /// [0, 100] m and [0, 1] rad.
     #[serde(default = "default_relative_range")]
     pub relative_range_noise: f64,
     #[serde(default = "default_relative_bearing")]
@@ -137,6 +142,10 @@ impl Default for AcousticConfig {
     }
 }
 
+/// Smallest noise level of the leader filter's model (`track_*`): its square, a variance,
+/// stays a normal number and the filter's covariance invertible.
+pub const MIN_TRACK_NOISE: f64 = 1e-6;
+
 fn bad(field: &str, what: &str, got: f64) -> ScenarioError {
     ScenarioError::invalid(format!("acoustic.{field}"), format!("{what}, got {got}"))
 }
@@ -189,8 +198,12 @@ impl AcousticConfig {
                 10.0,
             ),
         ] {
-            if !(x.is_finite() && x > 0.0 && x <= max) {
-                return Err(bad(field, &format!("must be finite, > 0 and ≤ {max}"), x));
+            if !(x.is_finite() && (MIN_TRACK_NOISE..=max).contains(&x)) {
+                return Err(bad(
+                    field,
+                    &format!("must be finite and in [{MIN_TRACK_NOISE:e}, {max}]"),
+                    x,
+                ));
             }
         }
         crate::limits::check_std(

@@ -75,22 +75,23 @@ fn d_fin_tau() -> f64 {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PropellerFinsConfig {
-    /// Forward thrust limit (N).
+    /// Forward thrust limit (N), in [1e-3, 1e4] N.
     #[serde(default = "d_prop_max")]
     pub max_thrust: f64,
-    /// Astern thrust limit (N, ≥ 0): thrust ∈ [−max_reverse, max_thrust].
+    /// Astern thrust limit (N, in [0, 1e4]): thrust ∈ [−max_reverse, max_thrust].
     #[serde(default = "d_prop_reverse")]
     pub max_reverse: f64,
-    /// First-order time constant of the thrust (s); 0 for none.
+    /// First-order time constant of the thrust (s), in [0, 10] s; 0 for none.
     #[serde(default = "d_prop_tau")]
     pub time_constant: f64,
-    /// Fin deflection limit (rad, ±).
+    /// Fin deflection limit (rad, ±), in [1e-3, 1] rad.
     #[serde(default = "d_fin_max")]
     pub max_deflection: f64,
-    /// Fin deflection rate limit (rad/s).
+    /// Fin deflection rate limit (rad/s), in [1e-3, 100] rad/s.
     #[serde(default = "d_fin_rate")]
     pub fin_rate: f64,
-    /// First-order time constant of each fin's servo (s), under the rate limit; 0 for none.
+    /// First-order time constant of each fin's servo (s), under the rate limit, in [0, 10] s;
+    /// 0 for none.
     #[serde(default = "d_fin_tau")]
     pub fin_time_constant: f64,
 }
@@ -144,6 +145,41 @@ impl Default for ActuationConfig {
     fn default() -> Self {
         Self::Wrench {
             wrench_limit: default_wrench_limit(),
+        }
+    }
+}
+
+/// The fields of `mode = "wrench"` (for [`ActuationConfig::locate_error`]).
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct WrenchFields {
+    #[serde(default = "default_wrench_limit")]
+    #[allow(dead_code)]
+    wrench_limit: [f64; 6],
+}
+
+impl ActuationConfig {
+    /// serde reads the internally tagged `[actuation]` table whole, so an error of one of its
+    /// fields names only the section: read the fields of the table's mode alone to find the
+    /// field. Returns its path under `actuation` (`max_thrust`, `wrench_limit[2]`) and that
+    /// read's message, or `("mode", None)` when the mode is not one Shoal knows (the message
+    /// of the whole table says what it must be); `None` when the table reads (or has no mode).
+    pub fn locate_error(table: &toml::Table) -> Option<(String, Option<String>)> {
+        fn located<T: for<'de> Deserialize<'de>>(
+            v: toml::Value,
+        ) -> Option<(String, Option<String>)> {
+            let e = serde_path_to_error::deserialize::<_, T>(v).err()?;
+            let path = crate::scenario::schema_path(e.path())?;
+            Some((path, Some(e.into_inner().message().to_string())))
+        }
+        let mut fields = table.clone();
+        let mode = fields.remove("mode")?;
+        let fields = toml::Value::Table(fields);
+        match mode.as_str() {
+            Some("wrench") => located::<WrenchFields>(fields),
+            Some("thrusters") => located::<ThrusterConfig>(fields),
+            Some("propeller_fins") => located::<PropellerFinsConfig>(fields),
+            _ => Some(("mode".to_string(), None)),
         }
     }
 }

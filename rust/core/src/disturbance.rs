@@ -20,13 +20,14 @@ fn default_frequency_range() -> [f64; 2] {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DisturbanceConfig {
-    /// Bound b per inertial axis (N): |d_i| ≤ b_i.
+    /// Bound b per inertial axis (N): |d_i| ≤ b_i, each in [0, [`MAX_BOUND`]].
     #[serde(default = "default_bound")]
     pub bound: [f64; 3],
-    /// Number of sinusoids per axis.
+    /// Number of sinusoids per axis, 1 to 16.
     #[serde(default = "default_components")]
     pub components: usize,
-    /// Range of the sinusoids' frequencies (Hz).
+    /// Range of the sinusoids' frequencies [f_min, f_max] (Hz): 0 < f_min ≤ f_max ≤ the
+    /// physics step's Nyquist frequency 1 / (2 physics_dt) (faster sinusoids alias).
     #[serde(default = "default_frequency_range")]
     pub frequency_range: [f64; 2],
 }
@@ -41,13 +42,20 @@ impl Default for DisturbanceConfig {
     }
 }
 
+/// Largest disturbance bound (N): 500 times the paper's 20 N, beyond any AUV's thrust.
+pub const MAX_BOUND: f64 = 1e4;
+
 impl DisturbanceConfig {
-    pub fn validate(&self) -> Result<(), ScenarioError> {
-        if let Some(i) = self.bound.iter().position(|b| !b.is_finite() || *b < 0.0) {
-            return Err(ScenarioError::invalid(
-                format!("disturbance.bound[{i}]"),
-                format!("must be finite and ≥ 0 N, got {}", self.bound[i]),
-            ));
+    /// Check the section; `physics_dt` (s) sets the highest frequency (its Nyquist frequency).
+    pub fn validate(&self, physics_dt: f64) -> Result<(), ScenarioError> {
+        for (i, &b) in self.bound.iter().enumerate() {
+            crate::limits::check_range(
+                &format!("disturbance.bound[{i}]"),
+                b,
+                0.0,
+                MAX_BOUND,
+                " N",
+            )?;
         }
         if self.components == 0 || self.components > 16 {
             return Err(ScenarioError::invalid(
@@ -60,6 +68,16 @@ impl DisturbanceConfig {
             return Err(ScenarioError::invalid(
                 "disturbance.frequency_range",
                 format!("must be [f_min, f_max] with 0 < f_min ≤ f_max, got [{lo}, {hi}]"),
+            ));
+        }
+        let nyquist = 0.5 / physics_dt;
+        if hi > nyquist {
+            return Err(ScenarioError::invalid(
+                "disturbance.frequency_range",
+                format!(
+                    "f_max must be at most the physics step's Nyquist frequency 1 / (2 \
+                     physics_dt) = {nyquist} Hz (a faster sinusoid aliases), got {hi}"
+                ),
             ));
         }
         Ok(())

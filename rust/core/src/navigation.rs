@@ -17,31 +17,33 @@ use crate::rng::normal3;
 #[serde(deny_unknown_fields)]
 pub struct NavigationConfig {
     /// DVL velocity noise (m/s, per body axis, standard deviation of each control step's
-    /// sample).
+    /// sample), in [0, 10] m/s.
     #[serde(default = "default_dvl_noise")]
     pub dvl_noise: f64,
     /// DVL bias (m/s, per body axis, standard deviation): drawn per vehicle at reset and
-    /// constant over the episode: the dead reckoning's drift.
+    /// constant over the episode: the dead reckoning's drift. In [0, 10] m/s.
     #[serde(default = "default_dvl_bias")]
     pub dvl_bias: f64,
     /// Seconds between USBL fixes (rounded to whole control steps); 0 = none (dead reckoning
-    /// only).
+    /// only). In [0, 3600] s.
     #[serde(default = "default_fix_period")]
     pub fix_period: f64,
-    /// USBL position noise (m, per axis, standard deviation) at zero range …
+    /// USBL position noise (m, per axis, standard deviation) at zero range, in [0, 1000] m …
     #[serde(default = "default_fix_noise")]
     pub fix_noise: f64,
-    /// … plus this fraction of the slant range to the transceiver.
+    /// … plus this fraction of the slant range to the transceiver, in [0, 1].
     #[serde(default = "default_fix_range_noise")]
     pub fix_range_noise: f64,
-    /// The USBL transceiver's position (m; a ship or a buoy at the surface).
+    /// The USBL transceiver's position (m; a ship or a buoy at the surface), each component
+    /// finite and within ±1e6 m (any sign).
     #[serde(default)]
     pub transceiver: [f64; 3],
-    /// Standard deviation (m, per axis) of the initial position estimate's error.
+    /// Standard deviation (m, per axis) of the initial position estimate's error, in
+    /// [0, 100] m.
     #[serde(default = "default_initial_error")]
     pub initial_error: f64,
     /// A pressure sensor's depth noise (m, standard deviation of each control step's sample),
-    /// fused every control step; 0 = no depth sensor.
+    /// fused every control step; 0 = no depth sensor. In [0, 100] m.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub depth_noise: f64,
     /// What the vehicle knows of the current where it is (docs/ocean.md "The current as a
@@ -52,14 +54,15 @@ pub struct NavigationConfig {
     pub current: CurrentEstimate,
     /// Water-track current: noise (m/s, per body axis, standard deviation of each control
     /// step's sample) of the difference of the two tracks; default 0.02 with `"water_track"`.
+    /// In [0, 10] m/s.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub current_noise: Option<f64>,
     /// … its bias (m/s, per body axis, standard deviation; drawn per vehicle at reset and
-    /// constant over the episode); default 0.01.
+    /// constant over the episode); default 0.01. In [0, 10] m/s.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub current_bias: Option<f64>,
     /// … and the time constant (s) of the low-pass the vehicle averages the samples with (its
-    /// lag); default 2.
+    /// lag); default 2. In [0, 3600] s, 0 for no averaging.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub current_time_constant: Option<f64>,
 }

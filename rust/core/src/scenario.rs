@@ -86,7 +86,88 @@ fn parse<T: for<'de> Deserialize<'de>>(text: &str, origin: &str) -> Result<T, Sc
             ),
         });
     }
-    toml::from_str(text).map_err(|e| parse_error(&e, text, origin))
+    let de = toml::Deserializer::parse(text).map_err(|e| parse_error(&e, text, origin, None))?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        // Only on an error: the tree again, for a tagged section's own fields.
+        let tree = toml::from_str::<toml::Table>(text).ok();
+        let at = schema_location(e.path(), e.inner().message(), tree.as_ref());
+        parse_error(e.inner(), text, origin, Some(at))
+    })
+}
+
+/// Where in the schema a deserialisation error is: the field as validation names it
+/// (`acoustic.period`, `vehicles[1].params.fins[0].lift_constant`), and for an internally
+/// tagged section (`[actuation]`, read whole by serde, so the path stops at it) the error of
+/// its mode's own fields, which names the field inside. An unknown, missing or duplicate
+/// field's path is the table it is (not) in: its message says which, so no field is named.
+#[derive(Debug, Default)]
+struct SchemaLocation {
+    field: Option<String>,
+    message: Option<String>,
+}
+
+fn schema_location(
+    path: &serde_path_to_error::Path,
+    message: &str,
+    tree: Option<&toml::Table>,
+) -> SchemaLocation {
+    let of_a_table = ["unknown field", "missing field", "duplicate field"]
+        .iter()
+        .any(|m| message.starts_with(m));
+    if of_a_table {
+        return SchemaLocation::default();
+    }
+    let field = schema_path(path);
+    if field.as_deref() == Some("actuation") {
+        let inner = tree
+            .and_then(|t| t.get("actuation"))
+            .and_then(toml::Value::as_table)
+            .and_then(crate::actuation::ActuationConfig::locate_error);
+        if let Some((sub, message)) = inner {
+            return SchemaLocation {
+                field: Some(format!("actuation.{sub}")),
+                message,
+            };
+        }
+    }
+    SchemaLocation {
+        field,
+        message: None,
+    }
+}
+
+/// A deserialisation path as Shoal's errors name fields (`a.b[2].c`), `None` when empty. Every
+/// key on a path was matched to a field of Shoal's schema (its structs deny unknown fields;
+/// its only map, a gridded flow's `sha256`, sits inside the tagged `[flow]` that serde reads
+/// whole), so the path quotes Shoal's names, not a file's; as a guard, it stops before any key
+/// not of their form (lower-case snake case).
+pub(crate) fn schema_path(path: &serde_path_to_error::Path) -> Option<String> {
+    use serde_path_to_error::Segment;
+    use std::fmt::Write;
+    let mut out = String::new();
+    for segment in path {
+        match segment {
+            Segment::Seq { index } => {
+                let _ = write!(out, "[{index}]");
+            }
+            Segment::Map { key } if is_schema_name(key) => {
+                if !out.is_empty() {
+                    out.push('.');
+                }
+                out.push_str(key);
+            }
+            _ => break,
+        }
+    }
+    (!out.is_empty()).then_some(out)
+}
+
+fn is_schema_name(key: &str) -> bool {
+    key.len() <= 64
+        && key.as_bytes().first().is_some_and(u8::is_ascii_lowercase)
+        && key
+            .bytes()
+            .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_')
 }
 
 /// Deserialise a merged tree (`base` resolved). Its values have no place in a file, so on an
@@ -95,10 +176,12 @@ fn from_merged<T: for<'de> Deserialize<'de>>(
     merged: &toml::Table,
     origin: &str,
 ) -> Result<T, ScenarioError> {
-    let e = match merged.clone().try_into::<T>() {
+    let e = match serde_path_to_error::deserialize::<_, T>(merged.clone()) {
         Ok(v) => return Ok(v),
         Err(e) => e,
     };
+    let at = schema_location(e.path(), e.inner().message(), Some(merged));
+    let e = e.into_inner();
     let located = toml::to_string(merged)
         .ok()
         .and_then(|text| toml::from_str::<T>(&text).err().map(|e| (text, e)));
@@ -115,13 +198,16 @@ fn from_merged<T: for<'de> Deserialize<'de>>(
         let path = header.trim_matches(|c| c == '[' || c == ']').trim();
         is_shoal_section(path).then(|| format!("[{path}]"))
     });
-    let message = redact_message(e.message().trim_end());
+    let message = redact_message(at.message.as_deref().unwrap_or(e.message()).trim_end());
+    let place = match (section, at.field) {
+        (Some(s), Some(f)) => format!("in {s}, field `{f}`: "),
+        (Some(s), None) => format!("in {s}: "),
+        (None, Some(f)) => format!("field `{f}`: "),
+        (None, None) => String::new(),
+    };
     Err(ScenarioError::Parse {
         origin: origin.to_string(),
-        message: match section {
-            Some(s) => format!("in {s}: {message} (merged with its base)"),
-            None => format!("{message} (merged with its base)"),
-        },
+        message: format!("{place}{message} (merged with its base)"),
     })
 }
 
@@ -142,10 +228,20 @@ fn is_shoal_section(path: &str) -> bool {
             .any(|(_, t)| Scenario::from_toml(t, "preset", None).is_ok_and(|sc| has(&sc.to_toml())))
 }
 
-/// A TOML error as the origin, the line and column, and the parser's message with any value
-/// or unknown name it quotes left out: an error never echoes the file's contents.
-fn parse_error(e: &toml::de::Error, text: &str, origin: &str) -> ScenarioError {
-    let mut message = redact_message(e.message().trim_end());
+/// A TOML error as the origin, the line and column, the field (when the error is the
+/// schema's) and the parser's message with any value or unknown name it quotes left out: an
+/// error never echoes the file's contents.
+fn parse_error(
+    e: &toml::de::Error,
+    text: &str,
+    origin: &str,
+    at: Option<SchemaLocation>,
+) -> ScenarioError {
+    let at = at.unwrap_or_default();
+    let mut message = redact_message(at.message.as_deref().unwrap_or(e.message()).trim_end());
+    if let Some(f) = at.field {
+        message = format!("field `{f}`: {message}");
+    }
     if let Some(span) = e.span() {
         let start = span.start.min(text.len());
         let before = &text.as_bytes()[..start];
@@ -421,31 +517,36 @@ pub struct ScenarioConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct RandomizeConfig {
-    /// Range of a multiplier of the water velocity (every flow kind).
+    /// Range [lo, hi] of a multiplier of the water velocity (every flow kind):
+    /// 0 ≤ lo ≤ hi ≤ [`MAX_MULTIPLIER`].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub flow_speed: Option<[f64; 2]>,
-    /// Range of a multiplier of the disturbance amplitudes.
+    /// Range [lo, hi] of a multiplier of the disturbance amplitudes:
+    /// 0 ≤ lo ≤ hi ≤ [`MAX_MULTIPLIER`].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub disturbance: Option<[f64; 2]>,
-    /// Range of the controllers' nominal-model error (replaces `controller.model_error`).
+    /// Range [lo, hi] of the controllers' nominal-model error (replaces
+    /// `controller.model_error`): −0.9 < lo ≤ hi < 0.9.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model_error: Option<[f64; 2]>,
-    /// Uniform offset (m, per axis, ±) added to each follower's start position.
+    /// Uniform offset (m, per axis, ±) added to each follower's start position, in
+    /// [0, [`MAX_START_SHIFT`]].
     #[serde(default)]
     pub start_offset: f64,
     /// Uniform horizontal shift (m, ±, per axis) of the leader's path, the slots and every
-    /// start position.
+    /// start position, in [0, [`MAX_START_SHIFT`]].
     #[serde(default)]
     pub path_shift: f64,
     /// Per vehicle and episode, separate uniform ± errors of the controllers' nominal mass,
-    /// added mass, damping and buoyancy (replaces `controller.model_error`).
+    /// added mass, damping and buoyancy (replaces `controller.model_error`), each in [0, 0.9).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub parameter_error: Option<ParameterError>,
-    /// Each follower starts this far (m, uniform in [lo, hi]) from its start position, in a
-    /// random direction (azimuth anywhere, elevation within ±30°).
+    /// Each follower starts this far (m, uniform in [lo, hi], 0 ≤ lo ≤ hi ≤
+    /// [`MAX_START_SHIFT`]) from its start position, in a random direction (azimuth anywhere,
+    /// elevation within ±30°).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub start_distance: Option<[f64; 2]>,
-    /// Each follower's start heading is off by up to this (rad, uniform ±).
+    /// Each follower's start heading is off by up to this (rad, uniform ±), in [0, π].
     #[serde(default, skip_serializing_if = "is_zero_f64")]
     pub start_heading: f64,
 }
@@ -455,7 +556,7 @@ fn is_zero_f64(x: &f64) -> bool {
     *x == 0.0
 }
 
-/// `[randomize.parameter_error]`: the bound of each relative error (uniform ±).
+/// `[randomize.parameter_error]`: the bound of each relative error (uniform ±), in [0, 0.9).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct ParameterError {
@@ -469,6 +570,13 @@ pub struct ParameterError {
     pub buoyancy: f64,
 }
 
+/// Largest per-episode multiplier of the current or the disturbance: ten times the
+/// scenario's is another scenario, not a randomisation of it.
+pub const MAX_MULTIPLIER: f64 = 10.0;
+/// Largest random start offset, start distance or path shift (m): a kilometre, past any
+/// formation's workspace.
+pub const MAX_START_SHIFT: f64 = 1000.0;
+
 impl RandomizeConfig {
     pub fn validate(&self) -> Result<(), ScenarioError> {
         for (name, r) in [
@@ -480,6 +588,12 @@ impl RandomizeConfig {
                     return Err(ScenarioError::invalid(
                         format!("randomize.{name}"),
                         format!("must be [lo, hi] with 0 ≤ lo ≤ hi, got [{lo}, {hi}]"),
+                    ));
+                }
+                if hi > MAX_MULTIPLIER {
+                    return Err(ScenarioError::invalid(
+                        format!("randomize.{name}"),
+                        format!("hi must be at most {MAX_MULTIPLIER} (a multiplier), got {hi}"),
                     ));
                 }
             }
@@ -508,10 +622,13 @@ impl RandomizeConfig {
             }
         }
         if let Some([lo, hi]) = self.start_distance {
-            if !(lo.is_finite() && hi.is_finite() && lo >= 0.0 && hi >= lo && hi <= 1000.0) {
+            if !(lo.is_finite() && hi.is_finite() && lo >= 0.0 && hi >= lo && hi <= MAX_START_SHIFT)
+            {
                 return Err(ScenarioError::invalid(
                     "randomize.start_distance",
-                    format!("must be [lo, hi] m with 0 ≤ lo ≤ hi ≤ 1000, got [{lo}, {hi}]"),
+                    format!(
+                        "must be [lo, hi] m with 0 ≤ lo ≤ hi ≤ {MAX_START_SHIFT}, got [{lo}, {hi}]"
+                    ),
                 ));
             }
         }
@@ -527,12 +644,7 @@ impl RandomizeConfig {
             ("start_offset", self.start_offset),
             ("path_shift", self.path_shift),
         ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(ScenarioError::invalid(
-                    format!("randomize.{name}"),
-                    format!("must be finite and ≥ 0 m, got {v}"),
-                ));
-            }
+            limits::check_range(&format!("randomize.{name}"), v, 0.0, MAX_START_SHIFT, " m")?;
         }
         Ok(())
     }
@@ -817,7 +929,7 @@ impl Scenario {
             }
         }
         if let Some(d) = &config.disturbance {
-            d.validate()?;
+            d.validate(config.time.physics_dt)?;
         }
         config.controller.validate()?;
         config.metrics.validate()?;
@@ -1252,6 +1364,69 @@ max_thrust = 40.0
             .to_string();
         assert!(!err.contains("peak_sped"), "{err}");
         assert!(err.contains("in [flow]: an unknown field"), "{err}");
+    }
+
+    #[test]
+    fn type_errors_name_the_field() {
+        for (text, needle) in [
+            (
+                "[acoustic]\nperiod = \"x\"\n",
+                "in [acoustic], field `acoustic.period`",
+            ),
+            (
+                "[acoustic]\nperiod = { a = 1 }\n",
+                "field `acoustic.period`",
+            ),
+            (
+                "[actuation]\nfin_rate = true\n",
+                "field `actuation.fin_rate`",
+            ),
+            ("[actuation]\nmode = 3\n", "field `actuation.mode`"),
+            (
+                "[disturbance]\nbound = [1.0, 2.0]\n",
+                "field `disturbance.bound`",
+            ),
+            (
+                "[disturbance]\ncomponents = -1\n",
+                "field `disturbance.components`",
+            ),
+            (
+                "[actuation]\nmode = \"wrench\"\nwrench_limit = [1.0, 1.0, \"x\", 1.0, 1.0, 1.0]\n",
+                "field `actuation.wrench_limit[2]`",
+            ),
+        ] {
+            let text = format!("base = \"ocean\"\n{text}");
+            let e = Scenario::from_toml(&text, "t", None)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(needle), "{needle:?} not in {e:?}");
+            assert!(!e.contains('"') && !e.contains('\n'), "{e:?}");
+        }
+        // Without a base: the same field, after the line and column.
+        let text = Scenario::load("ocean")
+            .unwrap()
+            .to_toml()
+            .replace("fin_rate = 1.5", "fin_rate = \"fast\"");
+        let e = Scenario::from_toml(&text, "t", None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("field `actuation.fin_rate`: invalid type"),
+            "{e}"
+        );
+        assert!(e.contains("line "), "{e}");
+        // The path gives the index of an array's entry.
+        let text = Scenario::load("ocean")
+            .unwrap()
+            .to_toml()
+            .replace("lift_constant = ", "lift_constant = \"x\" # ");
+        let e = Scenario::from_toml(&text, "t", None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("field `vehicles[0].params.fins[0].lift_constant`"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -87,11 +87,11 @@ fn d_density() -> f64 {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Fin {
-    /// Position in body axes (m).
+    /// Position in body axes (m), each component finite (within ±1e6 m).
     pub position: [f64; 3],
-    /// Unit normal: the direction of the lift it produces (normalised on load).
+    /// Unit normal: the direction of the lift it produces (normalised on load; not zero).
     pub normal: [f64; 3],
-    /// ½ ρ S C_Lα (N per rad per (m/s)²).
+    /// ½ ρ S C_Lα (N per rad per (m/s)²), finite and ≥ 0.
     pub lift_constant: f64,
 }
 
@@ -345,8 +345,8 @@ impl VehicleModel {
         let mut fins = Vec::with_capacity(params.fins.len());
         for (i, fin) in params.fins.iter().enumerate() {
             let ff = format!("{field}.fins[{i}]");
-            check_finite(&ff, &fin.position)?;
-            check_finite(&ff, &fin.normal)?;
+            check_finite(&format!("{ff}.position"), &fin.position)?;
+            check_finite(&format!("{ff}.normal"), &fin.normal)?;
             let len = fin.normal.iter().map(|x| x * x).sum::<f64>().sqrt();
             if len < 1e-9 {
                 return Err(ScenarioError::invalid(

@@ -254,7 +254,7 @@ impl Default for GuidanceConfig {
 #[serde(default, deny_unknown_fields)]
 pub struct ControllerConfig {
     /// Relative parameter error of the controllers' nominal model: masses and inertias
-    /// × (1 + e), damping × (1 − e), buoyancy assumed equal to weight.
+    /// × (1 + e), damping × (1 − e), buoyancy assumed equal to weight. In (−0.9, 0.9).
     pub model_error: f64,
     pub smc: SmcGains,
     pub traditional: TraditionalGains,
