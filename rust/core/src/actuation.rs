@@ -169,7 +169,7 @@ impl ActuationConfig {
             v: toml::Value,
         ) -> Option<(String, Option<String>)> {
             let e = serde_path_to_error::deserialize::<_, T>(v).err()?;
-            let path = crate::scenario::schema_path(e.path())?;
+            let path = crate::error::schema_path(e.path())?;
             Some((path, Some(e.into_inner().message().to_string())))
         }
         let mut fields = table.clone();

@@ -69,3 +69,37 @@ pub enum SimulationError {
     #[error("internal error: {0}")]
     Internal(String),
 }
+
+/// A deserialisation path as Shoal's errors name fields (`a.b[2].c`), `None` when empty. Every
+/// key on a path was matched to a field of Shoal's schema (its structs deny unknown fields;
+/// its only map, a gridded flow's `sha256`, sits inside the tagged `[flow]` that serde reads
+/// whole), so the path quotes Shoal's names, not a file's; as a guard, it stops before any key
+/// not of their form (lower-case snake case).
+pub(crate) fn schema_path(path: &serde_path_to_error::Path) -> Option<String> {
+    use serde_path_to_error::Segment;
+    use std::fmt::Write;
+    let mut out = String::new();
+    for segment in path {
+        match segment {
+            Segment::Seq { index } => {
+                let _ = write!(out, "[{index}]");
+            }
+            Segment::Map { key } if is_schema_name(key) => {
+                if !out.is_empty() {
+                    out.push('.');
+                }
+                out.push_str(key);
+            }
+            _ => break,
+        }
+    }
+    (!out.is_empty()).then_some(out)
+}
+
+fn is_schema_name(key: &str) -> bool {
+    key.len() <= 64
+        && key.as_bytes().first().is_some_and(u8::is_ascii_lowercase)
+        && key
+            .bytes()
+            .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_')
+}

@@ -110,6 +110,13 @@ pub enum Beyond {
     Hold,
 }
 
+impl Beyond {
+    #[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes &Self
+    fn is_error(&self) -> bool {
+        *self == Self::Error
+    }
+}
+
 /// A field summed onto the flow's own (`[[flow.components]]`): tides, Stokes drift, a second
 /// product. Interpolated onto the flow's grid (linearly in each axis) at load.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -152,7 +159,7 @@ pub struct GriddedFlow {
     pub variables: Variables,
     #[serde(default)]
     pub land: LandPolicy,
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Beyond::is_error")]
     pub beyond: Beyond,
     /// Fields summed onto this one (tides, Stokes drift …).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
