@@ -20,25 +20,9 @@ import pytest
 import shoal
 import xarray as xr
 from shoal.currents import EARTH_RADIUS, write_field
+from test_gridded import DEPTH, EAST, NORTH, TIME, field, linear
 
-TIME = np.arange(0.0, 181.0, 15.0)
-DEPTH = np.array([0.0, 2.0, 5.0, 9.0, 14.0, 25.0])
-NORTH = np.arange(-20.0, 111.0, 10.0)
-EAST = np.arange(-30.0, 121.0, 15.0)
 ORIGIN = (41.2, -8.7)
-
-
-def linear(t, z, n, e):
-    return (
-        0.1 + 0.001 * n - 0.002 * e + 0.0005 * t + 0.001 * z,
-        -0.2 - 0.001 * n + 0.003 * z - 0.0002 * t + 0.0005 * e,
-        0.01 - 0.0004 * z + 0.00001 * t,
-    )
-
-
-def field(time=TIME, depth=DEPTH, north=NORTH, east=EAST):
-    t, z, n, e = np.meshgrid(time, depth, north, east, indexing="ij")
-    return np.stack(linear(t, z, n, e), axis=-1)
 
 
 def scenario(tmp: Path, flow: str, name: str = "s.toml", extra: str = "") -> Path:
