@@ -263,7 +263,7 @@ def test_the_minari_episode_is_the_multiagent_episode_of_the_same_seed(smc_datas
     _, eps = load(smc_dataset)
     os.environ["MINARI_DATASETS_PATH"] = str(smc_dataset / "minari")
     try:
-        ds = minari.load_dataset("shoal/formation-adaptive-smc-v1", download=False)
+        ds = minari.load_dataset("shoal/paper-adaptive-smc-v1", download=False)
     finally:
         del os.environ["MINARI_DATASETS_PATH"]
     assert ds.total_episodes == 2
@@ -355,7 +355,8 @@ def test_exploration_noise_records_the_experts_clean_labels(tmp_path, capsys) ->
             "0.3", "--controller-state", "--out", str(out), "--workers", "1"]  # fmt: skip
     assert main(argv) == 0
     meta, [ep] = load(out)
-    assert meta["recipe"] == {"noise": 0.3, "observation_version": 1, "controller_state": True}
+    assert meta["recipe"] == {"noise": 0.3, "observation_version": 1, "controller_state": True,
+                              "task": "paper-v1"}  # fmt: skip
     flown, labels = ep["actions"], ep["expert_actions"]
     assert ep["observations"].shape[-1] == 27 + 12  # the controller state appended
     spread = np.std(flown - labels)

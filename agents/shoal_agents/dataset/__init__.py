@@ -15,10 +15,14 @@ the next run removes what a SIGKILL leaves):
   ``terminations`` and ``truncations`` (T,), ``seed`` () and ``world_seed`` (); L = the
   followers, in vehicle order;
 - ``out/minari/`` (``adaptive_smc`` only): a Minari dataset of the single-follower Gymnasium
-  view (``shoal/Formation-v1``, whose agent is follower_0): episode i *is* multi-agent episode
-  i's follower_0 — its observations, actions, rewards and episode ends, with the same seed —
-  loadable offline with ``MINARI_DATASETS_PATH=out/minari`` and ``minari.load_dataset(id,
-  download=False)``, or with ``load_minari(out)``.
+  view (``shoal/Formation-v1``, or the bench task's id with ``Recipe.task``; its agent is
+  follower_0): episode i *is* multi-agent episode i's follower_0 — its observations, actions,
+  rewards and episode ends, with the same seed — loadable offline with
+  ``MINARI_DATASETS_PATH=out/minari`` and ``minari.load_dataset(id, download=False)``, or with
+  ``load_minari(out)``. Its id names the scenario or task (``minari_view.minari_id``:
+  ``shoal/ocean-adaptive-smc-v1``, ``shoal/bench-ocean-v2-adaptive-smc-v1``); its recorded
+  environment spec carries the scenario's episode length and the environment's settings, so
+  ``recover_environment()`` flies the recorded episodes again.
 Episodes are generated in parallel processes. Episode i has environment seed ``seed + i``: it
 is the episode that ``shoal.formation_v1.parallel_env().reset(seed=seed + i)`` (every
 follower) and ``gymnasium.make("shoal/Formation-v1").reset(seed=seed + i)`` (follower_0) fly,

@@ -4,6 +4,7 @@ says."""
 
 from __future__ import annotations
 
+import copy
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -24,14 +25,19 @@ class Recipe:
     covers the states a learner's own small errors lead to, each labelled with how the expert
     recovers. Only the adaptive SMC records with noise (its command is defined in any state:
     ``expert_action``). ``observation_version`` and ``controller_state``: the observation's
-    layout (``FormationTask``'s arguments of the same names)."""
+    layout (``FormationTask``'s arguments of the same names). ``task``: a Shoal-Bench task
+    (``shoal.tasks.TASKS``) whose environment the episodes fly — its training scenario and
+    every keyword argument of its environment (observation version, reward weights, …), so the
+    recorded rewards are the task's and the Minari view's spec is the task's Gymnasium id."""
 
     noise: float = 0.0
     observation_version: int = 2
     controller_state: bool = False
+    task: str | None = None
 
-    def check(self, controller: str) -> None:
-        """``ValueError`` naming what is wrong."""
+    def check(self, controller: str, scenario: str | None = None) -> None:
+        """``ValueError`` naming what is wrong (with ``scenario``: also a scenario that is not
+        the recipe's task's training scenario)."""
         n = self.noise
         if isinstance(n, bool) or not isinstance(n, int | float) or not (0.0 <= n <= 1.0):
             raise ValueError(f"noise must be a number in [0, 1] (a standard deviation of the "
@@ -48,14 +54,41 @@ class Recipe:
                              f"got {v!r}")  # fmt: skip
         if not isinstance(self.controller_state, bool):
             raise ValueError(f"controller_state must be a bool, got {self.controller_state!r}")
+        if self.task is None:
+            return
+        from shoal.tasks import get
+
+        task = get(self.task)  # ValueError listing the tasks
+        if task.kwargs.get("action_mode", "absolute") != "absolute":
+            raise ValueError(f"task {task.name} flies residual actions: datasets record "
+                             "absolute ones")  # fmt: skip
+        theirs = task.kwargs.get("observation_version", 2)
+        if v != theirs:
+            raise ValueError(f"task {task.name} observes version {theirs}, the recipe asks for "
+                             f"observation_version {v}")  # fmt: skip
+        if scenario is not None and str(scenario) != task.scenario:
+            raise ValueError(f"task {task.name} trains on scenario {task.scenario!r}, not "
+                             f"{str(scenario)!r}")  # fmt: skip
 
     def task_kwargs(self) -> dict[str, Any]:
-        """The observation's ``FormationTask`` arguments."""
-        return {"observation_version": int(self.observation_version),
-                "controller_state": bool(self.controller_state)}  # fmt: skip
+        """The ``FormationTask`` arguments: the task's environment settings, if any, and the
+        observation's."""
+        kwargs: dict[str, Any] = {}
+        if self.task is not None:
+            from shoal.tasks import get
+
+            kwargs.update(copy.deepcopy(get(self.task).kwargs))
+        kwargs["observation_version"] = int(self.observation_version)
+        kwargs["controller_state"] = bool(self.controller_state)
+        return kwargs
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """The recipe as recorded in ``metadata.json`` (``task`` only when there is one: the
+        recipes of scenario datasets are as before)."""
+        d = asdict(self)
+        if self.task is None:
+            del d["task"]
+        return d
 
 
 def _task(scenario: str, controller: str, recipe: Recipe) -> FormationTask:

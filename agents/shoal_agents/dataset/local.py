@@ -60,7 +60,7 @@ def generate(
     if controller not in ANALYTIC:
         raise ValueError(f"controller must be one of {ANALYTIC}, got {controller!r}")
     recipe = recipe or Recipe()
-    recipe.check(controller)
+    recipe.check(controller, str(scenario))
     if not (isinstance(episodes, int) and 1 <= episodes <= MAX_EPISODES):
         raise ValueError(f"episodes must be an int from 1 to {MAX_EPISODES}, got {episodes!r}")
     if workers < 1:
@@ -203,7 +203,7 @@ def finish(
     text = (json.dumps(meta, indent=2) + "\n").encode()
     files["metadata.json"] = write_file(multi / "metadata.json", lambda f: f.write(text), sums)
     checkpoint()
-    dataset_id = minari_id(controller, minari_dataset)
+    dataset_id = minari_id(controller, minari_dataset, scenario, recipe)
     if dataset_id is not None:
         write_minari(root, scenario, views, dataset_id, recipe)
         checkpoint()

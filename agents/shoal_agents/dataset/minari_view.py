@@ -1,10 +1,22 @@
 """The Minari view of a dataset: follower_0 of each multi-agent episode, written as the episodes
-of ``shoal/Formation-v1`` (``adaptive_smc`` only), and ``load_minari``."""
+of ``shoal/Formation-v1`` or of the bench task's Gymnasium id (``adaptive_smc`` only), its id
+(``minari_id``: one per scenario or task) and ``load_minari``.
+
+The view's recorded environment spec is the environment the episodes were flown in: its
+``max_episode_steps`` is the scenario's duration in control steps (1800 for ``ocean``, 600 for
+``current_step``), its kwargs the scenario and the recipe's (or the task's) environment
+settings, so ``minari.load_dataset(id).recover_environment()`` reset with an episode's seed and
+stepped with its actions flies that episode again: the same observations, rewards and end
+(tested). Replays are exact for datasets recorded without exploration noise; with noise the
+other followers flew noisy actions too, which the recovered environment (the adaptive SMC
+flying them) does not."""
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -58,11 +70,12 @@ def write_minari(
         for i, v in enumerate(views)
     ]  # fmt: skip
     world = shoal.World(scenario, 1)
-    steps = round(world.duration / world.control_dt)
-    obs_kwargs = recipe.task_kwargs() if recipe is not None else {}
-    with _minari_root(tmp / "minari"):
-        env = gymnasium.make("shoal/Formation-v1", scenario=scenario, max_episode_steps=steps,
-                             **obs_kwargs)  # fmt: skip
+    steps = round(world.duration / world.control_dt)  # FormationTask.scenario_steps
+    env_id, kwargs = _env(scenario, recipe)
+    with _minari_root(tmp / "minari"), warnings.catch_warnings():
+        # Gymnasium calls a task id of an older version (bench-ocean-v2) "out of date".
+        warnings.filterwarnings("ignore", "The environment .* is out of date", DeprecationWarning)
+        env = gymnasium.make(env_id, max_episode_steps=steps, **kwargs)
         try:
             minari.create_dataset_from_buffers(
                 dataset_id=dataset_id,
@@ -74,11 +87,29 @@ def write_minari(
                 author_email="n/a (generated locally by shoal-agents)",
                 code_permalink=f"shoal-agents {versions().get('shoal-agents', '?')}: "
                 "shoal_agents/dataset/",
-                description=f"adaptive_smc flying follower_0 of scenario {scenario!r} "
-                "(shoal/Formation-v1); episode i is multi-agent episode i's follower_0",
+                description=f"adaptive_smc flying follower_0 of {_what(scenario, recipe)} "
+                f"({env_id}); episode i is multi-agent episode i's follower_0",
             )
         finally:
             env.close()
+
+
+def _env(scenario: str, recipe: Any) -> tuple[str, dict[str, Any]]:
+    """The Gymnasium id and ``make`` arguments of the view's environment: a task's own id (its
+    registered kwargs: scenario and environment settings) with the recipe's controller state,
+    else ``shoal/Formation-v1`` with the scenario and the recipe's observation."""
+    task = getattr(recipe, "task", None)
+    if task is not None:
+        from shoal.tasks import get
+
+        return get(task).gym_id, {"controller_state": bool(recipe.controller_state)}
+    obs_kwargs = recipe.task_kwargs() if recipe is not None else {}
+    return "shoal/Formation-v1", {"scenario": str(scenario), **obs_kwargs}
+
+
+def _what(scenario: str, recipe: Any) -> str:
+    task = getattr(recipe, "task", None)
+    return f"task {task} (scenario {scenario!r})" if task else f"scenario {scenario!r}"
 
 
 def follower_0(ep: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -144,13 +175,15 @@ def load_minari(path: Path) -> tuple[dict[str, Any], list[dict[str, np.ndarray]]
     except (OSError, KeyError, ValueError) as err:
         raise ValueError(f"{data} is not a readable Minari dataset: {err}") from None
     kwargs = spec.kwargs if spec is not None else {}
+    recipe = {k: kwargs[k] for k in ("observation_version", "controller_state") if k in kwargs}
+    task = _task_of(spec.id if spec is not None else None)
+    if task is not None:
+        recipe["task"] = task
     meta = {
         "format": "minari",
         "controller": ds.storage.metadata.get("algorithm_name"),
         "scenario": kwargs.get("scenario", "paper"),
-        "recipe": {
-            k: kwargs[k] for k in ("observation_version", "controller_state") if k in kwargs
-        },
+        "recipe": recipe,
         "dataset_id": ds.id,
         "seeds": [int(e["seed"]) for e in episodes],
         "agents": ["follower_0"],
@@ -159,10 +192,39 @@ def load_minari(path: Path) -> tuple[dict[str, Any], list[dict[str, np.ndarray]]
     return meta, episodes
 
 
-def minari_id(controller: str, minari_dataset: bool) -> str | None:
+def _task_of(env_id: str | None) -> str | None:
+    """The bench task whose Gymnasium id ``env_id`` is, None for any other."""
+    from shoal.tasks import TASKS
+
+    return next((t.name for t in TASKS.values() if t.gym_id == env_id), None)
+
+
+def minari_id(
+    controller: str, minari_dataset: bool, scenario: str = "paper", recipe: Any = None
+) -> str | None:
     """The Minari view's id, None when there is none: the view is the adaptive SMC's (the
     expert of DAgger and of every env's info); other controllers get the multi-agent format
-    only."""
-    if minari_dataset and controller == "adaptive_smc":
-        return f"shoal/formation-{controller.replace('_', '-')}-v1"
-    return None
+    only. One id per scenario or task, in the namespace ``shoal`` (a dataset's folder stays
+    ``minari/shoal/<name>-v1/``), ending in the controller:
+
+    - a bench task (``--task``): ``shoal/bench-<task>-adaptive-smc-v1``
+      (``shoal/bench-ocean-v2-adaptive-smc-v1``);
+    - a preset scenario: ``shoal/<preset>-adaptive-smc-v1`` (``shoal/ocean-adaptive-smc-v1``,
+      ``shoal/paper-adaptive-smc-v1``);
+    - a scenario file: ``shoal/file-<its name without .toml>-adaptive-smc-v1`` (characters
+      other than ASCII letters, digits, ``-`` and ``_`` as ``-``)."""
+    if not (minari_dataset and controller == "adaptive_smc"):
+        return None
+    import shoal
+
+    name = controller.replace("_", "-")
+    task = getattr(recipe, "task", None)
+    scenario = str(scenario)
+    if task is not None:
+        where = f"bench-{task}"
+    elif scenario in shoal.scenario_presets():
+        where = scenario
+    else:
+        stem = re.sub(r"[^-\w]+", "-", Path(scenario).stem, flags=re.ASCII).strip("-")
+        where = f"file-{stem or 'scenario'}"
+    return f"shoal/{where}-{name}-v1"

@@ -129,7 +129,7 @@ def generate_ray(
     if controller not in ANALYTIC:
         raise ValueError(f"controller must be one of {ANALYTIC}, got {controller!r}")
     recipe = recipe or Recipe()
-    recipe.check(controller)
+    recipe.check(controller, str(scenario))
     for name, value in (("episodes", episodes), ("workers", workers or 1),
                         ("episodes_per_shard", episodes_per_shard or 1)):  # fmt: skip
         if not (isinstance(value, int) and value >= 1):
@@ -169,7 +169,8 @@ def generate_ray(
                     load(out)  # every file against the manifest's checksums
                     return {"episodes": episodes, "out": str(out), "generated": 0,
                             "kept": episodes, "already_complete": True, "minari_id":
-                            minari_id(controller, minari_dataset), "nodes": []}  # fmt: skip
+                            minari_id(controller, minari_dataset, str(scenario), recipe),
+                            "nodes": []}  # fmt: skip
                 with contextlib.suppress(FileNotFoundError):
                     (multi / MANIFEST).unlink()  # stale: the dataset is being completed
             else:
