@@ -64,8 +64,8 @@ fmt: setup
 	$(BIN)/ruff check --fix .
 
 bench: build $(VENV)/.bench-deps   ## speed (one table of ratios) and control quality
-	$(BIN)/python benchmarks/bench.py
-	$(BIN)/python benchmarks/bench_control.py
+	$(BIN)/python benchmarks/bench.py --write-results
+	$(BIN)/python benchmarks/bench_control.py --write-results
 
 FUZZ_SECONDS ?= 600
 FUZZ_DIR ?= out/fuzz

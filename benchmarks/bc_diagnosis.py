@@ -5,10 +5,14 @@
 exploration noise (DART) and the controller state in the observation, clones each with
 ``shoal-agents bc``'s function (seed 0, its defaults; the standardisation floor and the frames
 as the variant says) and flies the clone on the validation seeds (``VALIDATION_SEEDS``, training
-seeds, never test seeds). Writes ``benchmarks/results/suite/bc-diagnosis.json``: per task and
+seeds, never test seeds). Writes ``bc-diagnosis.json``: per task and
 variant the validation slot RMSE (IQM), the episodes that ended early, the clone's final
 training loss (the part of the expert's action the observation cannot explain) and the
 adaptive SMC's RMSE on the same seeds.
+
+The committed file is written only with ``--write-results`` and the committed protocol
+(``PROTOCOL``); otherwise the file goes to ``--results DIR`` or ``out/bc_diagnosis/``
+(``destination.py``).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import destination
 import shoal.tasks
 from shoal_agents.bc import train_bc
 from shoal_agents.dataset import Recipe, generate
@@ -29,6 +34,7 @@ from shoal_agents.loading import load_policy
 from shoal_agents.native_ppo import VALIDATION_SEEDS, validation_runs
 
 ROOT = Path(__file__).resolve().parent.parent
+SUITE = destination.COMMITTED / "suite"
 #: (label, exploration noise, controller state, standardisation floor, frames).
 VARIANTS = (
     ("as shipped before: clean data, floor 1e-6", 0.0, False, 1e-6, 1),
@@ -46,13 +52,19 @@ def validation(policy: Any, scenario: str, episodes: int) -> tuple[float, int]:
     return iqm(values), sum(not math.isfinite(v) for v in values)
 
 
-def main() -> None:
+#: The committed run's budget (``destination.Protocol``).
+PROTOCOL = {"tasks": ("paper-v1", "ocean-v2"), "episodes": 10, "eval_episodes": 10}
+
+
+def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     p.add_argument("--tasks", nargs="+", default=["paper-v1", "ocean-v2"])
     p.add_argument("--episodes", type=int, default=10, help="dataset episodes")
     p.add_argument("--eval-episodes", type=int, default=10)
-    p.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results" / "suite")
-    args = p.parse_args()
+    destination.add_arguments(p, what="bc-diagnosis.json")
+    args = p.parse_args(argv)
+    args.results = destination.destination(args, "bc_diagnosis", committed=SUITE, protocol=PROTOCOL,
+                                           given=args.results)  # fmt: skip
     import torch
 
     torch.set_num_threads(1)

@@ -26,7 +26,9 @@ Rows, every ratio taken between numbers measured in this process:
 8. **Instructions per vehicle-step** (callgrind, where valgrind is installed; not with
    ``--quick``), with the expert not asked for and following every vehicle
    (`instructions.py`).
-Saves `benchmarks/results/bench.json` and `benchmarks/results/bench.png`.
+Saves `bench.json` and `bench.png`: into `benchmarks/results/` with `--write-results` (not
+with `--quick`; then README's and docs/'s results blocks follow), else into `--results DIR` or
+`out/bench/` (`destination.py`).
 """
 
 from __future__ import annotations
@@ -48,11 +50,13 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import bench_core  # noqa: E402
+import destination  # noqa: E402
 import instructions  # noqa: E402
 import shoal  # noqa: E402
 from bench_envs import pettingzoo_rate, rate  # noqa: E402
 
-RESULTS = HERE / "results"
+#: The committed run's budget (``destination.Protocol``).
+PROTOCOL = {"quick": False}
 
 TARGETS = {
     "core_4096_1t_over_numpy": 10.0,
@@ -273,10 +277,12 @@ def dt_study(quick: bool) -> list[dict[str, Any]]:
     return rows
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--quick", action="store_true")
-    args = parser.parse_args()
+    destination.add_arguments(parser, what="bench.json and bench.png")
+    args = parser.parse_args(argv)
+    results = destination.destination(args, "bench", protocol=PROTOCOL, given=args.results)
     machine = bench_core.machine_info()
     print(f"machine: {machine['cpu_model']} ({machine['logical_cpus']} logical CPUs)")
     t0 = time.perf_counter()
@@ -388,8 +394,8 @@ def main() -> int:
         "checks": checks,
         "targets": TARGETS,
     }
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "bench.json").write_text(json.dumps(out, indent=2, default=str) + "\n")
+    results.mkdir(parents=True, exist_ok=True)
+    (results / "bench.json").write_text(json.dumps(out, indent=2, default=str) + "\n")
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.5))
     ns = list(bench_core.SIZES)
     for impl, label in (("rust", "Shoal lanes"), ("rust_reference", "Shoal scalar model")):
@@ -409,12 +415,13 @@ def main() -> int:
     a2.grid(alpha=0.3, which="both")
     fig.suptitle(f"Shoal speed, {machine['cpu_model']}")
     fig.tight_layout()
-    fig.savefig(RESULTS / "bench.png", dpi=110)
+    fig.savefig(results / "bench.png", dpi=110)
     plt.close(fig)
-    print(f"saved {RESULTS / 'bench.json'} and bench.png")
-    import docs_tables  # README's and docs/'s results blocks follow the file just written
+    print(f"saved {results / 'bench.json'} and bench.png")
+    if destination.writes_committed(results):
+        import docs_tables  # README's and docs/'s results blocks follow the file just written
 
-    docs_tables.update()
+        docs_tables.update()
     return 0
 
 

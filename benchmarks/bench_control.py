@@ -14,8 +14,10 @@
    forecast off and with a forecast error, and the MPC's solve times (median, p99).
 4. Robustness to ±30 % model error, sensor noise, and the leader-anchored formation with a
    communication delay.
-Prints the numbers and the targets, saves `benchmarks/results/control.json` and
-`benchmarks/results/control_current_step.png`.
+Prints the numbers and the targets, saves `control.json` and `control_current_step.png`: into
+`benchmarks/results/` with `--write-results` (the committed protocol: 20 seeds, not `--quick`;
+then README's and docs/'s results blocks follow), else into `--results DIR` or
+`out/bench_control/` (`destination.py`).
 """
 
 from __future__ import annotations
@@ -26,19 +28,20 @@ import platform
 import sys
 import time
 import tomllib
-from pathlib import Path
 from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
+import destination
 import matplotlib.pyplot as plt
 import numpy as np
 import shoal
 from shoal.cli import PAPER_TABLE2, seed_statistics
 from shoal.stats import summary
 
-RESULTS = Path(__file__).resolve().parent / "results"
+#: The committed run's budget (``destination.Protocol``).
+PROTOCOL = {"seeds": 20, "quick": False}
 AXES = ("x", "y", "z")
 LEFT = "follower_0"
 
@@ -88,11 +91,14 @@ def left_table(world: shoal.World, env: int = 0) -> dict[str, Any]:
     return world.metrics(env)["followers"][LEFT]
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--quick", action="store_true", help="short runs, 4 seeds")
-    args = parser.parse_args()
+    destination.add_arguments(parser, what="control.json and control_current_step.png")
+    args = parser.parse_args(argv)
+    results = destination.destination(args, "bench_control", protocol=PROTOCOL,
+                                      given=args.results)  # fmt: skip
     seeds = list(range(4 if args.quick else args.seeds))
     steps = 300 if args.quick else None
     out: dict[str, Any] = {
@@ -287,19 +293,20 @@ def main() -> int:
     axes[0].legend(fontsize=8)
     axes[-1].set_xlabel("time (s)")
     fig.suptitle("follower_0 through an abrupt current change (dotted), seed 0")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    fig.savefig(RESULTS / "control_current_step.png", dpi=110)
+    results.mkdir(parents=True, exist_ok=True)
+    fig.savefig(results / "control_current_step.png", dpi=110)
     plt.close(fig)
 
     print("\ntargets:")
     for name, ok, value in checks:
         print(f"  [{'met' if ok else 'NOT met'}] {name}: {value}")
     out["checks"] = [{"target": n, "met": ok, "value": v} for n, ok, v in checks]
-    (RESULTS / "control.json").write_text(json.dumps(out, indent=2) + "\n")
-    print(f"saved {RESULTS / 'control.json'} and control_current_step.png")
-    import docs_tables  # README's and docs/'s results blocks follow the file just written
+    (results / "control.json").write_text(json.dumps(out, indent=2) + "\n")
+    print(f"saved {results / 'control.json'} and control_current_step.png")
+    if destination.writes_committed(results):
+        import docs_tables  # README's and docs/'s results blocks follow the file just written
 
-    docs_tables.update()
+        docs_tables.update()
     return 0
 
 

@@ -9,7 +9,9 @@ ten physics steps per control step.
 Measured, through the Python API (``shoal.World``): num_envs = 1, 64, 4096 (3 vehicles each)
 with ``threads=1`` and ``threads=2``, and the NumPy reference (``reference_model.py``) at the
 same sizes in the same process. Before timing, a 60 s side-by-side run checks that the two
-implementations agree. Results go to ``benchmarks/results/core.json``.
+implementations agree. Results go to ``core.json``: ``benchmarks/results/core.json`` with
+``--write-results``, else ``--output FILE`` or ``out/bench_core/core.json``
+(``destination.py``).
 
 Usage::
 
@@ -34,6 +36,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+import destination  # noqa: E402
 import shoal  # noqa: E402
 from reference_model import ReferenceWorld, set_table  # noqa: E402
 
@@ -43,7 +46,8 @@ TARGET_SINGLE_CORE = 2e6  # vehicle-steps/s, threads=1
 TARGET_RATIO = 200.0  # Rust (threads=1) / NumPy at the same size
 CROSSCHECK_SECONDS = 60.0
 CROSSCHECK_ENVS = 4
-RESULTS = HERE / "results" / "core.json"
+#: The committed run's budget (``destination.Protocol``): it ran with ``--quick``.
+PROTOCOL: dict[str, Any] = {}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -319,8 +323,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--quick", action="store_true", help="≥ 0.2 s per measurement, one repetition"
     )
-    parser.add_argument("--output", type=Path, default=RESULTS, help="JSON results file")
+    destination.add_arguments(parser, flag=None)
+    parser.add_argument("--output", type=Path, default=None,
+                        help="JSON results file (default: out/bench_core/core.json; the "
+                        "committed one needs --write-results instead)")  # fmt: skip
     args = parser.parse_args(argv)
+    given = args.output.parent if args.output is not None else None
+    folder = destination.destination(args, "bench_core", protocol=PROTOCOL, given=given,
+                                     flag="--output")  # fmt: skip
+    args.output = args.output if args.output is not None else folder / "core.json"
 
     text = benchmark_scenario()
     machine = machine_info()

@@ -9,7 +9,8 @@ Env-steps per second (one step() of one env, all its agents) of:
   (torch, CPU) at the same counts;
 - Shoal's SB3 VecEnv (world envs × 2 learned followers).
 Targets: the PettingZoo API ≥ 10× mpe2; the vector env at 4096 envs ≥ VMAS at 4096.
-Saves ``benchmarks/results/envs.json`` and prints the table.
+Saves ``envs.json`` (into ``benchmarks/results/`` with ``--write-results``, else into
+``--results DIR`` or ``out/bench_envs/``: ``destination.py``) and prints the table.
 """
 
 from __future__ import annotations
@@ -19,15 +20,16 @@ import json
 import platform
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
+import destination
 import numpy as np
 import shoal  # noqa: F401  (registers the environments)
 from shoal import formation_v1
 from shoal.gym_env import FormationVectorEnv
 
-RESULTS = Path(__file__).resolve().parent / "results"
+#: The committed run's budget (``destination.Protocol``): it ran with ``--quick``.
+PROTOCOL: dict[str, Any] = {}
 
 
 def rate(step: Callable[[], Any], batch: int, min_time: float) -> float:
@@ -60,10 +62,13 @@ def pettingzoo_rate(make: Callable[[], Any], min_time: float) -> float:
     return rate(step, 1, min_time)
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
-    args = parser.parse_args()
+    destination.add_arguments(parser, what="envs.json")
+    args = parser.parse_args(argv)
+    results = destination.destination(args, "bench_envs", protocol=PROTOCOL,
+                                      given=args.results)  # fmt: skip
     t_min = 0.3 if args.quick else 1.5
     counts = (1, 64, 1024) if args.quick else (1, 64, 1024, 4096)
     rows: list[dict[str, Any]] = []
@@ -122,10 +127,10 @@ def main() -> int:
     print(f"\nShoal PettingZoo API ÷ mpe2: {checks['pettingzoo_vs_mpe2']:.2f}× (target ≥ 10×)")
     print(f"Shoal vector env ÷ VMAS at {top} envs: {checks[f'vector_vs_vmas_at_{top}']:.2f}× "
           "(target ≥ 1×)")  # fmt: skip
-    RESULTS.mkdir(parents=True, exist_ok=True)
+    results.mkdir(parents=True, exist_ok=True)
     out = {"machine": platform.platform(), "rows": rows, "ratios": checks, "quick": args.quick}
-    (RESULTS / "envs.json").write_text(json.dumps(out, indent=2) + "\n")
-    print(f"saved {RESULTS / 'envs.json'}")
+    (results / "envs.json").write_text(json.dumps(out, indent=2) + "\n")
+    print(f"saved {results / 'envs.json'}")
     return 0
 
 

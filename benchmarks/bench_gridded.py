@@ -40,11 +40,12 @@ field it came from:
    on a shared machine move with the other load, so the jet and the 1 m grid are also timed
    on one thread in the process's CPU time, the steadier ratio.
 
-Saves ``benchmarks/results/gridded.json`` and ``gridded.png`` (left: position difference
-against h; middle: velocity error against h; right: the speed), then rewrites the docs' results
-blocks (``docs_tables.py``, renderer ``gridded-table``). About three minutes on a 2-core
-machine; ``--quick`` flies one seed and times fewer steps, ``--replot`` only redraws the figure
-from ``gridded.json``.
+Saves ``gridded.json`` and ``gridded.png`` (left: position difference against h; middle:
+velocity error against h; right: the speed): with ``--write-results`` (not with ``--quick``)
+into ``benchmarks/results/``, then rewrites the docs' results blocks (``docs_tables.py``,
+renderer ``gridded-table``); else into ``--results DIR`` or ``out/bench_gridded/``
+(``destination.py``). About three minutes on a 2-core machine; ``--quick`` flies one seed and
+times fewer steps, ``--replot`` only redraws the figure from ``gridded.json``.
 """
 
 from __future__ import annotations
@@ -71,11 +72,13 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import bench_core  # noqa: E402
+import destination  # noqa: E402
 import shoal  # noqa: E402
 from shoal.currents import write_field  # noqa: E402
 from shoal.gym_env import FormationVectorEnv  # noqa: E402
 
-RESULTS = HERE / "results"
+#: The committed run's budget (``destination.Protocol``).
+PROTOCOL = {"quick": False}
 SPACINGS = (1.0, 2.0, 4.0)  # m horizontally and in depth, s in time
 HORIZONTAL = (-2.0, 82.0)  # north and east span of the grids (m)
 DEPTH = (0.0, 20.0)
@@ -344,7 +347,7 @@ def speed(folder: Path, steps: int, rounds: int = 3) -> dict[str, Any]:
     }
 
 
-def figure(out: dict[str, Any]) -> None:
+def figure(out: dict[str, Any], results: Path) -> None:
     """Left: trajectory difference against h; middle: velocity error against h; right: speed."""
     acc, spd, seeds = out["accuracy"], out["speed"], out["seeds"]
     fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(16, 4.8))
@@ -404,19 +407,27 @@ def figure(out: dict[str, Any]) -> None:
     a3.grid(alpha=0.3, axis="y")
     fig.suptitle(f"Gridded currents against the analytic jet, {out['machine']['cpu_model']}")
     fig.tight_layout()
-    fig.savefig(RESULTS / "gridded.png", dpi=110)
+    fig.savefig(results / "gridded.png", dpi=110)
     plt.close(fig)
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="one seed, 100 steps per round")
     parser.add_argument("--replot", action="store_true",
-                        help="only redraw gridded.png from gridded.json")  # fmt: skip
-    args = parser.parse_args()
+                        help="only redraw gridded.png from gridded.json (the destination's, "
+                        "else the committed one)")  # fmt: skip
+    destination.add_arguments(parser, what="gridded.json and gridded.png")
+    args = parser.parse_args(argv)
+    results = destination.destination(args, "bench_gridded", protocol=PROTOCOL,
+                                      given=args.results)  # fmt: skip
     if args.replot:
-        figure(json.loads((RESULTS / "gridded.json").read_text()))
-        print(f"saved {RESULTS / 'gridded.png'}")
+        source = results / "gridded.json"
+        if not source.is_file():
+            source = destination.COMMITTED / "gridded.json"
+        results.mkdir(parents=True, exist_ok=True)
+        figure(json.loads(source.read_text()), results)
+        print(f"saved {results / 'gridded.png'} from {source}")
         return 0
     seeds = [0] if args.quick else [0, 1, 2]
     machine = bench_core.machine_info()
@@ -444,13 +455,14 @@ def main() -> int:
         "accuracy": acc,
         "speed": spd,
     }
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "gridded.json").write_text(json.dumps(out, indent=2) + "\n")
-    figure(out)
-    print(f"saved {RESULTS / 'gridded.json'} and gridded.png")
-    import docs_tables  # the docs' results blocks follow the file just written
+    results.mkdir(parents=True, exist_ok=True)
+    (results / "gridded.json").write_text(json.dumps(out, indent=2) + "\n")
+    figure(out, results)
+    print(f"saved {results / 'gridded.json'} and gridded.png")
+    if destination.writes_committed(results):
+        import docs_tables  # the docs' results blocks follow the file just written
 
-    docs_tables.update()
+        docs_tables.update()
     return 0
 
 

@@ -19,7 +19,9 @@
    SMC).
 3. Speed: the vector env of `ocean` and `ocean_v3` against `paper`'s, 1024 envs, interleaved,
    best of 5 rounds each (target ≥ 0.75×); each round's ratio is saved too.
-Prints, saves `benchmarks/results/ocean.json` and `ocean.png`.
+Prints, saves `ocean.json` and `ocean.png`: into `benchmarks/results/` with `--write-results`
+(the committed protocol: 20 seeds, whole episodes, 100 speed steps), else into `--results DIR`
+or `out/bench_ocean/` (`destination.py`).
 """
 
 from __future__ import annotations
@@ -34,13 +36,15 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
+import destination
 import matplotlib.pyplot as plt
 import numpy as np
 import shoal
 from shoal import ocean
 from shoal.gym_env import FormationVectorEnv
 
-RESULTS = Path(__file__).resolve().parent / "results"
+#: The committed run's budget (``destination.Protocol``).
+PROTOCOL = {"seeds": 20, "steps": None, "speed_steps": 100}
 SPEED_ENVS = 1024
 RUNS = ["adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid"]
 TARGETS = {
@@ -226,12 +230,15 @@ def figure(out: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     p.add_argument("--seeds", type=int, default=20)
     p.add_argument("--steps", type=int, default=None)
     p.add_argument("--speed-steps", type=int, default=100)
-    args = p.parse_args()
+    destination.add_arguments(p, what="ocean.json and ocean.png")
+    args = p.parse_args(argv)
+    results = destination.destination(args, "bench_ocean", protocol=PROTOCOL,
+                                      given=args.results)  # fmt: skip
     seeds = list(range(args.seeds))
     text = shoal.World("ocean").scenario_toml
     t0 = time.perf_counter()
@@ -305,10 +312,10 @@ def main() -> int:
         "wall_time_s": time.perf_counter() - t0,
     }
     print("targets met:", out["met"])
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "ocean.json").write_text(json.dumps(out, indent=1) + "\n")
-    figure(out, RESULTS / "ocean.png")
-    print(f"saved {RESULTS / 'ocean.json'} and ocean.png")
+    results.mkdir(parents=True, exist_ok=True)
+    (results / "ocean.json").write_text(json.dumps(out, indent=1) + "\n")
+    figure(out, results / "ocean.png")
+    print(f"saved {results / 'ocean.json'} and ocean.png")
     return 0
 
 

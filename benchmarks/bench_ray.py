@@ -13,9 +13,11 @@
   config): evaluations on held-out seeds every ``--eval-every`` env steps until the formation
   score reaches the adaptive SMC's on the same seeds, or ``--curve-steps`` (2 M) env steps.
 
-Writes ``benchmarks/results/ray.json`` (each part's numbers, merged into what is there) and
-``ray.png`` (the scaling, the throughputs and the learning curve). Numbers depend on the
-machine: the JSON records its CPU.
+Writes ``ray.json`` (each part's numbers, merged into what is there) and ``ray.png`` (the
+scaling, the throughputs and the learning curve): into ``benchmarks/results/`` with
+``--write-results`` and the committed protocol of the parts run (``PROTOCOL``), then README's and
+docs/'s results blocks follow; else into ``--results DIR`` or ``out/bench_ray/``
+(``destination.py``). Numbers depend on the machine: the JSON records its CPU.
 """
 
 from __future__ import annotations
@@ -30,7 +32,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-RESULTS = Path(__file__).parent / "results"
+import destination
+
+#: The committed run's budget per part (``destination.Protocol``).
+PROTOCOL = {
+    "dataset": {"episodes": 64},
+    "throughput": {"iterations": 4},
+    "curve": {"curve_steps": 2_000_000, "eval_every": destination.AtMost(100_000)},
+}
 
 
 def _cpu() -> str:
@@ -223,12 +232,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--eval-every", type=int, default=100_000)
     parser.add_argument("--curve-out", type=Path, default=Path("out/bench_rllib_curve"))
     parser.add_argument("--plot-only", action="store_true", help="redraw ray.png from ray.json")
+    destination.add_arguments(parser, what="ray.json and ray.png")
     args = parser.parse_args(argv)
-    RESULTS.mkdir(exist_ok=True)
-    path = RESULTS / "ray.json"
-    results: dict[str, Any] = json.loads(path.read_text()) if path.is_file() else {}
+    parts = ("dataset", "throughput", "curve") if args.part == "all" else (args.part,)
+    protocol = {} if args.plot_only else destination.merged(*(PROTOCOL[p] for p in parts))
+    out = destination.destination(args, "bench_ray", protocol=protocol, given=args.results)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "ray.json"
+    # Merged into what is there: the destination's file, else (a first scratch run, or
+    # --plot-only) the committed one's numbers.
+    source = path if path.is_file() else destination.COMMITTED / "ray.json"
+    results: dict[str, Any] = json.loads(source.read_text()) if source.is_file() else {}
     if args.plot_only:
-        plot(results, RESULTS / "ray.png")
+        plot(results, out / "ray.png")
         return
     import ray
 
@@ -242,11 +258,12 @@ def main(argv: list[str] | None = None) -> None:
         if args.part in ("curve", "all"):
             results["curve"] = bench_curve(args.curve_steps, args.eval_every, args.curve_out)
     path.write_text(json.dumps(results, indent=2, default=str) + "\n")
-    plot(results, RESULTS / "ray.png")
-    print(f"wrote {path} and {RESULTS / 'ray.png'}")
-    import docs_tables  # README's and docs/'s results blocks follow the file just written
+    plot(results, out / "ray.png")
+    print(f"wrote {path} and {out / 'ray.png'}")
+    if destination.writes_committed(out):
+        import docs_tables  # README's and docs/'s results blocks follow the file just written
 
-    docs_tables.update()
+        docs_tables.update()
 
 
 if __name__ == "__main__":

@@ -4,8 +4,10 @@ Flies the paper scenario's learned follower on the adaptive SMC's expert action 
 ``Renderer.frame`` alone (the step is not timed) over ``--frames`` frames of the default
 480 × 480 top view, with the trails filling up as they would in a recorded episode. Prints the
 median and mean milliseconds per frame and, timing ``shoal.render`` at the default size,
-writes them to ``benchmarks/results/render.json`` and updates the docs from it
-(``benchmarks/docs_tables.py``); ``--png`` saves the last frame. ``--module FILE`` times
+writes them to ``render.json``: with ``--write-results`` (and the committed protocol: 300
+frames) ``benchmarks/results/render.json``, then the docs follow it
+(``benchmarks/docs_tables.py``), else ``--results DIR`` or ``out/bench_render/``
+(``destination.py``); ``--png`` saves the last frame. ``--module FILE`` times
 the ``Renderer`` of another copy of ``render.py`` instead (a before/after comparison, e.g.
 ``git show HEAD~1:envs/shoal/render.py > /tmp/old.py``).
 """
@@ -20,11 +22,13 @@ import statistics
 import time
 from pathlib import Path
 
+import destination
 import numpy as np
 from shoal import render
 from shoal.formation import FormationTask
 
-RESULTS = Path(__file__).resolve().parent / "results"
+#: The committed run's budget (``destination.Protocol``).
+PROTOCOL = {"frames": 300}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -33,7 +37,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--size", type=int, default=480)
     parser.add_argument("--png", type=Path, default=None, help="save the last frame here")
     parser.add_argument("--module", type=Path, default=None, help="time this render.py instead")
+    destination.add_arguments(parser, what="render.json")
     args = parser.parse_args(argv)
+    results = destination.destination(args, "bench_render", protocol=PROTOCOL,
+                                      given=args.results)  # fmt: skip
     module = render
     if args.module is not None:
         spec = importlib.util.spec_from_file_location("render_under_test", args.module)
@@ -65,12 +72,13 @@ def main(argv: list[str] | None = None) -> None:
             "median_ms": statistics.median(ms),
             "mean_ms": statistics.fmean(ms),
         }
-        RESULTS.mkdir(parents=True, exist_ok=True)
-        (RESULTS / "render.json").write_text(json.dumps(out, indent=2) + "\n")
-        print(f"saved {RESULTS / 'render.json'}")
-        import docs_tables
+        results.mkdir(parents=True, exist_ok=True)
+        (results / "render.json").write_text(json.dumps(out, indent=2) + "\n")
+        print(f"saved {results / 'render.json'}")
+        if destination.writes_committed(results):
+            import docs_tables
 
-        docs_tables.update()
+            docs_tables.update()
     if args.png is not None:
         import matplotlib.pyplot as plt
 

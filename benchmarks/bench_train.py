@@ -8,8 +8,10 @@ fast route: 64 worlds, two minibatches, the pipelined collection), interleaved, 
 times each for ``--timesteps`` follower steps without evaluations (throughput: follower steps
 per second of training, env included), then once each for ``--learn-timesteps`` with
 evaluations on the validation seeds every ``--eval-every`` steps (time to 2× and 1× the
-adaptive SMC's validation slot RMSE: skill per wall-clock). Writes
-``benchmarks/results/train.json`` and ``train.png``.
+adaptive SMC's validation slot RMSE: skill per wall-clock). Writes ``train.json`` and
+``train.png``: into ``benchmarks/results/`` with ``--write-results`` and the committed protocol
+(``PROTOCOL``: ``--timesteps 100000 --rounds 2 --learn-timesteps 300000 --eval-every 75000``,
+every route), else into ``--out DIR`` or ``out/bench_train/`` (``destination.py``).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import destination
 import shoal.tasks
 from shoal_agents.native_ppo import (
     VALIDATION_SEEDS,
@@ -35,7 +38,6 @@ from shoal_agents.native_ppo import (
 from shoal_agents.policies import Policy
 
 ROOT = Path(__file__).resolve().parent.parent
-RESULTS = ROOT / "benchmarks" / "results"
 TASK = "paper-v1"
 
 
@@ -133,7 +135,12 @@ def plot(result: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
-def main() -> None:
+#: The committed run's budget (``destination.Protocol``; docs/bench.md's command).
+PROTOCOL = {"timesteps": 100_000, "rounds": 2, "learn_timesteps": 300_000, "eval_episodes": 5,
+            "routes": tuple(ROUTES)}  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     p.add_argument("--timesteps", type=int, default=200_000)
     p.add_argument("--rounds", type=int, default=2)
@@ -141,8 +148,10 @@ def main() -> None:
     p.add_argument("--eval-every", type=int, default=100_000)
     p.add_argument("--eval-episodes", type=int, default=5)
     p.add_argument("--routes", nargs="+", default=list(ROUTES), choices=list(ROUTES))
-    p.add_argument("--out", type=Path, default=RESULTS)
-    args = p.parse_args()
+    destination.add_arguments(p, flag="--out", what="train.json and train.png")
+    args = p.parse_args(argv)
+    args.out = destination.destination(args, "bench_train", protocol=PROTOCOL, given=args.out,
+                                       flag="--out")  # fmt: skip
     import torch
 
     torch.set_num_threads(1)

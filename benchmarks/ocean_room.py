@@ -14,7 +14,11 @@ It also flies the SMC with a perfect link and exact navigation (the information'
 and measures how the adaptive SMC answers a **residual** added to its command (the residual
 action mode): a constant residual on the propeller and the fins is a disturbance to the SMC,
 whose integral and adaptive terms cancel it. Writes
-``benchmarks/results/suite/ocean-room.json``.
+``ocean-room.json``.
+
+The committed file is written only with ``--write-results`` and the committed protocol
+(``PROTOCOL``); otherwise the file goes to ``--results DIR`` or ``out/ocean_room/``
+(``destination.py``).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import math
 import tempfile
 from pathlib import Path
 
+import destination
 import numpy as np
 import shoal.tasks
 from shoal import World
@@ -33,6 +38,7 @@ from shoal.ocean import oracle_toml
 from shoal_agents.native_ppo import VALIDATION_SEEDS
 
 ROOT = Path(__file__).resolve().parent.parent
+SUITE = destination.COMMITTED / "suite"
 TASK = "ocean-v2"
 
 
@@ -84,11 +90,17 @@ def residual_response(scenario: str, seed: int, steps: int = 600) -> dict[str, f
     return out
 
 
-def main() -> None:
+#: The committed run's budget (``destination.Protocol``).
+PROTOCOL = {"episodes": 10}
+
+
+def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results" / "suite")
-    args = p.parse_args()
+    destination.add_arguments(p, what="ocean-room.json")
+    args = p.parse_args(argv)
+    args.results = destination.destination(args, "ocean_room", committed=SUITE, protocol=PROTOCOL,
+                                           given=args.results)  # fmt: skip
     task = shoal.tasks.get(TASK)
     seeds = list(VALIDATION_SEEDS)[: args.episodes]
     smc = decompose(task.scenario, seeds)

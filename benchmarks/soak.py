@@ -17,7 +17,9 @@ exercised. About every 1 % of a variant's run the resident set size (``/proc/sel
 the mean step time since the last sample are recorded. Drift: RSS at the end − RSS after the
 warm-up (the first ``--warmup`` fraction of the run), and the mean step time of the last tenth
 of the samples ÷ that of the first tenth after the warm-up. Target: RSS flat within 1 MB.
-Saves ``benchmarks/results/soak.json`` and ``benchmarks/results/soak.png``.
+Saves ``soak.json`` and ``soak.png``: into ``benchmarks/results/`` with ``--write-results``
+and the committed protocol (``PROTOCOL``: the defaults), else into ``--out DIR`` or
+``out/soak/`` (``destination.py``).
 """
 
 from __future__ import annotations
@@ -31,11 +33,16 @@ import time
 from pathlib import Path
 from typing import Any
 
+import destination
 import numpy as np
 import shoal
 
 HERE = Path(__file__).resolve().parent
-RESULTS = HERE / "results"
+#: The committed run's budget and settings (``destination.Protocol``).
+PROTOCOL = {"env_steps": 10_000_000, "num_envs": destination.Exactly(64),
+            "threads": destination.Exactly(1), "variants": destination.Exactly("task,mpc"),
+            "max_episode_steps": destination.Exactly(1200), "samples": 100,
+            "warmup": destination.Exactly(0.05), "seed": destination.Exactly(0)}  # fmt: skip
 PAGE = os.sysconf("SC_PAGE_SIZE")
 RSS_TARGET_BYTES = 1 << 20  # flat within 1 MB
 
@@ -195,7 +202,7 @@ def figure(runs: list[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description="RSS and step-time drift over a long run")
     p.add_argument("--env-steps", type=int, default=10_000_000, help="total, all variants")
     p.add_argument("--num-envs", type=int, default=64)
@@ -205,12 +212,22 @@ def main() -> int:
     p.add_argument("--samples", type=int, default=100, help="samples per variant (~1 %% each)")
     p.add_argument("--warmup", type=float, default=0.05, help="fraction of a run before drift")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default=str(RESULTS), help="folder for soak.json and soak.png")
-    p.add_argument("--replot", action="store_true", help="redraw soak.png from soak.json")
-    args = p.parse_args()
+    destination.add_arguments(p, flag="--out", what="soak.json and soak.png")
+    p.add_argument("--replot", action="store_true",
+                   help="redraw soak.png from soak.json (the destination's, else the "
+                   "committed one)")  # fmt: skip
+    args = p.parse_args(argv)
+    protocol = {} if args.replot else PROTOCOL
+    folder = destination.destination(args, "soak", protocol=protocol, given=args.out,
+                                     flag="--out")  # fmt: skip
+    args.out = str(folder)
     if args.replot:
-        doc = json.loads((Path(args.out) / "soak.json").read_text(encoding="utf-8"))
-        figure(doc["runs"], Path(args.out) / "soak.png")
+        source = folder / "soak.json"
+        if not source.is_file():
+            source = destination.COMMITTED / "soak.json"
+        doc = json.loads(source.read_text(encoding="utf-8"))
+        folder.mkdir(parents=True, exist_ok=True)
+        figure(doc["runs"], folder / "soak.png")
         return 0
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     for v in variants:

@@ -4,8 +4,12 @@
 (``train_native``) with each configuration of ``GRID`` (changes to ``native_ppo.toml``) on each
 task's training scenario and environment, seed 0, and scores it by the validation slot RMSE
 (``VALIDATION_SEEDS``: training seeds, never test seeds) at the end and over the run (the mean
-of its evaluations: how fast it got there). Writes ``benchmarks/results/suite/sweep-native.json``
-(``--results`` elsewhere) and prints the ranking; the packaged config is the best mean rank.
+of its evaluations: how fast it got there). Writes ``sweep-native.json`` and prints the
+ranking; the packaged config is the best mean rank.
+
+The committed file is written only with ``--write-results`` and the committed protocol
+(``PROTOCOL``); otherwise the file goes to ``--results DIR`` or ``out/sweep_native/``
+(``destination.py``).
 """
 
 from __future__ import annotations
@@ -18,10 +22,12 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import destination
 import shoal.tasks
 from shoal_agents.native_ppo import load_native_config, train_native
 
 ROOT = Path(__file__).resolve().parent.parent
+SUITE = destination.COMMITTED / "suite"
 #: The configurations tried: changes to the packaged native_ppo.toml's values.
 GRID: dict[str, dict[str, Any]] = {
     "wide, annealed lr": {"num_envs": 32, "n_steps": 64, "minibatches": 8, "epochs": 5,
@@ -56,13 +62,19 @@ def run(task_name: str, label: str, change: dict[str, Any], timesteps: int) -> d
             "training_s": r["training_wall_time_s"], "curve": r["curve"]}  # fmt: skip
 
 
-def main() -> None:
+#: The committed run's budget (``destination.Protocol``).
+PROTOCOL = {"timesteps": 400_000, "tasks": ("paper-v1", "ocean-v2"), "configs": tuple(GRID)}
+
+
+def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     p.add_argument("--timesteps", type=int, default=400_000)
     p.add_argument("--tasks", nargs="+", default=["paper-v1", "ocean-v2"])
     p.add_argument("--configs", nargs="+", default=list(GRID), choices=list(GRID))
-    p.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results" / "suite")
-    args = p.parse_args()
+    destination.add_arguments(p, what="sweep-native.json")
+    args = p.parse_args(argv)
+    args.results = destination.destination(args, "sweep_native", committed=SUITE, protocol=PROTOCOL,
+                                           given=args.results)  # fmt: skip
     runs = []
     for task in args.tasks:
         for label in args.configs:

@@ -23,8 +23,13 @@ Each run's numbers (wall-clock, throughput, the learning curve and the adaptive 
 the same validation seeds, the time to 2× and 1× of it) go to ``RESULTS/training-<baseline>.json``
 and the curves to ``RESULTS/curves.png``; ``--export`` writes every trained model as ONNX to
 ``RESULTS/models/`` (the files that ship), and ``bench_suite_command()`` is the ``bench``
-command that scores every row from them (``--bench`` runs it). ``--results`` chooses where (default
-``benchmarks/results/suite``: the committed results; a trial run should write elsewhere).
+command that scores the rows trained (``--bench`` runs it). ``RESULTS`` is where
+``destination.py``'s rule puts them: ``benchmarks/results/suite`` (the committed results) only
+with ``--write-results`` and the committed protocol's budget (``protocol()``: BC rows 5 seeds and
+20 episodes, native rows 3 seeds of 300 000 follower steps evaluated on 10 episodes; a
+subset of ``--tasks`` or ``--baselines`` replaces only those rows), else
+``--results DIR`` or ``out/train_suite/``. The printed bench command names only the models this
+run trained (with ``--no-train``: the ones shipped in RESULTS).
 """
 
 from __future__ import annotations
@@ -39,8 +44,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+import destination
+
 ROOT = Path(__file__).resolve().parent.parent
-RESULTS = ROOT / "benchmarks" / "results" / "suite"
+RESULTS = destination.COMMITTED / "suite"
 CLI = [str(Path(sys.executable).with_name("shoal-agents"))]
 ANALYTIC = ("adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid")
 #: The tasks with learned rows: the exact-information v1 tasks and the v2 tasks.
@@ -57,6 +64,19 @@ MODELS = {
     "mappo": "mappo-{task}-s{seed}/model.pt",
     "bc+ppo": "bcppo-{task}-s{seed}/model.pt",
 }
+#: The committed rows' budget (``destination.Protocol``), per family of baselines.
+PROTOCOL_BC = {"seeds": 5, "episodes": 20}
+PROTOCOL_NATIVE = {"seeds": 3, "timesteps": 300_000, "eval_episodes": 10, "episodes": 20}
+NATIVE = ("ppo", "mappo", "bc+ppo")
+
+
+def protocol(baselines: list[str], train: bool = True) -> dict[str, Any]:
+    """The committed protocol of the baselines trained (none: nothing to check)."""
+    if not train:
+        return {}
+    parts = [PROTOCOL_BC] if any(b not in NATIVE for b in baselines) else []
+    parts += [PROTOCOL_NATIVE] if any(b in NATIVE for b in baselines) else []
+    return destination.merged(*parts)
 
 
 def _run(argv: list[str]) -> float:
@@ -70,9 +90,12 @@ def shipped(results: Path, name: str, task: str, seed: int) -> Path:
     return results / "models" / name.replace("+", "") / f"{task}-s{seed}.onnx"
 
 
-def export_models(out: Path, results: Path, seeds: int) -> list[Path]:
-    """Export every trained model of ``out`` to ONNX beside the results (``shipped``): what
-    the suite's bench flies, so that anyone re-benches the rows from the shipped files."""
+def export_models(
+    out: Path, results: Path, seeds: int, trained: dict[str, dict[str, list[int]]] | None = None
+) -> list[Path]:
+    """Export every trained model of ``out`` (with ``trained``: only those, baseline → task →
+    seeds) to ONNX beside the results (``shipped``): what the suite's bench flies, so that
+    anyone re-benches the rows from the shipped files."""
     from shoal_agents.deploy import export_onnx
     from shoal_agents.loading import load_policy
 
@@ -81,6 +104,8 @@ def export_models(out: Path, results: Path, seeds: int) -> list[Path]:
         for task in LEARNED_TASKS:
             for seed in range(seeds):
                 model = out / MODELS[name].format(task=task, seed=seed)
+                if trained is not None and seed not in trained.get(name, {}).get(task, []):
+                    continue
                 if model.exists():
                     target = shipped(results, name, task, seed)
                     export_onnx(load_policy(str(model)), target)
@@ -95,18 +120,41 @@ def shipped_seeds(results: Path, name: str, seeds: int) -> int:
     return max(found) + 1 if found else 0
 
 
-def bench_suite_command(results: Path, seeds: int, episodes: int = 20) -> list[str]:
-    """The ``shoal-agents bench`` arguments scoring the analytic and the learned baselines on
-    every task: the learned rows are the shipped ONNX exports (``export_models``), each only
-    on the tasks it was trained for (``{task}`` expands per task, ``--skip-missing``), with
-    the training seeds that ship (a row trained on fewer seeds lists fewer; none: no row)."""
+def bench_suite_command(
+    results: Path, seeds: int, episodes: int = 20, *,
+    trained: dict[str, dict[str, list[int]]] | None = None, models: Path | None = None,
+    shipped_from: Path | None = None,
+) -> list[str]:  # fmt: skip
+    """The ``shoal-agents bench`` arguments scoring the analytic and the learned baselines.
+
+    Without ``trained``: on every task, the learned rows the shipped ONNX exports
+    (``export_models``), each only on the tasks it was trained for (``{task}`` expands per
+    task, ``--skip-missing``), with the training seeds that ship (a row trained on fewer seeds
+    lists fewer; none: no row). With ``trained`` (baseline → task → the seeds this run
+    trained): only those rows, on only those tasks, with those seeds — the ONNX exports in
+    ``results`` if ``models`` is None, else the trained models in ``models`` (the ``--out``
+    folder). ``shipped_from``: where the ONNX exports are, if not in ``results`` (the bench
+    writes to ``results`` either way)."""
+    source = results if shipped_from is None else shipped_from
     rows = []
+    tasks: list[str] = []
     for name in BASELINES:
-        n = shipped_seeds(results, name, seeds)
-        if n:
-            specs = ",".join(str(shipped(results, name, "{task}", s)) for s in range(n))
-            rows.append(f"{name}={specs}")
-    return ["bench", "--policies", *ANALYTIC, *rows, "--episodes", str(episodes),
+        if trained is None:
+            n = shipped_seeds(source, name, seeds)
+            picked = list(range(n))
+        else:
+            per = trained.get(name, {})
+            tasks += [t for t in per if t not in tasks]
+            picked = sorted({s for ss in per.values() for s in ss})
+        if not picked:
+            continue
+        if models is None or trained is None:
+            specs = [str(shipped(source, name, "{task}", s)) for s in picked]
+        else:
+            specs = [str(models / MODELS[name].format(task="{task}", seed=s)) for s in picked]
+        rows.append(f"{name}={','.join(specs)}")
+    only = ["--tasks", *[t for t in LEARNED_TASKS if t in tasks]] if trained is not None else []
+    return ["bench", *only, "--policies", *ANALYTIC, *rows, "--episodes", str(episodes),
             "--skip-missing", "--out", str(results)]  # fmt: skip
 
 
@@ -231,7 +279,12 @@ def plot_curves(results: Path) -> Path | None:
     return path
 
 
-def main() -> None:
+def _here(path: Path) -> Path:
+    path = path.resolve()
+    return path.relative_to(ROOT) if path.is_relative_to(ROOT) else path
+
+
+def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     p.add_argument("--timesteps", type=int, default=1_000_000,
                    help="follower steps per native run")  # fmt: skip
@@ -239,9 +292,9 @@ def main() -> None:
     p.add_argument("--eval-episodes", type=int, default=10)
     p.add_argument("--episodes", type=int, default=20, help="episodes of the BC datasets")
     p.add_argument("--seeds", type=int, default=5, help="training seeds 0 … N−1 per row")
-    p.add_argument("--out", type=Path, default=ROOT / "runs" / "suite")
-    p.add_argument("--results", type=Path, default=RESULTS,
-                   help="where the training records and curves go")  # fmt: skip
+    p.add_argument("--out", type=Path, default=ROOT / "runs" / "suite",
+                   help="where the trained models and datasets go")  # fmt: skip
+    destination.add_arguments(p, what="the training records, curves and exports")
     p.add_argument("--tasks", nargs="+", default=list(LEARNED_TASKS), choices=LEARNED_TASKS)
     p.add_argument("--baselines", nargs="+", default=list(BASELINES), choices=BASELINES)
     p.add_argument(
@@ -254,12 +307,17 @@ def main() -> None:
                    help="train nothing (--export, --bench: the models in --out)")  # fmt: skip
     p.add_argument("--rebench", nargs="+", metavar="LABEL",
                    help="re-fly these rows of RESULTS/bench.json (no training)")  # fmt: skip
-    args = p.parse_args()
+    args = p.parse_args(argv)
+    train = not (args.no_train or args.rebench)
+    args.results = destination.destination(
+        args, "train_suite", committed=RESULTS, protocol=protocol(args.baselines, train),
+        given=args.results)  # fmt: skip
     if args.rebench:
         rebench(args.rebench, args.results)
         return
     args.out.mkdir(parents=True, exist_ok=True)
     args.results.mkdir(parents=True, exist_ok=True)
+    trained: dict[str, dict[str, list[int]]] = {}
     for baseline in [] if args.no_train else args.baselines:
         record_path = args.results / f"training-{baseline.replace('+', '')}.json"
         old = json.loads(record_path.read_text())["runs"] if record_path.is_file() else []
@@ -270,16 +328,22 @@ def main() -> None:
             for seed in range(args.seeds):
                 run = TRAIN[baseline](name, seed, args)
                 record["runs"].append(run)
+                trained.setdefault(baseline, {}).setdefault(name, []).append(seed)
                 record_path.write_text(json.dumps(record, indent=1) + "\n")
                 print(f"{name} {baseline} seed {seed}: {run['command_s']:.0f} s", flush=True)
     plot_curves(args.results)
     if args.export:
-        print(f"exported {len(export_models(args.out, args.results, args.seeds))} models")
+        written = export_models(args.out, args.results, args.seeds, trained or None)
+        print(f"exported {len(written)} models")
     # Paths relative to the checkout where they are in it: bench.json records every row's
     # specs, and the committed one must name the shipped files wherever it is cloned.
-    results = args.results.resolve()
-    here = results.relative_to(ROOT) if results.is_relative_to(ROOT) else results
-    command = bench_suite_command(here, args.seeds)
+    here = _here(args.results)
+    models = None if args.export or not trained else args.out.resolve()
+    # Nothing trained: the rows are the shipped exports, the destination's if it has any,
+    # else the committed ones (a re-bench of the committed models into a scratch folder).
+    shipped_from = None if trained or (args.results / "models").is_dir() else _here(RESULTS)
+    command = bench_suite_command(here, args.seeds, trained=trained or None, models=models,
+                                  shipped_from=shipped_from)  # fmt: skip
     print(" ".join(["shoal-agents", *command]))
     if args.bench:
         t0 = time.perf_counter()
