@@ -14,8 +14,9 @@ Every Ray backend (``train --backend rllib``, ``dataset --backend ray``, ``leade
 
 Every node must have the same ``shoal`` and ``shoal-agents`` installed (the compiled core
 cannot be shipped by Ray's runtime environments). Files a task needs — a scenario TOML, a
-trained model — are shipped by value (:func:`pack_file`): the nodes need not share a
-filesystem.
+trained model with the files it is read with (an ``.onnx``'s contract) — are shipped by
+value (:func:`pack_file`): the nodes need not share a filesystem. A node writes them into a
+private temporary folder only while it loads them (:func:`unpacked`), and removes it.
 """
 
 from __future__ import annotations
@@ -135,7 +136,8 @@ def _probe(address: str, timeout: float = 5.0) -> None:
 
 @dataclass(frozen=True)
 class PackedFile:
-    """A file or folder's bytes (a tar for a folder), shipped to whichever node runs a task."""
+    """A file or folder's bytes, shipped to whichever node runs a task: ``is_dir``, a tar (of
+    a folder, or of a file and the files it needs beside it) to unpack into a folder."""
 
     name: str
     data: bytes
@@ -146,41 +148,115 @@ class PackedFile:
         return hashlib.sha256(self.data).hexdigest()
 
 
-def pack_file(path: str | os.PathLike[str]) -> PackedFile:
-    """The bytes of ``path`` (a folder as an uncompressed tar; an exported ``.onnx`` as a tar
-    of it and its contract ``.json``, which unpack side by side)."""
+def companions(path: str | os.PathLike[str]) -> list[Path]:
+    """The files ``path`` is read with, shipped beside it: an exported ``.onnx``'s contract
+    (``.json``: required, the model does not load without it); an SB3 ``.zip``'s
+    ``config.json``, where ``train`` wrote one (older models record their task there). An
+    ``.onnx.data`` beside an ``.onnx`` is never one: Shoal loads self-contained models only
+    (``deploy.load_onnx`` says to export it again)."""
     p = Path(path)
-    if p.is_dir() or (p.suffix == ".onnx" and p.with_suffix(".json").is_file()):
+    if p.suffix == ".onnx":
+        contract = p.with_suffix(".json")
+        if not contract.is_file():
+            raise ValueError(f"{contract}: the contract is missing; export writes it beside "
+                             f"the model, and {p.name} travels with it")  # fmt: skip
+        return [contract]
+    if p.suffix == ".zip" and p.with_name("config.json").is_file():
+        return [p.with_name("config.json")]
+    return []
+
+
+def _tar_member(tar: tarfile.TarFile, name: str, data: bytes) -> None:
+    info = tarfile.TarInfo(name)
+    info.size, info.mode = len(data), 0o600
+    tar.addfile(info, io.BytesIO(data))
+
+
+def pack_file(path: str | os.PathLike[str]) -> PackedFile:
+    """The bytes of ``path``: a folder as an uncompressed tar; a file with its
+    :func:`companions` as a tar of their bytes (what a link points to, each read once), which
+    unpack side by side; any other file as it is."""
+    p = Path(path)
+    if p.is_dir():
         buf = io.BytesIO()
         with tarfile.open(fileobj=buf, mode="w") as tar:
             tar.add(p, arcname=p.name)
-            if not p.is_dir():
-                tar.add(p.with_suffix(".json"), arcname=p.with_suffix(".json").name)
         return PackedFile(p.name, buf.getvalue(), True)
-    return PackedFile(p.name, p.read_bytes(), False)
+    beside = companions(p)
+    if not beside:
+        return PackedFile(p.name, p.read_bytes(), False)
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w") as tar:
+        for f in (p, *beside):
+            _tar_member(tar, f.name, f.read_bytes())
+    return PackedFile(p.name, buf.getvalue(), True)
 
 
-_unpacked: dict[str, Path] = {}
+#: A node's private folders: ``shoal-agents-<pid>-…`` in its temporary folder.
+UNPACK_PREFIX = "shoal-agents-"
+#: A folder left by a process that is gone (killed while it loaded) is removed by the next
+#: unpack on the node once it is this old (s): never one another process is still filling.
+STALE_AFTER_S = 60.0
 
 
-def unpack_file(packed: PackedFile) -> Path:
-    """Where ``packed`` is on this node: unpacked once per process into a private temporary
-    folder (removed when the process exits) and reused by later tasks."""
-    key = packed.digest
-    hit = _unpacked.get(key)
-    if hit is not None and hit.exists():
-        return hit
-    root = Path(tempfile.mkdtemp(prefix="shoal-agents-"))
-    import atexit
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # another user's process: alive
+        return True
+    return True
 
-    atexit.register(shutil.rmtree, root, True)
-    if packed.is_dir:
-        with tarfile.open(fileobj=io.BytesIO(packed.data), mode="r") as tar:
-            tar.extractall(root, filter="data")
-    else:
-        (root / packed.name).write_bytes(packed.data)
-    _unpacked[key] = root / packed.name
-    return root / packed.name
+
+def sweep_stale(root: str | os.PathLike[str] | None = None, *, older_than: float = STALE_AFTER_S,
+                now: float | None = None) -> list[Path]:  # fmt: skip
+    """Remove the :func:`unpacked` folders of ``root`` (default: the temporary folder) whose
+    process is gone and that are older than ``older_than`` seconds, this user's only; returns
+    those removed."""
+    import time
+
+    base = Path(tempfile.gettempdir() if root is None else root)
+    now = time.time() if now is None else now
+    removed = []
+    try:
+        entries = list(base.iterdir())
+    except OSError:
+        return removed
+    for d in entries:
+        pid = d.name[len(UNPACK_PREFIX) :].partition("-")[0]
+        if not (d.name.startswith(UNPACK_PREFIX) and pid.isdigit()):
+            continue
+        try:
+            st = d.lstat()
+        except OSError:
+            continue
+        if (not d.is_dir() or d.is_symlink() or st.st_uid != os.getuid()
+                or now - st.st_mtime < older_than or _alive(int(pid))):  # fmt: skip
+            continue
+        shutil.rmtree(d, ignore_errors=True)
+        removed.append(d)
+    return removed
+
+
+@contextlib.contextmanager
+def unpacked(packed: PackedFile) -> Iterator[Path]:
+    """``packed`` on this node for the block: written into a private temporary folder
+    (``shoal-agents-<pid>-…``), the path of the file or folder yielded, the folder removed when
+    the block ends, however it ends. What is loaded from it must be read in the block (every
+    policy loader reads its files whole). Folders that killed processes left behind are swept
+    first (:func:`sweep_stale`)."""
+    sweep_stale()
+    root = Path(tempfile.mkdtemp(prefix=f"{UNPACK_PREFIX}{os.getpid()}-"))
+    try:
+        if packed.is_dir:
+            with tarfile.open(fileobj=io.BytesIO(packed.data), mode="r") as tar:
+                tar.extractall(root, filter="data")
+        else:
+            (root / packed.name).write_bytes(packed.data)
+        yield root / packed.name
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
 
 
 def node_id() -> str:
@@ -192,14 +268,26 @@ def node_id() -> str:
 def gather(jobs: dict[Any, Any], on_result: Callable[[Any, Any], None], bar: Any) -> None:
     """Wait for every Ray task of ``jobs`` (object ref → key), calling ``on_result(key,
     result)`` as each lands and ticking ``bar``; if anything interrupts, the tasks still
-    pending are cancelled, and the bar is closed either way."""
+    pending are cancelled, and the bar is closed either way. A task that failed with one of
+    Shoal's one-line errors (a ``ValueError``: a policy that fails in flight, a model that
+    does not load on the node) raises that error here, as the local backends would, not Ray's
+    wrapper with the node's traceback."""
     ray = require_ray()
+    from ray.exceptions import RayTaskError
+
     pending = list(jobs)
     try:
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
             for obj in ready:
-                on_result(jobs[obj], ray.get(obj))
+                try:
+                    result = ray.get(obj)
+                except RayTaskError as err:
+                    cause = getattr(err, "cause", None)
+                    if isinstance(cause, ValueError):
+                        raise cause from None
+                    raise
+                on_result(jobs[obj], result)
                 bar.update(1)
     except BaseException:
         for obj in pending:

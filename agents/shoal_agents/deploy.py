@@ -52,6 +52,36 @@ SLOT = ("the follower's slot: the leader's position plus the follower's formatio
 PREVIOUS_ACTION = ("the normalised action the follower applied over the last control step "
                    "(clipped to [−1, 1]); zeros after a reset — a deployed follower feeds back "
                    "its own last output")  # fmt: skip
+#: protobuf's limit on one serialised message (2 GiB − 1 B): the most an ONNX model can hold
+#: inside its one file. Its weights and the graph around them must fit.
+PROTOBUF_LIMIT = 2**31 - 1
+#: What is kept for the graph, its names and metadata beside the weights.
+GRAPH_ALLOWANCE = 16 * 2**20
+
+
+def weights_bytes(module: Any) -> int:
+    """The bytes of a torch module's parameters and buffers as the exporter writes them (each
+    tensor once, however often it is shared; a ``meta``-device module is measured without its
+    memory)."""
+    seen: set[int] = set()
+    total = 0
+    for t in (*module.parameters(), *module.buffers()):
+        if id(t) not in seen:
+            seen.add(id(t))
+            total += t.numel() * t.element_size()
+    return total
+
+
+def check_inline_size(n_bytes: int, what: str) -> None:
+    """A ``ValueError`` if ``n_bytes`` of weights cannot be held inside one ONNX file
+    (``PROTOBUF_LIMIT`` less ``GRAPH_ALLOWANCE``): Shoal exports self-contained models only,
+    never a model with its weights in a separate ``.onnx.data``."""
+    limit = PROTOBUF_LIMIT - GRAPH_ALLOWANCE
+    if n_bytes > limit:
+        raise ValueError(f"{what} has {n_bytes / 1e9:.2f} GB of weights: an ONNX model holds at "
+                         f"most {limit / 1e9:.2f} GB inside its one file (protobuf's 2 GB "
+                         "limit), and export writes self-contained models only (no .onnx.data "
+                         "beside it): a network this large is not exported")  # fmt: skip
 
 
 def export_onnx(policy: Policy, out: Path, *, check: int = 256) -> dict[str, Any]:
@@ -78,6 +108,7 @@ def export_onnx(policy: Policy, out: Path, *, check: int = 256) -> dict[str, Any
                          **policy.task_kwargs())  # fmt: skip
     policy.check_task(task.obs_dim, task.action_dim, policy.scenario or "paper")
     module = policy.module.eval()
+    check_inline_size(weights_bytes(module), policy.name)
     memory = int(policy.memory_dim)
     dummy: tuple[Any, ...] = (torch.zeros((1, policy.obs_dim), dtype=torch.float32),)
     names_in, names_out = ["observation"], ["action"]
@@ -105,6 +136,7 @@ def export_onnx(policy: Policy, out: Path, *, check: int = 256) -> dict[str, Any
             raise ValueError(f"the exporter wrote {', '.join(strays)} beside {out.name}: not a "
                              "self-contained model, not written")  # fmt: skip
         blob = staged.read_bytes()
+    check_inline_size(len(blob), out.name)
     rng = np.random.default_rng(0)
     low = np.maximum(task.obs_low, -10.0)
     high = np.minimum(task.obs_high, 10.0)
@@ -127,6 +159,11 @@ def export_onnx(policy: Policy, out: Path, *, check: int = 256) -> dict[str, Any
     _check_io(out, session, dict(zip(names_in, (policy.obs_dim, memory), strict=False)),
               dict(zip(names_out, (policy.action_dim, memory), strict=False)))  # fmt: skip
     write_onnx(out, blob, contract)
+    # An earlier export to ``out`` may have split its weights into ``out.onnx.data``: only the
+    # model just replaced read it, so it goes too (a stray copied along would mislead).
+    stale = sidecar_of(out)
+    if stale.is_file() and not stale.is_symlink():
+        stale.unlink()
     return contract
 
 
@@ -181,6 +218,13 @@ def write_onnx(out: Path, blob: bytes, contract: dict[str, Any]) -> None:
     two are from different exports."""
     out = Path(out)
     replace_set([(out, blob), (out.with_suffix(".json"), json.dumps(contract, indent=1) + "\n")])
+
+
+def sidecar_of(model: Path) -> Path:
+    """Where ``torch.onnx.export`` with external data put a model's weights:
+    ``model.onnx.data`` (shoal-agents export before contract format 3). Never written, never
+    read: a model that refers to it is refused (``load_onnx``)."""
+    return Path(model).with_name(Path(model).name + ".data")
 
 
 def _compare_memory(policy: Policy, session: Any, obs: NDArray[np.float32]) -> float:
@@ -380,7 +424,7 @@ def _contract_json(side: Path) -> dict[str, Any]:
     except OSError as err:
         raise ValueError(f"{side}: the contract is missing or unreadable "
                          f"({err.strerror or err}); export writes it beside the "
-                         "model") from None  # fmt: skip
+                         "model, and the two travel together") from None  # fmt: skip
     except (ValueError, RecursionError) as err:
         raise ValueError(f"{side}: the contract is not JSON ({_first_line(err)}); export it "
                          "again") from None  # fmt: skip
@@ -516,7 +560,7 @@ def _check_io(path: Path, session: Any, want: dict[str, int], outputs: dict[str,
                                  f"{sizes[a.name]}")  # fmt: skip
 
 
-def load_onnx(path: Path, *, budget_s: float | None = None) -> Policy:
+def load_onnx(path: Path, *, budget_s: float | None = None, shown_as: str | None = None) -> Policy:
     """An exported policy, run by onnxruntime; its contract (``path.with_suffix(".json")``)
     gives the task, the sizes and the memory. Checked at load, a one-line ``ValueError``
     naming what does not hold: the contract's every field (``read_contract``); for a contract
@@ -527,7 +571,12 @@ def load_onnx(path: Path, *, budget_s: float | None = None) -> Policy:
     observation, action limits and control period with the task's. Each inference call runs
     within ``budget_s`` seconds (``inference_budget``); a call that fails or runs out of it,
     or that returns anything but finite float32 (n, A) actions, raises ``PolicyError`` naming
-    the file."""
+    the file (``shown_as``, where given: the path a shipped copy came from).
+
+    A model that keeps its weights in external data (an ``.onnx.data`` beside it, as
+    shoal-agents export wrote before contract format 3) is refused, the error saying to export
+    it again: Shoal reads no file a model names. A file above protobuf's 2 GB limit is refused
+    before it is read."""
     import onnx
     from google.protobuf.message import DecodeError
 
@@ -535,10 +584,15 @@ def load_onnx(path: Path, *, budget_s: float | None = None) -> Policy:
 
     path = Path(path)
     side = path.with_suffix(".json")
+    shown = Path(shown_as) if shown_as is not None else path
     budget = inference_budget(budget_s)
     contract = _contract_json(side)
     recorded = _digest(side, contract)
     try:
+        size = path.stat().st_size
+        if size > PROTOBUF_LIMIT:
+            raise ValueError(f"{path} is {size / 1e9:.2f} GB: above protobuf's 2 GB limit, not "
+                             "an ONNX model written by shoal-agents export")  # fmt: skip
         blob = path.read_bytes()
     except OSError as err:
         raise ValueError(f"{path} is unreadable: {err.strerror or err}") from None
@@ -556,9 +610,13 @@ def load_onnx(path: Path, *, budget_s: float | None = None) -> Policy:
     c = read_contract(side, contract)
     external = _external_data(model)
     if external:
-        raise ValueError(f"{path} refers to external data ({'; '.join(external[:3])}): an "
-                         "exported policy is one self-contained file, and Shoal reads no file "
-                         "a model names")  # fmt: skip
+        data = sidecar_of(path)
+        beside = f" ({data.name} beside it is not read)" if data.exists() else ""
+        raise ValueError(f"{path} refers to external data ({'; '.join(external[:3])}){beside}: "
+                         "its weights are outside it, and Shoal loads self-contained models "
+                         "only and reads no file a model names; export it again from "
+                         "its source model (shoal-agents export --policy MODEL --out "
+                         f"{path.name}), which writes the weights inside the .onnx")  # fmt: skip
     del model
     try:
         session = _session(blob)
@@ -572,27 +630,27 @@ def load_onnx(path: Path, *, budget_s: float | None = None) -> Policy:
     else:
         _check_io(path, session, {"observation": obs_dim}, {"action": action_dim})
     state: dict[str, NDArray[np.float32] | None] = {"memory": None}
-    name = f"onnx:{path.name}"
+    name = f"onnx:{shown.name}"
 
     def run(names: list[str], feeds: dict[str, Any]) -> list[Any]:
         n = len(feeds["observation"])
         try:
             outs, late = _WATCHDOG.run(session, names, feeds, budget)
         except Exception as err:  # onnxruntime's own types
-            raise PolicyError(f"{path}: inference failed on a batch of {n} observations: "
+            raise PolicyError(f"{shown}: inference failed on a batch of {n} observations: "
                               f"{_first_line(err)}") from None  # fmt: skip
         if late:
-            raise PolicyError(f"{path}: an inference call ran past its budget of {budget:g} s "
+            raise PolicyError(f"{shown}: an inference call ran past its budget of {budget:g} s "
                               "and was stopped (bench --inference-budget, or "
                               "SHOAL_ONNX_BUDGET_S, sets it)")  # fmt: skip
         for key, value, size in zip(names, outs, (action_dim, memory), strict=False):
             a = np.asarray(value)
             if a.dtype != np.float32 or a.shape != (n, size):
-                raise PolicyError(f"{path}: output {key!r} of a batch of {n} observations is "
+                raise PolicyError(f"{shown}: output {key!r} of a batch of {n} observations is "
                                   f"{a.dtype} {a.shape}, the contract says float32 "
                                   f"({n}, {size})")  # fmt: skip
             if not np.isfinite(a).all():
-                raise PolicyError(f"{path}: output {key!r} is not finite (NaN or ∞) for a "
+                raise PolicyError(f"{shown}: output {key!r} is not finite (NaN or ∞) for a "
                                   f"batch of {n} observations")  # fmt: skip
         return outs
 
@@ -611,7 +669,7 @@ def load_onnx(path: Path, *, budget_s: float | None = None) -> Policy:
 
     def check_env(task: Any, scenario: str) -> None:
         """The contract against the task the policy is about to fly (``make_task``)."""
-        where = f"{side}: the contract's"
+        where = f"{shown.with_suffix('.json')}: the contract's"
         scenario = f"scenario {scenario!r}"
         limit = np.asarray(task.limit, dtype=np.float64)
         if limit.shape != (action_dim,) or not np.allclose(c["limits"], limit, rtol=1e-9, atol=0):
@@ -632,6 +690,6 @@ def load_onnx(path: Path, *, budget_s: float | None = None) -> Policy:
                 raise ValueError(f"{where} input.values differ from {scenario}'s observation "
                                  f"at index {k}: {got!r}, the task's is {want!r}")  # fmt: skip
 
-    return Policy(name, act=act, task=c["task"], task_source=str(side),
+    return Policy(name, act=act, task=c["task"], task_source=str(shown.with_suffix(".json")),
                   obs_dim=obs_dim, action_dim=action_dim, memory_dim=memory,
                   reset=reset if memory else None, check_env=check_env)  # fmt: skip

@@ -11,14 +11,18 @@ import json
 import logging
 import re
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 from shoal.formation import OBS_DIM_WITHOUT_ACTION
 
 from shoal_agents.policies import ANALYTIC, BASELINES, MODEL_FORMAT, MODEL_KEY, ActFn, Policy
+
+if TYPE_CHECKING:
+    from shoal_agents.cluster import PackedFile
 
 log = logging.getLogger(__name__)
 
@@ -301,27 +305,74 @@ def _sb3_module(model: Any) -> Any:
 _on_node: dict[str, Policy] = {}
 
 
-def policy_ref(spec: str | Policy) -> tuple[str, Any]:
-    """A policy as a task on another node gets it: its name, its model's bytes (a file, an
-    RLlib checkpoint folder, an ``.onnx`` with its contract), or a Python policy object itself
-    (pickled by Ray with cloudpickle)."""
+@dataclass(frozen=True)
+class ShippedPolicy:
+    """A policy file on its way to another node: its bytes with the files it is read with
+    (``cluster.pack_file``: an ``.onnx`` with its contract), the spec it was given as (what
+    the node's messages name, not the node's private copy) and, for an ``.onnx``, the
+    inference budget resolved where the command runs (its ``--inference-budget`` or
+    ``SHOAL_ONNX_BUDGET_S``, not the node's)."""
+
+    packed: PackedFile
+    source: str
+    inference_budget: float | None = None
+
+    @property
+    def key(self) -> str:
+        return f"{self.packed.digest}:{self.inference_budget}"
+
+
+def policy_ref(spec: str | Policy, *, inference_budget: float | None = None) -> tuple[str, Any]:
+    """A policy as a task on another node gets it: its name, its model's bytes
+    (``ShippedPolicy``: a file, an RLlib checkpoint folder, an ``.onnx`` with its contract), or
+    a Python policy object itself (pickled by Ray with cloudpickle). ``inference_budget``: the
+    seconds each call of an ``.onnx`` may take (``deploy.inference_budget``, resolved here)."""
     from shoal_agents.cluster import pack_file
 
     if isinstance(spec, Policy):
         return ("object", spec)
     if spec not in ANALYTIC + BASELINES and Path(spec).exists():
-        return ("file", pack_file(spec))
+        budget = None
+        if Path(spec).suffix == ".onnx":
+            from shoal_agents.deploy import inference_budget as budget_of
+
+            budget = budget_of(inference_budget)
+        return ("file", ShippedPolicy(pack_file(spec), spec, budget))
     return ("name", spec)
 
 
 def policy_on_node(ref: tuple[str, Any]) -> tuple[str, Policy]:
-    """(a key, the policy) for a ``policy_ref``, loaded once per process."""
-    from shoal_agents.cluster import unpack_file
-
+    """(a key, the policy) for a ``policy_ref``, loaded once per process. A shipped file is
+    unpacked into a private temporary folder for as long as it loads, then removed
+    (``cluster.unpacked``): the node keeps the policy, not a copy of its files; its name and
+    messages name the spec it was shipped as."""
     kind, value = ref
     if kind == "object":
         return f"object:{value.name}:{id(value)}", value
-    key = value if kind == "name" else value.digest
+    key = value if kind == "name" else value.key
     if key not in _on_node:
-        _on_node[key] = load_policy(value if kind == "name" else str(unpack_file(value)))
+        _on_node[key] = load_policy(value) if kind == "name" else _load_shipped(value)
     return key, _on_node[key]
+
+
+def _load_shipped(shipped: ShippedPolicy) -> Policy:
+    from shoal_agents.cluster import unpacked
+
+    with unpacked(shipped.packed) as local:
+        here, root = str(local), str(local.parent)
+        there, beside = shipped.source, str(Path(shipped.source).parent)
+
+        def named(text: str) -> str:  # the node's private copy → the spec it was shipped as
+            return text.replace(here, there).replace(root, beside)
+
+        try:
+            if local.suffix == ".onnx":
+                from shoal_agents.deploy import load_onnx
+
+                policy = load_onnx(local, budget_s=shipped.inference_budget, shown_as=there)
+            else:
+                policy = load_policy(here)
+        except ValueError as err:
+            raise ValueError(named(str(err))) from None
+    policy.name, policy.task_source = named(policy.name), named(policy.task_source)
+    return policy

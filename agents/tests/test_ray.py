@@ -281,6 +281,84 @@ def test_bench_on_the_cluster_equals_the_local_one(cluster, rllib_run, tmp_path)
     ).read_text()
 
 
+def _onnx_pair(folder: Path, weight: float) -> Path:
+    """``folder/p.onnx`` (action = tanh(observation · W), W filled with ``weight``: NaN for a
+    policy that fails in flight) and its contract, for the current_step scenario."""
+    from onnx import TensorProto as T
+    from onnx import helper as h
+    from shoal.formation import FormationTask
+    from shoal_agents.deploy import make_contract, write_onnx
+
+    task = FormationTask(scenario="current_step", num_envs=1, learned="all", expert=False,
+                         observation_version=1)  # fmt: skip
+    w = h.make_tensor("W", T.FLOAT, [27, 3], np.full(81, weight, np.float32))
+    nodes = [h.make_node("MatMul", ["observation", "W"], ["m"]),
+             h.make_node("Tanh", ["m"], ["action"])]  # fmt: skip
+    g = h.make_graph(nodes, "policy",
+                     [h.make_tensor_value_info("observation", T.FLOAT, ["batch", 27])],
+                     [h.make_tensor_value_info("action", T.FLOAT, ["batch", 3])], [w])  # fmt: skip
+    blob = h.make_model(g, opset_imports=[h.make_opsetid("", 18)]).SerializeToString()
+    folder.mkdir(parents=True)
+    record = {"scenario": "current_step", "action_mode": "absolute", "observation_version": 1}
+    contract = make_contract(task, blob, model_name="p.onnx", source="test", record=record)
+    write_onnx(folder / "p.onnx", blob, contract)
+    return folder / "p.onnx"
+
+
+def _copies_left(cluster: _Cluster, before: set[str]) -> list[str]:
+    """The policies' private folders (``shoal-agents-<pid>-…``) made since ``before`` in the
+    temporary folder by the cluster's processes (or of no process: an older naming)."""
+    import tempfile
+
+    pids = set(_session_processes(cluster.session))
+    new = {p.name for p in Path(tempfile.gettempdir()).glob("shoal-agents-*")} - before
+    return sorted(n for n in new
+                  if not (pid := n.split("-")[2]).isdigit() or int(pid) in pids)  # fmt: skip
+
+
+def test_an_onnx_policy_flies_on_the_cluster_and_leaves_no_copies(cluster, tmp_path) -> None:
+    """An exported pair moved to another folder benches and leaderboards on the cluster (its
+    contract shipped with it) as it flies here; the nodes keep no copy of its files, after a
+    run that passes and after one whose policy fails on a node (the error is the policy's own
+    line, naming the file as given, not Ray's traceback)."""
+    import shutil
+    import tempfile
+
+    pytest.importorskip("onnxruntime")
+    from shoal.tasks import get
+    from shoal_agents.bench import batch_metrics, bench
+    from shoal_agents.leaderboard import leaderboard
+    from shoal_agents.loading import load_policy
+    from shoal_agents.policies import PolicyError
+
+    before = {p.name for p in Path(tempfile.gettempdir()).glob("shoal-agents-*")}
+    made = _onnx_pair(tmp_path / "export", 0.01)
+    moved = tmp_path / "elsewhere" / "p.onnx"
+    moved.parent.mkdir()
+    for f in (made, made.with_suffix(".json")):
+        shutil.copy(f, moved.parent / f.name)
+    shutil.rmtree(made.parent)
+    remote = bench(["current-step-v1"], [str(moved)], tmp_path / "ray", episodes=2, reps=100,
+                   backend="ray", progress=False, inference_budget=2.0)  # fmt: skip
+    task = get("current-step-v1")
+    here = batch_metrics(load_policy(str(moved)), task, list(task.test_seeds)[:2])
+    there = remote["results"]["current-step-v1"][str(moved)]["episodes"]
+    assert [{k: v for k, v in row.items() if k != "model"} for row in there] == here
+    board = leaderboard([str(moved)], tmp_path / "board", episodes=1, steps=20,
+                        scenario="current_step", backend="ray")  # fmt: skip
+    assert board["rows"][0]["policy"] == str(moved)
+    assert _copies_left(cluster, before) == []
+    nan = _onnx_pair(tmp_path / "nan", float("nan"))
+    with pytest.raises(PolicyError) as err:
+        bench(["current-step-v1"], [str(nan)], tmp_path / "fails", episodes=1, reps=100,
+              backend="ray", progress=False)  # fmt: skip
+    msg = str(err.value)
+    assert f"{nan}: output 'action' is not finite" in msg and "\n" not in msg, msg
+    assert "ray::" not in msg and "shoal-agents-" not in msg, msg
+    assert not (tmp_path / "fails").exists() or not list((tmp_path / "fails").iterdir())
+    assert _copies_left(cluster, before) == []
+
+
 SWEEPS = {
     "sb3": ('[sweep]\nbackend = "sb3"\naction_mode = "residual"\ntimesteps = 256\n'
             "episode_steps = 60\nnum_samples = 2\nmax_concurrent = 2\neval_episodes = 1\n"
