@@ -8,6 +8,11 @@ BIN    := $(VENV)/bin
 # --no-compile: Python writes the bytecode of what it imports anyway; compiling every file of
 # numpy, scipy and matplotlib up front costs `make run` more CPU than the main job itself.
 PIP    := $(BIN)/python -m pip install --quiet --disable-pip-version-check --no-compile
+# ... which it does not where PYTHONDONTWRITEBYTECODE is set (some CI images and sandboxes
+# set it): then every process compiles the sources of all it imports again (torch: 15 s of a
+# 25 s `shoal-agents train`, measured), in each of the test suite's subprocesses. The bytecode
+# goes into .venv and the checkout's __pycache__ folders (git ignores them).
+unexport PYTHONDONTWRITEBYTECODE
 SCENARIO ?= paper
 OUT    ?= out/$(SCENARIO)
 

@@ -3,6 +3,8 @@ their seeds are split, they are frozen, and the swarm's observation does not gro
 
 from __future__ import annotations
 
+import tomllib
+
 import gymnasium as gym
 import numpy as np
 import pettingzoo
@@ -20,6 +22,11 @@ def test_each_task_loads_and_steps_in_gymnasium_and_pettingzoo(task) -> None:
     env = gym.make(task.gym_id)
     obs, _ = env.reset(seed=task.test_seeds[0])
     assert env.observation_space.contains(obs)
+    # The facts the task states without building a world (bench --list) are the envs'.
+    assert env.observation_space.shape == (task.observation_size,)
+    assert env.action_space.shape == (task.action_size,)
+    metrics = tomllib.loads(shoal.World(task.test_scenario, 1).scenario_toml)["metrics"]
+    assert task.window_start() == metrics["convergence_time"]
     for _ in range(3):
         obs, reward, terminated, _, _ = env.step(env.action_space.sample())
         assert np.isfinite(reward) and not terminated
@@ -28,6 +35,10 @@ def test_each_task_loads_and_steps_in_gymnasium_and_pettingzoo(task) -> None:
     obs, _ = par.reset(seed=task.test_seeds[0])
     world = shoal.World(task.scenario, 1)
     assert sorted(obs) == sorted(world.vehicle_names[1:])
+    assert len(par.possible_agents) == task.followers
+    # docs/envs.md's global-state length: L·D + 12 V + 1 (D with the packet's age on a link).
+    vehicles = task.followers + 1
+    assert par.state_space.shape == (task.followers * task.observation_size + 12 * vehicles + 1,)
     par.step({a: par.action_space(a).sample() for a in par.agents})
     assert par.state().shape == par.state_space.shape
     par.close()

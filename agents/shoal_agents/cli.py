@@ -36,6 +36,7 @@ MAX_STEPS = 1_000_000  # control steps per episode (--steps, --episode-steps)
 MAX_TIMESTEPS = 10**10  # --timesteps, --eval-every
 MAX_COUNT = 10_000  # processes, shards, runners, threads, epochs, DAgger rounds, …
 MAX_SEED = 2**32 - 1  # the first world / environment seed
+MAX_REPS = 1_000_000  # --reps: shoal_agents.bench.MAX_REPS (not imported here)
 
 
 # ---- argument types: argparse turns their errors into a usage line and exit status 2 --------
@@ -64,6 +65,7 @@ steps_int = _int_in(1, MAX_STEPS, "MAX_STEPS")
 timesteps_int = _int_in(1, MAX_TIMESTEPS, "MAX_TIMESTEPS")
 eval_every_int = _int_in(0, MAX_TIMESTEPS, "MAX_TIMESTEPS")
 seed_int = _int_in(0, MAX_SEED, "MAX_SEED")
+reps_int = _int_in(100, MAX_REPS, "MAX_REPS")
 
 
 def non_negative_float(text: str) -> float:
@@ -340,7 +342,8 @@ def _recipe(args: argparse.Namespace) -> tuple[str, Any]:
     kwargs = _task_args(args)
     recipe = Recipe(noise=args.noise,
                     observation_version=int(kwargs.get("observation_version", 2)),
-                    controller_state=bool(kwargs.get("controller_state", False)))  # fmt: skip
+                    controller_state=bool(kwargs.get("controller_state", False)),
+                    task=getattr(args, "task", None))  # fmt: skip
     return kwargs["scenario"], recipe
 
 
@@ -399,18 +402,17 @@ def _leaderboard(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from shoal_agents import bench
+    if args.list:  # the frozen tasks' own facts: no world is built, nothing heavy imported
+        from shoal.tasks import TASKS
 
-    if args.list:
-        tasks = bench.list_tasks()
+        tasks = [t.to_dict() for t in TASKS.values()]
         if args.json:
             print(json.dumps(tasks, indent=1))
             return 0
-        for t in tasks:
-            train, test = t["train_seeds"], t["test_seeds"]
-            print(f"{t['name']:<18} {t['gym_id']:<30} train seeds {train[0]}–{train[1] - 1}, "
-                  f"test seeds {test[0]}–{test[1] - 1}: {t['description']}")  # fmt: skip
+        print(_task_table(tasks), end="")
         return 0
+    from shoal_agents import bench
+
     if args.json:
         raise ValueError("--json is for --list")
     if args.out is None:
@@ -445,15 +447,38 @@ def _bench(args: argparse.Namespace) -> int:
 DEFAULT_BENCH = ["adaptive_smc", "pid"]
 
 
+def _task_table(tasks: list[dict[str, Any]]) -> str:
+    """``bench --list``: one row per task with what a policy for it must take and give (the
+    training scenario, the observation version, one follower's observation and action sizes,
+    the followers), its seeds, then each task's description."""
+    head = ("task", "scenario (test)", "obs version", "obs size", "action size", "followers",
+            "train seeds", "test seeds")  # fmt: skip
+    rows = []
+    for t in tasks:
+        scen = t["scenario"] + ("" if t["test_scenario"] == t["scenario"]
+                                else f" ({t['test_scenario']})")  # fmt: skip
+        train, test = t["train_seeds"], t["test_seeds"]
+        rows.append((t["name"], scen, f"v{t['kwargs'].get('observation_version', 2)}",
+                     str(t["observation_size"]), str(t["action_size"]), str(t["followers"]),
+                     f"{train[0]}–{train[1] - 1}", f"{test[0]}–{test[1] - 1}"))  # fmt: skip
+    widths = [max(len(r[i]) for r in (head, *rows)) for i in range(len(head))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip()
+             for r in (head, *rows)]  # fmt: skip
+    lines.append("")
+    lines += [f"{t['name']} ({t['gym_id']}): {t['description']}" for t in tasks]
+    lines.append("")
+    lines.append("Train a policy for a task with `shoal-agents train --task NAME` (its scenario, "
+                 "observation and reward); its gym id is `shoal/bench-NAME`.")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
 def _export(args: argparse.Namespace) -> int:
-    from shoal_agents.deploy import export_onnx
     from shoal_agents.files import check_out_file
+
+    check_out_file(args.out.with_suffix(".json"), what="the contract")  # --out: _precheck
+    from shoal_agents.deploy import export_onnx
     from shoal_agents.loading import load_policy
 
-    if args.out.suffix != ".onnx":
-        raise ValueError(f"--out must end in .onnx, got {args.out}")
-    check_out_file(args.out)  # before the policy (and torch) loads
-    check_out_file(args.out.with_suffix(".json"), what="the contract")
     with terminate_as_interrupt():
         contract = export_onnx(load_policy(args.policy), args.out)
     print(f"wrote {args.out} and {args.out.with_suffix('.json')} (observation "
@@ -815,7 +840,7 @@ def build_parser() -> argparse.ArgumentParser:
         "bench",
         help="Shoal-Bench: policies on the frozen tasks, IQM with bootstrap CIs",
         description="Fly policies on the frozen tasks' test seeds (shoal.tasks) and report "
-        "each metric as the interquartile mean over the episodes with its 95 %% stratified "
+        "each metric as the interquartile mean over the episodes with its 95 % stratified "
         "bootstrap CI (rliable), and the probability of improving on the adaptive SMC. "
         "Writes bench.json, bench.md and bench.png (docs/bench.md).",
         formatter_class=fmt,
@@ -832,9 +857,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "10)")  # fmt: skip
     bn.add_argument(
         "--reps",
-        type=positive_int,
+        type=reps_int,
         default=None,
-        help="bootstrap resamples per confidence interval (default 2000)",
+        help="bootstrap resamples per confidence interval (100 to 1,000,000; default 2000)",
     )
     bn.add_argument(
         "--out",
@@ -938,36 +963,47 @@ def _torch_threads(args: argparse.Namespace) -> None:
         sys.modules["torch"].set_num_threads(args.torch_threads)
 
 
-class _AfterImport:
-    """A ``sys.meta_path`` finder that runs ``hook(module)`` once ``name`` is imported."""
-
-    def __init__(self, name: str, hook: Callable[[Any], None]) -> None:
-        self.name, self.hook = name, hook
-
-    def find_spec(self, fullname: str, path: Any, target: Any = None) -> Any:
-        if fullname != self.name:
-            return None
-        import importlib.util
-
-        if self in sys.meta_path:
-            sys.meta_path.remove(self)
-        spec = importlib.util.find_spec(fullname)
-        if spec is None or spec.loader is None:
-            return spec
-        exec_module, hook = spec.loader.exec_module, self.hook
-
-        def run(module: Any) -> None:
-            exec_module(module)
-            hook(module)
-
-        spec.loader.exec_module = run  # type: ignore[method-assign]
-        return spec
-
-
 def _uses_torch(args: argparse.Namespace) -> bool:
     specs = [getattr(args, "policy", None), *(getattr(args, "policies", None) or [])]
     learned = any(str(s).endswith((".zip", ".pt")) or Path(str(s)).is_dir() for s in specs if s)
     return args.command in ("train", "bc") or learned
+
+
+#: Each command's output: a folder or a file (checked before anything heavy is imported).
+_OUTPUTS = {"train": "folder", "dataset": "folder", "leaderboard": "folder", "bench": "folder",
+            "sweep": "folder", "bc": "file", "export": "file"}  # fmt: skip
+
+
+def _precheck(args: argparse.Namespace) -> None:
+    """What the arguments name, checked before a command imports anything heavy (torch, SB3,
+    Ray, matplotlib) or flies an episode: the scenario (a preset or a file), the task, and
+    that the outputs can be written."""
+    from shoal_agents.files import check_out_file, check_out_folder
+
+    scenario = getattr(args, "scenario", None)
+    if scenario is not None and getattr(args, "scenario_given", True):
+        from shoal import scenario_presets
+
+        presets = scenario_presets()
+        if scenario not in presets and Path(scenario).is_dir():
+            raise ValueError(f"--scenario {scenario} is a folder, not a scenario TOML file")
+        if scenario not in presets and not Path(scenario).is_file():
+            raise ValueError(f"unknown scenario {scenario!r}: neither a preset nor a file "
+                             f"(presets: {', '.join(presets)})")  # fmt: skip
+    if getattr(args, "task", None) is not None:
+        from shoal.tasks import get
+
+        get(args.task)
+    out = getattr(args, "out", None)
+    kind = _OUTPUTS.get(args.command)
+    if out is None or kind is None or (args.command == "bench" and args.list):
+        return
+    if args.command == "export" and out.suffix != ".onnx":
+        raise ValueError(f"--out must end in .onnx, got {out}")
+    if kind == "file":
+        check_out_file(out)
+    else:
+        check_out_folder(out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -976,15 +1012,14 @@ def main(argv: list[str] | None = None) -> int:
     _configure_logging(args.verbose, args.quiet)
     from shoal import ScenarioError
 
-    hook = None
+    cancel = None
     try:
-        if _uses_torch(args):
-            if "torch" in sys.modules:
-                _torch_threads(args)
-            else:  # set when the command imports it, after its own checks
-                n = args.torch_threads
-                hook = _AfterImport("torch", lambda torch: torch.set_num_threads(n))
-                sys.meta_path.insert(0, hook)
+        _precheck(args)
+        if _uses_torch(args):  # set when the command imports torch, after its own checks
+            from shoal.hooks import after_import
+
+            n = args.torch_threads
+            cancel = after_import("torch", lambda torch: torch.set_num_threads(n))
         return int(args.run(args))
     except BrokenPipeError:  # `shoal-agents bench --list | head`: the reader has gone
         import os
@@ -1009,8 +1044,8 @@ def main(argv: list[str] | None = None) -> int:
               "traceback)", file=sys.stderr)  # fmt: skip
         return 1
     finally:
-        if hook is not None and hook in sys.meta_path:
-            sys.meta_path.remove(hook)
+        if cancel is not None:
+            cancel()
 
 
 if __name__ == "__main__":

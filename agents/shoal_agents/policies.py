@@ -110,9 +110,11 @@ class Policy:
     def check_task(self, obs_dim: int, action_dim: int, scenario: str) -> None:
         """A ``ValueError`` if the policy cannot act in a task of these dimensions."""
         trained = f" (trained on {self.scenario!r})" if self.scenario else ""
+        hint = (" (shoal-agents bench --list shows each task's sizes; train --task NAME "
+                "trains a policy for one)")  # fmt: skip
         if self.action_dim is not None and self.action_dim != action_dim:
             raise ValueError(f"{self.name} acts in {self.action_dim} dimensions{trained}; "
-                             f"scenario {scenario!r} takes {action_dim}")  # fmt: skip
+                             f"scenario {scenario!r} takes {action_dim}{hint}")  # fmt: skip
         if self.obs_dim is not None and self.obs_dim != obs_dim:
             raise ValueError(f"{self.name} reads {self.obs_dim} observation values{trained}; "
-                             f"scenario {scenario!r} gives {obs_dim}")  # fmt: skip
+                             f"scenario {scenario!r} gives {obs_dim}{hint}")  # fmt: skip

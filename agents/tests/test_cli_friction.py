@@ -11,18 +11,93 @@ import sys
 import pytest
 from shoal_agents.cli import MAX_EPISODES, build_parser, main
 
+HEAVY = ("torch", "ray", "stable_baselines3")
+#: What a usage error, --help, --version or bench --list never imports: the learners, and
+#: NumPy, Gymnasium, PettingZoo, matplotlib and the current readers beside them.
+LIGHT = (*HEAVY, "numpy", "gymnasium", "pettingzoo", "matplotlib", "xarray", "scipy", "onnx")
 
-def _in_fresh_process(argv: list[str]) -> tuple[int, str, list[str]]:
-    """``main(argv)`` in a new interpreter: its exit status, stderr and the heavy modules it
-    imported."""
-    code = ("import sys\nfrom shoal_agents.cli import main\ntry:\n    rc = main(sys.argv[1:])\n"
+
+def _in_fresh_process(
+    argv: list[str], heavy: tuple[str, ...] = HEAVY, block: tuple[str, ...] = (),
+    module: str = "shoal_agents.cli",
+) -> tuple[int, str, list[str]]:  # fmt: skip
+    """``main(argv)`` of ``module`` in a new interpreter, ``block`` made unimportable (as if not
+    installed): its exit status, stderr and which of ``heavy`` it imported."""
+    code = (f"import sys\nfor m in {block!r}:\n    sys.modules[m] = None\n"
+            f"from {module} import main\ntry:\n    rc = main(sys.argv[1:])\n"
             "except SystemExit as e:\n    rc = e.code\n"
-            "heavy = [m for m in ('torch', 'ray', 'stable_baselines3') if m in sys.modules]\n"
-            "print(rc, *heavy)\n")  # fmt: skip
+            f"heavy = [m for m in {heavy!r} if sys.modules.get(m) is not None]\n"
+            "print('@@', rc, *heavy)\n")  # fmt: skip
     p = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True,
                        timeout=120)  # fmt: skip
-    rc, *heavy = p.stdout.split()
-    return int(rc), p.stderr, heavy
+    rc, *imported = p.stdout.rsplit("@@", 1)[1].split()
+    return int(rc), p.stderr, imported
+
+
+@pytest.mark.parametrize(
+    ("module", "argv"),
+    [
+        ("shoal_agents.cli", ["--help"]),
+        ("shoal_agents.cli", ["--version"]),
+        ("shoal_agents.cli", ["bench", "--help"]),
+        ("shoal_agents.cli", ["bench", "--list"]),
+        ("shoal_agents.cli", ["bench", "--list", "--json"]),
+        ("shoal.cli", ["--help"]),
+        ("shoal.cli", ["--version"]),
+        ("shoal.cli", ["run", "--help"]),
+    ],
+)
+def test_help_version_and_the_task_list_import_nothing_heavy(module, argv) -> None:
+    # Also without the current readers installed (a plain `pip install shoal`, no [currents]).
+    rc, err, imported = _in_fresh_process(argv, LIGHT, ("xarray", "netCDF4", "h5netcdf"), module)
+    assert rc == 0 and imported == [], (rc, err, imported)
+
+
+def test_bench_list_shows_what_a_policy_for_each_task_needs(capsys) -> None:
+    from shoal.tasks import TASKS
+
+    assert main(["bench", "--list"]) == 0
+    out = capsys.readouterr().out
+    head, *rows = out.split("\n\n")[0].splitlines()
+    assert head.split()[:2] == ["task", "scenario"] and "obs size" in head and "action size" in head
+    assert len(rows) == len(TASKS)
+    for row, t in zip(rows, TASKS.values(), strict=True):
+        words = row.split()
+        assert words[0] == t.name and words[1] == t.scenario
+        assert [str(t.observation_size), str(t.action_size), str(t.followers)] == [
+            w for w in words if w.isdigit()
+        ][:3]
+    assert "train --task NAME" in out
+
+
+@pytest.mark.parametrize(
+    ("argv", "named"),
+    [
+        (["train", "--scenario", "nosuch", "--out", "OUT"], "unknown scenario 'nosuch'"),
+        (["train", "--task", "nosuch-v1", "--out", "OUT"], "unknown task 'nosuch-v1'"),
+        (["export", "--policy", "a.zip", "--out", "x.txt"], "must end in .onnx"),
+        (["bench", "--out", "FILE/sub"], "is a file, not a folder"),
+        (["train", "--out", "FILE/run"], "is a file, not a folder"),
+        (["bc", "--dataset", ".", "--out", "FILE/bc.pt"], "is not a folder"),
+        (["dataset", "--out", "FILE/d"], "is a file, not a folder"),
+        (["leaderboard", "--out", "FILE/lb"], "is a file, not a folder"),
+    ],
+)
+def test_usage_errors_come_before_any_heavy_import(argv, named, tmp_path) -> None:
+    (tmp_path / "file").write_text("")
+    argv = [a.replace("OUT", str(tmp_path / "o")).replace("FILE", str(tmp_path / "file"))
+            for a in argv]  # fmt: skip
+    rc, err, imported = _in_fresh_process(argv, LIGHT)
+    assert rc == 2 and named in err and len(err.strip().splitlines()) == 1, err
+    assert imported == [], f"imported {imported} before reporting: {err}"
+
+
+def test_reps_below_what_the_interval_needs_is_a_usage_error(capsys) -> None:
+    with pytest.raises(SystemExit) as e:
+        main(["bench", "--reps", "10", "--out", "unused"])
+    assert e.value.code == 2 and "must be ≥ 100" in capsys.readouterr().err
+    text = build_parser()._subparsers._group_actions[0].choices["bench"].format_help()
+    assert "%%" not in text and "95 %" in text
 
 
 @pytest.mark.parametrize(

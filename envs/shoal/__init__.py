@@ -13,11 +13,8 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
-
-from shoal import currents as _currents
 from shoal._core import (
     STATUS_AGROUND,
     STATUS_BEYOND_DATA,
@@ -35,8 +32,42 @@ from shoal._core import (
     scenario_presets,
     vehicle_presets,
 )
+from shoal.hooks import after_import
 
-_register_field_reader(_currents.read_field, str(_currents.data_dir()), _currents.sha256)
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import ArrayLike, NDArray
+
+
+def _read_field(request: Any) -> Any:
+    """The core's gridded-field reader: :func:`shoal.currents.read_field`, imported when a
+    scenario first needs a field (the reader needs NumPy, xarray and the file libraries)."""
+    from shoal import currents
+
+    return currents.read_field(request)
+
+
+def _field_digest(path: str) -> str:
+    from shoal import currents
+
+    return currents.sha256(path)
+
+
+#: Submodules loaded when first read as attributes (PEP 562): ``shoal.currents`` imports NumPy
+#: and is needed only by gridded flows.
+_LAZY = {"currents": "currents"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+
+        return importlib.import_module(f"shoal.{_LAZY[name]}")
+    raise AttributeError(f"module 'shoal' has no attribute {name!r}")
+
+
+# shoal.currents.data_dir() without importing it: its folder is this package's data/.
+_register_field_reader(_read_field, os.path.join(os.path.dirname(__file__), "data"), _field_digest)
 
 __all__ = [
     "STATUS_AGROUND",
@@ -105,15 +136,9 @@ def _bench_variants() -> dict[str, dict[str, object]]:
 _GYM_VARIANTS.update(_bench_variants())
 
 
-def _register() -> None:
-    """Register the environments with Gymnasium and PettingZoo (done on import).
-
-    Each Gymnasium spec carries ``max_episode_steps``: its scenario's duration in control
-    steps. PettingZoo's ids (parallel and AEC, one name) leave ``max_cycles`` to the env: the
-    chosen scenario's duration."""
-    import gymnasium
-    import pettingzoo
-
+def _register_gymnasium(gymnasium: Any) -> None:
+    """Register the Gymnasium ids. Each spec carries ``max_episode_steps``: its scenario's
+    duration in control steps."""
     for env_id, kwargs in _GYM_VARIANTS.items():
         if env_id not in gymnasium.registry:
             gymnasium.register(
@@ -123,6 +148,11 @@ def _register() -> None:
                 max_episode_steps=_preset_steps(str(kwargs.get("scenario", "paper"))),
                 kwargs=kwargs,
             )
+
+
+def _register_pettingzoo(pettingzoo: Any) -> None:
+    """Register the PettingZoo ids (parallel and AEC, one name); ``max_cycles`` is left to the
+    env: the chosen scenario's duration."""
     for env_id, kwargs in _bench_variants().items():  # the tasks' PettingZoo ids
         if env_id not in pettingzoo.parallel_registry:
             pettingzoo.register("parallel", env_id, "shoal.formation_v1:parallel_env",
@@ -135,7 +165,10 @@ def _register() -> None:
         pettingzoo.register("aec", "shoal/formation-v1", "shoal.formation_v1:env")
 
 
-_register()
+# Registered on import: at once where Gymnasium / PettingZoo are imported already, else as soon
+# as they are (shoal.hooks; importing them here would double a light command's start-up).
+after_import("gymnasium", _register_gymnasium)
+after_import("pettingzoo", _register_pettingzoo)
 
 
 def flow_velocity(
@@ -158,6 +191,8 @@ def flow_velocity(
     offset: ``random_start``, ``random_offset``, several ``files``) and ``[randomize]
     flow_speed``.
     """
+    import numpy as np
+
     if isinstance(scenario, World):
         world = scenario
     else:

@@ -20,14 +20,14 @@ import sys
 import time
 import tomllib
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
-import numpy as np
+from shoal import ScenarioError, World, __version__
 
-from shoal import ScenarioError, World, __version__, figures, ocean
-from shoal.episode import Recording, record
-from shoal.formation import scenario_base
-from shoal.stats import summary as stat_summary
+if TYPE_CHECKING:  # the commands import what they use: `shoal --help` loads no NumPy
+    import numpy as np
+
+    from shoal.episode import Recording
 
 TRIM_SURGE_FORCE = 8.34  # N: the LAUV's 1.43 m/s trim (da Silva et al., 2007)
 RUNS = ("adaptive_smc", "adaptive_smc_mpc", "traditional_smc")
@@ -45,6 +45,8 @@ AXES = ("x", "y", "z")
 
 def open_loop_command(world: World) -> np.ndarray:
     """The constant command that gives TRIM_SURGE_FORCE of surge force, per vehicle."""
+    import numpy as np
+
     cmd = np.zeros((world.num_envs, world.num_vehicles, world.action_dim))
     if world.actuation_mode in ("wrench", "propeller_fins"):
         cmd[..., 0] = TRIM_SURGE_FORCE
@@ -78,6 +80,8 @@ def follower_report(summary: dict[str, Any]) -> dict[str, Any]:
 
 def run_report(metrics: dict[str, Any]) -> dict[str, Any]:
     """A run's entry of results.json, aggregated over followers (see docs/results.md)."""
+    import numpy as np
+
     followers = {name: follower_report(s) for name, s in metrics["followers"].items()}
     values = list(followers.values())
     conv = [f["convergence_time_s"] for f in values]
@@ -107,6 +111,8 @@ LEFT = "follower_0"
 
 def condition_text(scenario: str, condition: str) -> str:
     """Scenario TOML for a condition: the scenario itself, or it with still water."""
+    from shoal.formation import scenario_base
+
     text = f"base = {json.dumps(scenario_base(scenario))}\n"
     if condition == "still_water":
         text += '[flow]\nkind = "none"\n[disturbance]\nbound = [0.0, 0.0, 0.0]\n'
@@ -118,6 +124,8 @@ def fly(
 ) -> tuple[World, Recording]:
     """Fly every follower with `kind` (the leader keeps its own controller) in one batch of
     ``len(seeds)`` envs; env 0 (``seeds[0]``) is recorded for the figures."""
+    from shoal.episode import record
+
     world = World.from_toml(condition_text(scenario, condition), len(seeds))
     for name in world.vehicle_names[1:]:
         world.set_controller(name, kind)
@@ -129,6 +137,8 @@ def fly(
 def seed_statistics(world: World) -> dict[str, Any]:
     """Mean and 95 % CI over the batch's envs (seeds) of every Table-2 figure of the left
     follower and of the runs' aggregates."""
+    from shoal.stats import summary as stat_summary
+
     reports = [run_report(world.metrics(e)) for e in range(world.num_envs)]
     left = [r["followers"][LEFT] for r in reports]
     out: dict[str, Any] = {"n": world.num_envs, "left_follower": {}}
@@ -152,6 +162,10 @@ def run_formation(
     num_seeds: int = 20,
     rerun: Path | None = None,
 ) -> dict[str, Any]:
+    import numpy as np
+
+    from shoal import figures
+
     seeds = list(range(seed, seed + num_seeds))
     result: dict[str, Any] = {
         "schema": RESULTS_SCHEMA,
@@ -240,6 +254,9 @@ def run_ocean(
 ) -> dict[str, Any]:
     """The ocean tier's table (shoal.ocean): every run over the seeds, and the adaptive SMC
     with exact information; seed 0's formation figure."""
+    from shoal import figures, ocean
+    from shoal.episode import record
+
     seeds = list(range(seed, seed + num_seeds))
     probe = World(scenario, 1)
     t0 = time.perf_counter()
@@ -275,6 +292,8 @@ def run_ocean(
 
 
 def print_ocean(result: dict[str, Any], out: Path) -> None:
+    from shoal import ocean
+
     seeds = result["seeds"]
     print(
         f"scenario {result['scenario']!r}, {len(seeds)} seeds {seeds[0]}–{seeds[-1]}: the max "
@@ -340,6 +359,11 @@ def print_formation(result: dict[str, Any], out: Path) -> None:
 def run_open_loop(
     scenario: str, out: Path, seed: int, steps: int | None, rerun: Path | None = None
 ) -> dict[str, Any]:
+    import numpy as np
+
+    from shoal import figures
+    from shoal.episode import record
+
     world = World(scenario, 1)
     world.reset(seed=seed)
     n = round(world.duration / world.control_dt) if steps is None else steps
@@ -423,6 +447,7 @@ def _check_paths(args: argparse.Namespace) -> str | None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = _Parser(prog="shoal", description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"shoal {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p_run = sub.add_parser("run", help="run a scenario end to end and write results + figures")
     p_run.add_argument("scenario", nargs="?", default="paper", help="preset name or TOML path")

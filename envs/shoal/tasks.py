@@ -35,8 +35,6 @@ import hashlib
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from shoal._core import World
 
 __all__ = ["TASKS", "Task", "TaskChangedError", "get", "names", "world_seed"]
@@ -78,6 +76,14 @@ class Task:
     scenario_sha256: tuple[str, str]
     #: Keyword arguments of the task's environments (``FormationTask``'s): part of the task.
     kwargs: dict[str, Any] = field(default_factory=dict)
+    #: What a policy for the task must take and give, and where its metrics start: the
+    #: followers (PettingZoo agents), one follower's observation and action sizes, and the
+    #: window's start (s). Facts of the frozen scenarios and settings, written here so that
+    #: listing the tasks builds no world (tests/test_tasks.py checks them against the envs).
+    followers: int = 0
+    observation_size: int = 0
+    action_size: int = 0
+    window_from: float = 0.0
 
     @property
     def gym_id(self) -> str:
@@ -96,12 +102,10 @@ class Task:
         return self.scenario if split == "train" else self.test_scenario
 
     def window_start(self) -> float:
-        """Where the metrics' window starts (s): the scenario's ``[metrics]
-        convergence_time``, the time from which Table 2 and the ocean tier measure."""
-        import tomllib
-
-        cfg = tomllib.loads(World(self.test_scenario, 1).scenario_toml)
-        return float(cfg.get("metrics", {}).get("convergence_time", 11.0))
+        """Where the metrics' window starts (s): the test scenario's ``[metrics]
+        convergence_time``, the time from which Table 2 and the ocean tier measure (frozen
+        with the scenario: ``window_from``)."""
+        return self.window_from
 
     def resolved_sha256(self) -> tuple[str, str]:
         """The digests ``scenario_sha256`` pins, computed now."""
@@ -130,6 +134,9 @@ class Task:
             "test_seeds": [self.test_seeds.start, self.test_seeds.stop],
             "scenario_sha256": list(self.scenario_sha256),
             "kwargs": dict(self.kwargs),
+            "followers": self.followers,
+            "observation_size": self.observation_size,
+            "action_size": self.action_size,
             "window_start": self.window_start(),
             "metrics": METRICS,
             "lower_is_better": list(LOWER_IS_BETTER),
@@ -150,6 +157,8 @@ def scenario_digest(preset: str) -> str:
 def world_seed(seed: int) -> int:
     """The world seed of the episode an environment reset with ``seed`` flies (the first
     draw of ``numpy.random.default_rng(seed)`` in [0, 2⁶³ − 1), as every Shoal env draws it)."""
+    import numpy as np
+
     return int(np.random.default_rng(seed).integers(0, 2**63 - 1))
 
 
@@ -190,62 +199,73 @@ TASKS: dict[str, Task] = {
             "The paper's scenario as Table 2 reproduces it: eq. 24 thrusters, the layered jet, "
             "the ±20 N disturbance, the leader's desired path known exactly",
             "paper", "paper", TRAIN, TEST, (_PAPER, _PAPER), V1,
+            2, 27, 3, 11.0,
         ),
         Task(
             "paper-noisy-v1",
             "The paper's water with realistic information: the leader heard over the acoustic "
             "link, DVL/USBL navigation, noisy attitude sensors",
             "paper_noisy", "paper_noisy", TRAIN, TEST, (_NOISY, _NOISY), V1,
+            2, 28, 3, 11.0,
         ),
         Task(
             "current-step-v1",
             "A straight run through a uniform current that switches abruptly at t = 30 s",
             "current_step", "current_step", TRAIN, TEST, (_STEP, _STEP), V1,
+            2, 27, 3, 11.0,
         ),
         Task(
             "torpedo-v1",
             "The real LAUV (one propeller, four tail fins) in the paper's water, exact "
             "information",
             "paper_lauv", "paper_lauv", TRAIN, TEST, (_LAUV, _LAUV), V1,
+            2, 29, 5, 30.0,
         ),
         Task(
             "ocean-v1",
             "The ocean tier: the real LAUV, the acoustic link, DVL/USBL navigation, a harder "
             "sea, two helix turns through both layer boundaries",
             "ocean", "ocean", TRAIN, TEST, (_OCEAN, _OCEAN), V1,
+            2, 30, 5, 30.0,
         ),
         Task(
             "ocean-gridded-v1",
             "The ocean tier in gridded eddy fields: three for training, test episodes on a "
             "held-out field",
             "ocean_gridded", "ocean_gridded_test", TRAIN, TEST, _GRIDDED, V1,
+            2, 30, 5, 30.0,
         ),
         Task(
             "swarm-v1",
             "Eight followers in ocean conditions; a follower's observation does not depend on "
             "the team size",
             "swarm", "swarm", TRAIN, TEST, (_SWARM, _SWARM), V1,
+            8, 30, 5, 30.0,
         ),
         Task(
             "paper-noisy-v2",
             "paper-noisy-v1's scenario with the observation of version 2." + _HONEST,
             "paper_noisy", "paper_noisy", TRAIN, TEST, (_NOISY, _NOISY), V2,
+            2, 28, 3, 11.0,
         ),
         Task(
             "ocean-v2",
             "ocean-v1's scenario with the observation of version 2." + _HONEST,
             "ocean", "ocean", TRAIN, TEST, (_OCEAN, _OCEAN), V2,
+            2, 30, 5, 30.0,
         ),
         Task(
             "ocean-gridded-v2",
             "ocean-gridded-v1's scenarios (test episodes on the held-out field) with the "
             "observation of version 2." + _HONEST,
             "ocean_gridded", "ocean_gridded_test", TRAIN, TEST, _GRIDDED, V2,
+            2, 30, 5, 30.0,
         ),
         Task(
             "swarm-v2",
             "swarm-v1's scenario with the observation of version 2." + _HONEST,
             "swarm", "swarm", TRAIN, TEST, (_SWARM, _SWARM), V2,
+            8, 30, 5, 30.0,
         ),
         Task(
             "ocean-v3",
@@ -253,6 +273,7 @@ TASKS: dict[str, Task] = {
             "two tracks, a packet every 2 s with 20 % lost, a 1° relative bearing, the fins' "
             "0.2 s lag; the observation of version 2." + _HONEST,
             "ocean_v3", "ocean_v3", TRAIN, TEST, (_OCEAN_V3, _OCEAN_V3), V2,
+            2, 30, 5, 30.0,
         ),
     )
 }  # fmt: skip
