@@ -29,6 +29,7 @@ import math
 import numbers
 import os
 import sys
+import textwrap
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -52,7 +53,8 @@ from shoal_agents.loading import load_policy, policy_on_node, policy_ref
 from shoal_agents.policies import Policy, PolicyError
 from shoal_agents.version import versions
 
-#: The reference policy of the probability-of-improvement matrix.
+#: The reference policy of the probability-of-improvement matrix: the row that flies it (under
+#: any label; ``reference_label``) is the reference.
 REFERENCE = "adaptive_smc"
 #: Bootstrap resamples of each CI (rliable's default is 50 000; 2 000 keep a 7-task suite fast
 #: and move a CI bound by well under its width here).
@@ -404,7 +406,7 @@ def _fly(
     rows: dict[str, dict[str, list[dict[str, Any]]]] = {t.name: {} for t in chosen}
     nodes: list[str] = []
     if backend == "ray":
-        nodes = _ray_rows(plan, episodes, rows, address, show)
+        nodes = _ray_rows(plan, episodes, rows, address, show, inference_budget)
     else:
         bar = tqdm(total=len(plan) * episodes, unit="episode", desc="bench", disable=not show)
         try:
@@ -544,11 +546,15 @@ def _invalid(stored: Any) -> str | None:
     if not (isinstance(results, dict) and set(results) == set(tasks)):
         return "its results are not those of its tasks"
     labels = {p["label"] for p in policies}
+    ref = stored.get("reference")
+    if not (isinstance(ref, str) and ref in labels):
+        return (f"it has no row flying {REFERENCE} (the rows are re-flown against it)"
+                if ref is None else f"its reference {ref!r} is not one of its rows")  # fmt: skip
     for name, per in results.items():
         if not isinstance(per, dict) or not set(per) <= labels:
             return f"the rows of {name} are not its policies"
-        if REFERENCE not in per:
-            return f"{name} has no {REFERENCE} row (the rows are re-flown against it)"
+        if ref not in per:
+            return f"{name} has no {ref} row (the rows are re-flown against it)"
         for label, cell in per.items():
             eps = cell.get("episodes") if isinstance(cell, dict) else None
             if not (isinstance(eps, list) and eps):
@@ -595,13 +601,14 @@ def rebench(labels: list[str], out: Path, *, progress: bool | None = None,
             if gone:
                 raise ValueError(f"row {e.label!r} on {t}: {', '.join(gone)} missing (its "
                                  f"models in {where}); nothing re-flown")  # fmt: skip
-    fly = [f"{e.label}={e.spec}" for e in entries if e.label in labels or e.label == REFERENCE]
+    ref = stored["reference"]  # read_results: a row of every task
+    fly = [f"{e.label}={e.spec}" for e in entries if e.label in labels or e.label == ref]
     flown = _fly(tasks, fly, out, episodes=stored["episodes"], reps=stored["reps"],
                  progress=progress, backend="local", address=None, skip_missing=True,
                  inference_budget=inference_budget)  # fmt: skip
     rows: dict[str, dict[str, list[dict[str, Any]]]] = {}
     for t in tasks:
-        if json_safe(flown.rows[t][REFERENCE]) != stored["results"][t][REFERENCE]["episodes"]:
+        if json_safe(flown.rows[t][ref]) != stored["results"][t][ref]["episodes"]:
             raise ValueError(f"{t}: the reference's episodes differ from those in {where}: the "
                              "stored suite is stale, run the whole bench command")  # fmt: skip
         rows[t] = {}
@@ -686,8 +693,10 @@ def _ray_batch(ref: tuple[str, Any], task_name: str, seeds: list[int]) -> tuple[
 def _ray_rows(
     plan: list[tuple[Task, Entry, int, Policy]], episodes: int,
     rows: dict[str, dict[str, list[dict[str, Any]]]], address: str | None, show: bool,
+    inference_budget: float | None = None,
 ) -> list[str]:  # fmt: skip
-    """Every batch of ``plan`` as a Ray task; fills ``rows`` in the local backend's order."""
+    """Every batch of ``plan`` as a Ray task; fills ``rows`` in the local backend's order. An
+    ``.onnx`` travels with its contract and this run's ``inference_budget``."""
     from shoal_agents.cluster import connect, gather, require_ray
 
     ray = require_ray()
@@ -701,7 +710,9 @@ def _ray_rows(
             spec = e.specs_for(t.name)[k]
             key = f"{e.label}={spec}" if e.policy is not None else spec
             if key not in refs:
-                refs[key] = ray.put(policy_ref(policy if e.policy is not None else spec))
+                shipped = policy_ref(policy if e.policy is not None else spec,
+                                     inference_budget=inference_budget)  # fmt: skip
+                refs[key] = ray.put(shipped)
             cell = slots.setdefault((t.name, e.label), [])
             for part in chunks(list(t.test_seeds)[:episodes]):
                 jobs[task.remote(refs[key], t.name, part)] = (t.name, e.label, len(cell), k)
@@ -721,11 +732,23 @@ def _ray_rows(
     return nodes
 
 
+def reference_label(entries: list[Entry]) -> str | None:
+    """The label of the row that flies the reference (``REFERENCE``, the adaptive SMC): the
+    row labelled so, else the first whose spec it is (``smc=adaptive_smc``); None if no row
+    flies it (then no probability of improvement can be computed, and bench says so)."""
+    flying = [e.label for e in entries if e.policy is None and e.spec == REFERENCE]
+    if REFERENCE in flying:
+        return REFERENCE
+    return flying[0] if flying else None
+
+
 def summarize(
     tasks: list[Task], entries: list[Entry], rows: dict[str, dict[str, list[dict[str, Any]]]],
     episodes: int, reps: int,
 ) -> dict[str, Any]:  # fmt: skip
-    """IQM and CI of every metric, and the probability of improvement on the reference."""
+    """IQM and CI of every metric, and the probability of improvement on the reference
+    (``result["reference"]``: the label of the row flying the adaptive SMC, None if none)."""
+    reference = reference_label(entries)
     results: dict[str, Any] = {}
     for t in tasks:
         per: dict[str, Any] = {}
@@ -746,7 +769,7 @@ def summarize(
                 cell[k] = {"iqm": mid, "ci95": [lo, hi]}
             cell["ended_early"] = int(sum(x["ended_early"] for x in eps))
             per[e.label] = cell
-        ref = per.get(REFERENCE)
+        ref = None if reference is None else per.get(reference)
         if ref is not None:
             theirs = np.asarray([x["slot_rmse"] for x in ref["episodes"]], dtype=np.float64)
             for cell in per.values():
@@ -763,7 +786,7 @@ def summarize(
         "episodes": episodes,
         "reps": reps,
         "ci_seed": CI_SEED,
-        "reference": REFERENCE,
+        "reference": reference,
         "metrics": METRICS,
         "lower_is_better": list(LOWER_IS_BETTER),
         "tasks": {t.name: t.to_dict() for t in tasks},
@@ -799,11 +822,17 @@ COLUMNS = (("slot_rmse", "slot RMSE (m)"), ("p95_distance", "p95 distance (m)"),
 
 def markdown(result: dict[str, Any]) -> str:
     """``bench.md``: one table per task, IQM [95 % CI] over the test episodes."""
+    ref = result["reference"]
+    if ref is None:
+        poi = (f"P(better than SMC) is not computed: no row flies {REFERENCE} (add it to "
+               "--policies).")  # fmt: skip
+    else:
+        named = "" if ref == REFERENCE else f" (row {ref})"
+        poi = (f"P(better than {ref}): the probability that an episode of the policy has a "
+               f"lower slot RMSE than one of the adaptive SMC{named}.")  # fmt: skip
     lines = [
         f"IQM [95 % stratified-bootstrap CI] over {result['episodes']} test episodes per task "
-        f"(rliable, {result['reps']} resamples); lower is better. P(better than "
-        f"{result['reference']}): the probability that an episode of the policy has a lower "
-        "slot RMSE than one of the adaptive SMC.",
+        f"(rliable, {result['reps']} resamples); lower is better. " + poi,
         "",
     ]
     for name, per in result["results"].items():
@@ -850,6 +879,16 @@ def plot(result: dict[str, Any], path: Path | IO[bytes]) -> None:
     """``bench.png``: per task, each policy's slot RMSE and p95 distance (IQM, 95 % CI), log
     scale; an infinite IQM (more than a quarter of the episodes ended early) is marked ∞ at the
     panel's right edge."""
+    import matplotlib.pyplot as plt
+
+    fig = figure(result)
+    meta = {PNG_RUN_KEY: result["run_id"]} if result.get("run_id") else {}
+    fig.savefig(path, dpi=110, format="png", metadata=meta)
+    plt.close(fig)
+
+
+def figure(result: dict[str, Any]) -> Any:
+    """The matplotlib figure ``plot`` saves (the caller closes it)."""
     import matplotlib
     import matplotlib.ticker
 
@@ -860,7 +899,7 @@ def plot(result: dict[str, Any], path: Path | IO[bytes]) -> None:
     labels = [p["label"] for p in result["policies"]]
     cols = min(4, len(names))
     nrows = math.ceil(len(names) / cols)
-    size = (3.6 * cols, (0.35 * len(labels) + 2.2) * nrows)
+    size = (3.6 * cols, max(3.0, (0.35 * len(labels) + 2.2) * nrows))
     fig, axes = plt.subplots(nrows, cols, figsize=size, squeeze=False, sharey=True)
     for ax in axes.flat[len(names) :]:
         ax.axis("off")
@@ -897,16 +936,12 @@ def plot(result: dict[str, Any], path: Path | IO[bytes]) -> None:
     axes[0, 0].set_ylim(len(labels) - 0.5, -0.5)
     handles, hl = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, hl, loc="lower center", ncol=2, frameon=False)
-    fig.suptitle(f"Shoal-Bench: IQM and 95 % CI over {result['episodes']} test episodes "
-                 "(lower is better; ∞: more than a quarter ended early)", fontsize=10)  # fmt: skip
-    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
-    meta = {PNG_RUN_KEY: result["run_id"]} if result.get("run_id") else {}
-    fig.savefig(path, dpi=110, format="png", metadata=meta)
-    plt.close(fig)
-
-
-def list_tasks() -> list[dict[str, Any]]:
-    """Every task's description (``--list``)."""
-    from shoal.tasks import TASKS
-
-    return [t.to_dict() for t in TASKS.values()]
+    title = (f"Shoal-Bench: IQM and 95 % CI over {result['episodes']} test episodes "
+             "(lower is better; ∞: more than a quarter ended early)")  # fmt: skip
+    # Wrapped to the figure's width (about 13 characters an inch at 10 pt): whole for one task.
+    title = textwrap.fill(title, width=max(30, int(size[0] * 13)))
+    fig.suptitle(title, fontsize=10)
+    lines = title.count("\n") + 1
+    top, bottom = 0.04 * lines, 0.45  # inches: tight_layout leaves the title room; the legend
+    fig.tight_layout(rect=(0, bottom / size[1], 1, 1 - top / size[1]))
+    return fig

@@ -101,11 +101,13 @@ def leaderboard(
     from shoal.formation import FormationTask
 
     out = check_out_folder(out)  # before anything flies
-    probe = FormationTask(scenario=scenario, num_envs=1, learned="all")  # ScenarioError early
+    FormationTask(scenario=scenario, num_envs=1, learned="all")  # ScenarioError early
     loaded: list[tuple[str, Policy]] = []
     for spec in policies:
         policy = load_policy(spec)
-        if not policy.is_analytic:
+        if not policy.is_analytic:  # in the environment it is evaluated in (its own settings)
+            probe = FormationTask(scenario=scenario, num_envs=1, learned="all",
+                                  **policy.task_kwargs())  # fmt: skip
             policy.check_task(probe.obs_dim, probe.action_dim, scenario)
         loaded.append((spec, policy))
     out.mkdir(parents=True, exist_ok=True)

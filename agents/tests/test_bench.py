@@ -211,7 +211,19 @@ def test_a_learned_policy_per_task_by_its_placeholder(tiny_ppo, tmp_path) -> Non
               f"ppo={tmp_path}/{{task}}/model.zip"], tmp_path / "s", episodes=1, reps=200,
               skip_missing=True)  # fmt: skip
     assert "ppo" in r["results"]["paper-v1"] and "ppo" not in r["results"]["current-step-v1"]
-    assert (tmp_path / "s" / "bench.md").read_text().count("| ppo") == 1
+    md = (tmp_path / "s" / "bench.md").read_text()
+    sections = {part.split("\n", 1)[0]: part for part in md.split("### ")[1:]}
+    assert "| ppo" in sections["paper-v1"] and "| ppo" not in sections["current-step-v1"]
+    # The reference is the row flying the adaptive SMC under any label: P(better) is computed
+    # against "smc" (never silently dropped), and bench.md names the row.
+    assert r["reference"] == "smc"
+    assert "improvement_over_reference" in r["results"]["paper-v1"]["ppo"]
+    assert "P(better than smc)" in md and "(row smc)" in md
+    # With no row flying it, bench.md says the probability was not computed, and why.
+    r = bench(["paper-v1"], ["pid"], tmp_path / "n", episodes=1, reps=100)
+    assert r["reference"] is None
+    assert "improvement_over_reference" not in r["results"]["paper-v1"]["pid"]
+    assert "not computed: no row flies adaptive_smc" in (tmp_path / "n" / "bench.md").read_text()
 
 
 def test_training_seeds_are_resampled_before_episodes() -> None:
@@ -291,3 +303,19 @@ def test_episodes_that_ended_early_make_infinite_not_missing_bounds() -> None:
     assert iqm_ci([inf] * 6, reps=300) == (inf, inf, inf)
     point, lo, hi = iqm_ci([1.0, inf, inf, inf, 2.0, 3.0, inf, 4.0], reps=300)
     assert point == inf and hi == inf and math.isfinite(lo)
+
+
+@pytest.mark.parametrize("tasks", [1, 2, 7])
+def test_the_figure_title_is_whole_for_any_number_of_tasks(tasks) -> None:
+    import matplotlib.pyplot as plt
+    from shoal_agents.bench import figure
+
+    names = [f"task-{i}" for i in range(tasks)]
+    cell = {k: {"iqm": 0.1, "ci95": [0.05, 0.2]} for k in ("slot_rmse", "p95_distance")}
+    result = {"episodes": 20, "policies": [{"label": "adaptive_smc", "spec": "adaptive_smc"}],
+              "results": {n: {"adaptive_smc": cell} for n in names}}  # fmt: skip
+    fig = figure(result)
+    fig.canvas.draw()
+    box, page = fig._suptitle.get_window_extent(), fig.bbox
+    plt.close(fig)
+    assert page.x0 <= box.x0 and box.x1 <= page.x1 and box.y1 <= page.y1, (box, page)
