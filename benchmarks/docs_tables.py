@@ -1050,6 +1050,44 @@ def observation_table(_r: Results, scenario: str = "ocean", *options: str) -> st
     return "\n".join(lines) + "\n"
 
 
+# ---------------------------------------------------------------- benchmarl/benchmarl.json
+
+
+def _suite_trained(r: Results, label: str, task: str) -> str:
+    """The suite's training budget of a learned row on a task: env steps per seed × seeds."""
+    name = {"ppo": "training-ppo", "mappo": "training-mappo"}[label]
+    runs = [x for x in r[f"suite/{name}"]["runs"] if x["task"] == task]
+    steps = {int(x["env_steps"]) for x in runs}
+    return f"{rate(max(steps))} × {len(runs)} seeds" if runs else "–"
+
+
+def benchmarl_table(r: Results) -> str:
+    """BenchMARL's MAPPO and IPPO (benchmarks/results/benchmarl/benchmarl.json, scored on the
+    suite's test episodes) beside the suite's adaptive SMC, PPO and MAPPO rows of the same
+    tasks (suite/bench.json): slot RMSE IQM [95 % CI] (m), episodes ended early, training."""
+    bm = r["benchmarl/benchmarl"]
+    suite = r["suite/bench"]["results"]
+    rows = []
+    for task in dict.fromkeys(run["task"] for run in bm["runs"]):
+        for run in (x for x in bm["runs"] if x["task"] == task):
+            rows.append([f"`{task}`", f"BenchMARL {run['algo'].upper()}",
+                         f"{rate(run['env_steps'])} × 1 seed ({run['train_s'] / 60:.0f} min)",
+                         _suite_cell(run["slot_rmse"]),
+                         f"{run['ended_early']} of {bm['episodes']}"])  # fmt: skip
+        for label in ("adaptive_smc", "ppo", "mappo"):
+            cell = suite[task][label]
+            trained = "–" if label == "adaptive_smc" else _suite_trained(r, label, task)
+            rows.append([f"`{task}`", f"suite: {label}", trained, _suite_cell(cell["slot_rmse"]),
+                         f"{cell['ended_early']} of {len(cell['episodes'])}"])  # fmt: skip
+    return table(["task", "policy", "trained (env steps)", "slot RMSE (m)", "ended early"], rows)
+
+
+def benchmarl_rate(r: Results) -> str:
+    """BenchMARL's training throughput on this machine (env steps/s), the runs' range."""
+    rates = [run["env_steps_per_s"] for run in r["benchmarl/benchmarl"]["runs"]]
+    return f"{sig(min(rates), 2)}–{sig(max(rates), 2)}"
+
+
 RENDERERS: dict[str, Callable[..., str]] = {
     "observation-table": observation_table,
     "time-to-skill": time_to_skill,
@@ -1067,6 +1105,8 @@ RENDERERS: dict[str, Callable[..., str]] = {
     "suite-p": suite_p,
     "suite-ended": suite_ended,
     "suite-vs": suite_vs,
+    "benchmarl-table": benchmarl_table,
+    "benchmarl-rate": benchmarl_rate,
     "control-table": control_table,
     "still-water": still_water,
     "mpc-measured": mpc_measured,

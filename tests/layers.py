@@ -94,7 +94,7 @@ FLOORS: dict[str, dict[str, int]] = {
         "dataset.*": 3, "dataset": 4,
         # 5 learners, 6 the native PPO (it starts from a clone), 7 loading any saved policy
         # (dispatches to bc / native_ppo / rllib lazily)
-        "bc": 5, "rllib": 5, "train": 5, "deploy": 5,
+        "bc": 5, "rllib": 5, "train": 5, "deploy": 5, "benchmarl": 5,
         "native_ppo": 6,
         "loading": 7,
         # 8 what runs many policies, 9 the CLI and the package facade, 10 python -m

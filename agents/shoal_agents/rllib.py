@@ -236,6 +236,24 @@ def make_env(env_config: dict[str, Any]) -> Any:
     raise ValueError(f"env route must be one of {ROUTES}, got {route!r}")
 
 
+def make_pettingzoo_env(env_config: dict[str, Any]) -> Any:
+    """An env creator for your own RLlib config over any of Shoal's PettingZoo ids, the
+    Shoal-Bench ids included: ``{"id": "shoal/bench-paper-v1", **keyword arguments of
+    pettingzoo.make}`` → RLlib's ``ParallelPettingZooEnv``. Registered by your script
+    (``register_env("shoal-bench", make_pettingzoo_env)``), it is pickled by reference, so a
+    remote env runner imports this module, and with it ``shoal``, whose import registers the
+    ids: a creator of your own must ``import shoal`` itself (docs/ray.md)."""
+    import pettingzoo
+    from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+
+    cfg = dict(env_config)
+    env_id = cfg.pop("id", None)
+    if not isinstance(env_id, str):
+        raise ValueError(f"env_config needs a PettingZoo id under 'id' (e.g. "
+                         f"'shoal/bench-paper-v1'), got {env_id!r}")  # fmt: skip
+    return ParallelPettingZooEnv(pettingzoo.make("parallel", env_id, **cfg))
+
+
 def register_rllib_env() -> None:
     from ray.tune.registry import register_env
 
