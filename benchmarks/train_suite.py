@@ -123,7 +123,7 @@ def shipped_seeds(results: Path, name: str, seeds: int) -> int:
 def bench_suite_command(
     results: Path, seeds: int, episodes: int = 20, *,
     trained: dict[str, dict[str, list[int]]] | None = None, models: Path | None = None,
-    shipped_from: Path | None = None,
+    shipped_from: Path | None = None, tasks: list[str] | None = None,
 ) -> list[str]:  # fmt: skip
     """The ``shoal-agents bench`` arguments scoring the analytic and the learned baselines.
 
@@ -134,10 +134,10 @@ def bench_suite_command(
     trained): only those rows, on only those tasks, with those seeds — the ONNX exports in
     ``results`` if ``models`` is None, else the trained models in ``models`` (the ``--out``
     folder). ``shipped_from``: where the ONNX exports are, if not in ``results`` (the bench
-    writes to ``results`` either way)."""
+    writes to ``results`` either way). ``tasks``: with nothing trained, only these tasks."""
     source = results if shipped_from is None else shipped_from
     rows = []
-    tasks: list[str] = []
+    only_tasks, tasks = tasks, []
     for name in BASELINES:
         if trained is None:
             n = shipped_seeds(source, name, seeds)
@@ -153,7 +153,9 @@ def bench_suite_command(
         else:
             specs = [str(models / MODELS[name].format(task="{task}", seed=s)) for s in picked]
         rows.append(f"{name}={','.join(specs)}")
-    only = ["--tasks", *[t for t in LEARNED_TASKS if t in tasks]] if trained is not None else []
+    if trained is None and only_tasks:  # nothing trained: the shipped rows on these tasks
+        tasks = list(only_tasks)
+    only = ["--tasks", *[t for t in LEARNED_TASKS if t in tasks]] if tasks else []
     return ["bench", *only, "--policies", *ANALYTIC, *rows, "--episodes", str(episodes),
             "--skip-missing", "--out", str(results)]  # fmt: skip
 
@@ -303,15 +305,20 @@ def main(argv: list[str] | None = None) -> None:
         help="export the trained models to RESULTS/models/ (ONNX: what bench flies)",
     )
     p.add_argument("--bench", action="store_true", help="then run the bench command")
+    p.add_argument("--bench-episodes", type=int, default=20,
+                   help="test episodes per task and row (the suite's: 20)")  # fmt: skip
     p.add_argument("--no-train", action="store_true",
                    help="train nothing (--export, --bench: the models in --out)")  # fmt: skip
     p.add_argument("--rebench", nargs="+", metavar="LABEL",
                    help="re-fly these rows of RESULTS/bench.json (no training)")  # fmt: skip
     args = p.parse_args(argv)
     train = not (args.no_train or args.rebench)
+    rule = protocol(args.baselines, train)
+    if args.bench:  # the bench's episodes are the committed bench.json's
+        rule = destination.merged(rule, {"bench_episodes": 20})
     args.results = destination.destination(
-        args, "train_suite", committed=RESULTS, protocol=protocol(args.baselines, train),
-        given=args.results)  # fmt: skip
+        args, "train_suite", committed=RESULTS, protocol=rule, given=args.results
+    )
     if args.rebench:
         rebench(args.rebench, args.results)
         return
@@ -342,8 +349,10 @@ def main(argv: list[str] | None = None) -> None:
     # Nothing trained: the rows are the shipped exports, the destination's if it has any,
     # else the committed ones (a re-bench of the committed models into a scratch folder).
     shipped_from = None if trained or (args.results / "models").is_dir() else _here(RESULTS)
-    command = bench_suite_command(here, args.seeds, trained=trained or None, models=models,
-                                  shipped_from=shipped_from)  # fmt: skip
+    subset = None if set(args.tasks) == set(LEARNED_TASKS) else args.tasks
+    command = bench_suite_command(here, args.seeds, args.bench_episodes, trained=trained or None,
+                                  models=models, shipped_from=shipped_from,
+                                  tasks=subset)  # fmt: skip
     print(" ".join(["shoal-agents", *command]))
     if args.bench:
         t0 = time.perf_counter()
