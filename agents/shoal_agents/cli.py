@@ -206,9 +206,11 @@ def _train_rllib(args: argparse.Namespace) -> int:
         raise ValueError(f"--backend rllib trains PPO; --algo {args.algo} is SB3's only")
     from shoal_agents.rllib import train_rllib
 
-    if args.task is not None or args.controller_state or args.init is not None:
-        raise ValueError("--task, --controller-state and --init are for --backend sb3 and native")
-    cfg = train_rllib(scenario=args.scenario, timesteps=args.timesteps, seed=args.seed,
+    if args.init is not None:
+        raise ValueError("--init is for --backend native")
+    kwargs = _task_args(args)
+    scenario = kwargs.pop("scenario")
+    cfg = train_rllib(scenario=scenario, timesteps=args.timesteps, seed=args.seed,
                       out=args.out, action_mode=args.action_mode,
                       residual_scale=args.residual_scale,
                       max_episode_steps=args.episode_steps, config_path=args.config,
@@ -217,10 +219,10 @@ def _train_rllib(args: argparse.Namespace) -> int:
                       num_envs_per_env_runner=args.num_envs_per_env_runner,
                       policies=args.policies, env_route=args.env_route, resume=args.resume,
                       stop_score=args.stop_score, progress=sys.stderr.isatty(),
-                      critic=args.critic)  # fmt: skip
+                      critic=args.critic, task_kwargs=kwargs, bench_task=args.task)  # fmt: skip
     c = cfg["cluster"]
     algo = "MAPPO" if args.critic == "centralised" else "PPO"
-    print(f"trained RLlib {algo} ({args.action_mode} actions, {args.scenario}, {args.policies} "
+    print(f"trained RLlib {algo} ({args.action_mode} actions, {scenario}, {args.policies} "
           f"policy) for {cfg['env_steps']} env steps ({cfg['agent_steps']} agent steps; asked "
           f"{cfg['timesteps_requested']}) in {cfg['training_wall_time_s']:.1f} s on "
           f"{c['nodes']} node(s) / {c['cpus']} CPUs → {args.out / 'checkpoint'}")  # fmt: skip

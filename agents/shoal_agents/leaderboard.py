@@ -170,7 +170,7 @@ def leaderboard(
 
 # ---- the Ray backend ---------------------------------------------------------------------
 
-_tasks: dict[tuple[str, str], Any] = {}
+_tasks: dict[tuple[str, tuple[str, str]], Any] = {}
 
 
 def _episode_task(ref: tuple[str, Any], scenario_ref: tuple[str, str], seed: int,
@@ -181,13 +181,13 @@ def _episode_task(ref: tuple[str, Any], scenario_ref: tuple[str, str], seed: int
     from shoal_agents.evaluation import make_task
 
     key, policy = policy_on_node(ref)
-    scen = scenario_on_node(scenario_ref)
-    task = None
-    if not policy.is_analytic:
-        task = _tasks.get((key, scen))
-        if task is None:
-            task = _tasks[key, scen] = make_task(policy, scen)
-    return episode_row(policy, scen, seed, steps, task=task), node_id()
+    with scenario_on_node(scenario_ref) as scen:
+        task = None
+        if not policy.is_analytic:  # one task per policy and scenario in this worker
+            task = _tasks.get((key, scenario_ref))
+            if task is None:
+                task = _tasks[key, scenario_ref] = make_task(policy, scen)
+        return episode_row(policy, scen, seed, steps, task=task), node_id()
 
 
 def _ray_results(

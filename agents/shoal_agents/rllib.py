@@ -484,12 +484,15 @@ def train_rllib(
     policies: str = "shared", env_route: str = "native", resume: bool = False,
     checkpoint_every: int | None = None, progress: bool = False,
     stop_score: float | None = None, critic: str = "local",
+    task_kwargs: dict[str, Any] | None = None, bench_task: str | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """Train RLlib PPO (``critic="centralised"``: MAPPO) for ``timesteps`` env steps (one env
     step = every learned follower acting once; RLlib trains whole iterations, so the count
     reached is reported); returns the
     ``config.json`` dict. See the module docs for what is written. ``stop_score``: stop at the
-    first evaluation (``eval_every``) whose formation score reaches it."""
+    first evaluation (``eval_every``) whose formation score reaches it. ``task_kwargs``: more
+    ``FormationTask`` arguments (a bench task's environment: its observation version and
+    reward, ``bench_task`` its name, which the printed command repeats)."""
     if stop_score is not None and not eval_every:
         raise ValueError("stop_score needs evaluations: set eval_every")
     for name, value, low in (("timesteps", timesteps, 1), ("eval_every", eval_every, 0),
@@ -499,7 +502,8 @@ def train_rllib(
         if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
             raise ValueError(f"{name} must be an int ≥ {low}, got {value!r}")
     hyper = load_rllib_config(config_path)
-    task: dict[str, Any] = {"scenario": scenario, "action_mode": action_mode}
+    task: dict[str, Any] = {"scenario": scenario, "action_mode": action_mode,
+                            **(task_kwargs or {})}  # fmt: skip
     if residual_scale is not None:
         task["residual_scale"] = residual_scale
     if max_episode_steps is not None:
@@ -540,7 +544,8 @@ def train_rllib(
                                progress=progress, num_env_runners=num_env_runners,
                                num_envs_per_env_runner=num_envs_per_env_runner,
                                config_path=config_path, stop_score=stop_score,
-                               critic=critic, state_dim=state_dim)  # fmt: skip
+                               critic=critic, state_dim=state_dim,
+                               bench_task=bench_task)  # fmt: skip
         finally:
             algo.stop()
 
@@ -551,7 +556,7 @@ def _train_loop(algo: Any, cluster: Any, task: dict[str, Any], hyper: dict[str, 
                 checkpoint_every: int | None, progress: bool, num_env_runners: int,
                 num_envs_per_env_runner: int, config_path: str | Path | None,
                 stop_score: float | None = None, critic: str = "local",
-                state_dim: int = 0) -> dict[str, Any]:  # fmt: skip
+                state_dim: int = 0, bench_task: str | None = None) -> dict[str, Any]:  # fmt: skip
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
 
@@ -663,7 +668,10 @@ def _train_loop(algo: Any, cluster: Any, task: dict[str, Any], hyper: dict[str, 
         metrics_file.close()
     wall = time.perf_counter() - t0 + wall_before
     _save(algo, out / "checkpoint", record())
-    reproduce = (f"shoal-agents train --backend rllib --scenario {task['scenario']} "
+    which = f"--task {bench_task}" if bench_task else f"--scenario {task['scenario']}"
+    if task.get("controller_state"):
+        which += " --controller-state"
+    reproduce = (f"shoal-agents train --backend rllib {which} "
                  f"--timesteps {timesteps} --seed {seed} --out {out} --action-mode "
                  f"{task['action_mode']} --num-env-runners {num_env_runners} "
                  f"--num-envs-per-env-runner {num_envs_per_env_runner} --policies "

@@ -332,6 +332,7 @@ def test_an_onnx_policy_flies_on_the_cluster_and_leaves_no_copies(cluster, tmp_p
     from shoal_agents.policies import PolicyError
 
     before = {p.name for p in Path(tempfile.gettempdir()).glob("shoal-agents-*")}
+    scenarios = {p.name for p in Path(tempfile.gettempdir()).glob("shoal-scenario-*")}
     made = _onnx_pair(tmp_path / "export", 0.01)
     moved = tmp_path / "elsewhere" / "p.onnx"
     moved.parent.mkdir()
@@ -348,6 +349,9 @@ def test_an_onnx_policy_flies_on_the_cluster_and_leaves_no_copies(cluster, tmp_p
                         scenario="current_step", backend="ray")  # fmt: skip
     assert board["rows"][0]["policy"] == str(moved)
     assert _copies_left(cluster, before) == []
+    # The unseen flows' scenario file each worker wrote is gone too (no atexit on Ray workers).
+    left = {p.name for p in Path(tempfile.gettempdir()).glob("shoal-scenario-*")} - scenarios
+    assert left == set(), left
     nan = _onnx_pair(tmp_path / "nan", float("nan"))
     with pytest.raises(PolicyError) as err:
         bench(["current-step-v1"], [str(nan)], tmp_path / "fails", episodes=1, reps=100,
@@ -451,16 +455,24 @@ def test_one_policy_per_follower_trains_and_evaluates(tmp_path) -> None:
     cfg.write_text(TINY_RLLIB.replace("800", "200").replace("minibatch_size = 200",
                                                             "minibatch_size = 100"))  # fmt: skip
     out = tmp_path / "pf"
-    r = train_rllib(scenario="paper", timesteps=200, seed=1, out=out, max_episode_steps=50,
-                    config_path=cfg, num_env_runners=0, num_envs_per_env_runner=1,
-                    policies="per_follower", env_route="pettingzoo")  # fmt: skip
+    # For a bench task (train --backend rllib --task): its scenario and environment.
+    from shoal.tasks import get
+
+    task = get("paper-noisy-v2")
+    r = train_rllib(scenario=task.scenario, timesteps=200, seed=1, out=out,
+                    max_episode_steps=50, config_path=cfg, num_env_runners=0,
+                    num_envs_per_env_runner=1, policies="per_follower", env_route="pettingzoo",
+                    task_kwargs=dict(task.kwargs), bench_task=task.name)  # fmt: skip
     assert r["modules"] == ["follower_0", "follower_1"] and r["env_route"] == "pettingzoo"
+    assert r["task"]["observation_version"] == 2 and r["task"]["reward_length"] == 1.0
+    assert "--task paper-noisy-v2" in r["reproduce"], r["reproduce"]
     assert r["cluster"]["address"] is None  # a local Ray, started and stopped
     assert not ray.is_initialized()
     modules = out / "checkpoint" / "learner_group" / "learner" / "rl_module"
     assert {p.name for p in modules.iterdir() if p.is_dir()} == {"follower_0", "follower_1"}
     policy = load_policy(str(out / "checkpoint"))
-    res = evaluate(policy, episodes=1, seed=3, steps=30)
+    assert policy.obs_dim == task.observation_size
+    res = evaluate(policy, scenario=task.scenario, episodes=1, seed=3, steps=30)
     assert 0.0 < res.formation_score <= 1.0
     with pytest.raises(ValueError, match="acts for 2 followers"):
         policy.act(np.zeros((1, policy.obs_dim), np.float32))

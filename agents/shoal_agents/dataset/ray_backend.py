@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import hashlib
 import io
 import json
 import math
@@ -15,6 +14,7 @@ import shutil
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -49,31 +49,23 @@ def scenario_ref(scenario: str | os.PathLike[str]) -> tuple[str, str]:
     return ("toml", shoal.World(scenario).scenario_toml)
 
 
-_scenario_files: dict[str, str] = {}
-
-
-def scenario_on_node(ref: tuple[str, str]) -> str:
-    """The scenario argument for this node: the preset's name, or a private file holding the
-    TOML (written once per process)."""
+@contextlib.contextmanager
+def scenario_on_node(ref: tuple[str, str]) -> Iterator[str]:
+    """The scenario argument on this node, for the block: the preset's name, or a private
+    file holding the TOML, removed when the block ends however it ends (a Ray worker is
+    stopped without running ``atexit``: nothing is left in the temporary folder)."""
     kind, value = ref
     if kind == "preset":
-        return value
-    key = hashlib.sha256(value.encode()).hexdigest()
-    path = _scenario_files.get(key)
-    if path is None or not os.path.exists(path):
-        fd, path = tempfile.mkstemp(prefix="shoal-scenario-", suffix=".toml")
+        yield value
+        return
+    fd, path = tempfile.mkstemp(prefix="shoal-scenario-", suffix=".toml")
+    try:
         with os.fdopen(fd, "w") as f:
             f.write(value)
-        import atexit
-
-        atexit.register(_remove_quietly, path)
-        _scenario_files[key] = path
-    return path
-
-
-def _remove_quietly(path: str) -> None:
-    with contextlib.suppress(OSError):
-        os.remove(path)
+        yield path
+    finally:
+        with contextlib.suppress(OSError):
+            os.remove(path)
 
 
 def _shard(
@@ -82,12 +74,12 @@ def _shard(
     """A Ray task: the episodes of ``seeds``, each as the bytes of its ``.npz``."""
     from shoal_agents.cluster import node_id
 
-    scenario = scenario_on_node(ref)
     blobs = []
-    for s in seeds:
-        buf = io.BytesIO()
-        np.savez_compressed(buf, **episode(scenario, controller, s, recipe))
-        blobs.append(buf.getvalue())
+    with scenario_on_node(ref) as scenario:
+        for s in seeds:
+            buf = io.BytesIO()
+            np.savez_compressed(buf, **episode(scenario, controller, s, recipe))
+            blobs.append(buf.getvalue())
     return {"episodes": blobs, "node": node_id(), "pid": os.getpid()}
 
 
