@@ -1088,6 +1088,16 @@ def benchmarl_rate(r: Results) -> str:
     return f"{sig(min(rates), 2)}–{sig(max(rates), 2)}"
 
 
+def benchmarl_routes(r: Results) -> str:
+    """The env steps/s of BenchMARL's two TorchRL routes under random actions (the JSON's
+    ``rates``): the batched ``ShoalEnv`` and one PettingZoo env through ``PettingZooWrapper``."""
+    x = r["benchmarl/benchmarl"]["rates"]
+    b, w = x["batched"], x["pettingzoo_wrapper"]
+    return (f"{rate_str(b['env_steps_per_s'])} env steps/s for the batched `ShoalEnv` of "
+            f"{b['num_envs']} envs, {sig(w['env_steps_per_s'], 2)} for one PettingZoo env "
+            f"through `PettingZooWrapper` ({x['speed_up']:.0f}×)")  # fmt: skip
+
+
 RENDERERS: dict[str, Callable[..., str]] = {
     "observation-table": observation_table,
     "time-to-skill": time_to_skill,
@@ -1107,6 +1117,7 @@ RENDERERS: dict[str, Callable[..., str]] = {
     "suite-vs": suite_vs,
     "benchmarl-table": benchmarl_table,
     "benchmarl-rate": benchmarl_rate,
+    "benchmarl-routes": benchmarl_routes,
     "control-table": control_table,
     "still-water": still_water,
     "mpc-measured": mpc_measured,

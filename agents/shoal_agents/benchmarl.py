@@ -10,12 +10,18 @@
 ...     seed=0, config=ExperimentConfig.get_from_yaml(), callbacks=[SlotRmseCallback()])
 >>> experiment.run()  # doctest: +SKIP
 
-Each task's environment is its PettingZoo parallel env (``pettingzoo.make("parallel",
-task.gym_id)``: the training scenario, the task's settings) through TorchRL's
-``PettingZooWrapper``, with the global state (``state()``) for centralised critics. Every
-learned follower is in one group, ``followers`` (they share a policy under BenchMARL's
-``share_policy_params``). Actions are continuous only (``Box(-1, 1)`` per follower); there is no
-action mask and no rendering (evaluation episodes are flown without frames).
+Each task's environment is ``ShoalEnv``: its training scenario with the task's settings as one
+batched TorchRL env (a ``shoal.formation.FormationTask`` of ``num_envs`` envs, stepped in one
+Rust call), which BenchMARL's collector steps whole (its vectorised-env path), with the global
+state (``FormationTask.global_state``, the PettingZoo env's ``state()``) for centralised
+critics. TorchRL resets the envs that ended (a ``"_reset"`` mask, no autoreset); env e of seed
+s flies the PettingZoo env's episode of seed s + e. Every learned follower is in one group,
+``followers`` (they share a policy under BenchMARL's ``share_policy_params``). Actions are
+continuous only (``Box(-1, 1)`` per follower); there is no action mask and no rendering
+(evaluation episodes are flown without frames). The unbatched route, the task's PettingZoo
+parallel env (``pettingzoo.make("parallel", task.gym_id)``) through TorchRL's
+``PettingZooWrapper``, is ``make_pettingzoo_env`` (for comparisons: an order of magnitude
+fewer env steps/s, ``benchmarks/bench_benchmarl.py`` measures both).
 
 The suite's metric, the slot RMSE (``shoal.tasks.METRICS``: sqrt(mean d²) over the window after
 convergence, pooled over the followers), is logged from the infos every follower carries
@@ -38,18 +44,23 @@ import functools
 import math
 from typing import Any
 
+import numpy as np
 import torch
 from benchmarl.environments.common import Task, TaskClass
 from benchmarl.experiment.callback import Callback
+from shoal.formation import STEP_FLAGS as _STEP_FLAGS
+from shoal.formation import STEP_TERMS as _STEP_TERMS
+from shoal.gym_env import _check_action
 from shoal.tasks import TASKS
 from shoal.tasks import get as get_task
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Composite
-from torchrl.envs import EnvBase, PettingZooWrapper
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-__all__ = ["CONFIG_KEYS", "GROUP", "ShoalTask", "ShoalTaskClass", "SlotRmseCallback",
-           "make_env", "policy_of", "slot_rmse", "task_name"]  # fmt: skip
+__all__ = ["CONFIG_KEYS", "GROUP", "ShoalEnv", "ShoalTask", "ShoalTaskClass",
+           "SlotRmseCallback", "make_env", "make_pettingzoo_env", "policy_of", "slot_rmse",
+           "task_name"]  # fmt: skip
 
 #: The one agent group: every learned follower.
 GROUP = "followers"
@@ -65,18 +76,193 @@ def task_name(member: str) -> str:
     return name
 
 
+def _check_seeds(task: Any, seed: int | None, num_envs: int) -> None:
+    if seed is None:
+        return
+    seeds = task.train_seeds
+    if not (seed in seeds and seed + num_envs - 1 in seeds):
+        raise ValueError(f"task {task.name}: seed {seed} is not a training seed for {num_envs} "
+                         f"env(s) (env e flies seed + e; train on {seeds.start}…"
+                         f"{seeds.stop - 1} only)")  # fmt: skip
+
+
+class ShoalEnv(EnvBase):
+    """Task ``name`` (a ``shoal.tasks`` name) as one batched TorchRL env: ``num_envs`` envs of
+    its training scenario with the task's settings, stepped in one ``FormationTask`` (one Rust
+    call per step), batch size ``(num_envs,)``.
+
+    Keys (``L`` learned followers, every one in ``GROUP``): ``(GROUP, "observation")`` (N, L, D),
+    ``(GROUP, "action")`` (N, L, A) in [−1, 1], ``(GROUP, "reward")`` (N, L, 1), ``(GROUP,
+    "info")`` (N, L) (the PettingZoo env's info keys: ``slot_distance``, ``time``,
+    ``expert_action``, the reward terms, the episode-end flags), ``"state"`` (N, S) (the global
+    state, ``FormationTask.global_state``), and ``done`` / ``terminated`` / ``truncated`` at the
+    root (N, 1) and in the group (N, L, 1) (the followers end together).
+
+    No autoreset: an env that ended is reset by TorchRL (``reset`` with a ``"_reset"`` mask, as
+    its collectors and ``rollout`` do), only the masked envs. Seeds follow the Shoal vector
+    env's rule: ``set_seed(s)`` gives env e the generator ``numpy.random.default_rng(s + e)``,
+    from which each of its resets draws the episode's world seed, so env e's first episode is
+    the PettingZoo env's ``reset(seed=s + e)``; ``s … s + num_envs − 1`` must be training seeds.
+    Without a seed the generators are fresh (OS entropy)."""
+
+    def __init__(self, name: str, num_envs: int = 1, seed: int | None = None,
+                 device: Any = "cpu", max_steps: int | None = None) -> None:  # fmt: skip
+        from shoal.formation import FormationTask
+
+        if not (isinstance(num_envs, int) and num_envs >= 1):
+            raise ValueError(f"num_envs must be an int ≥ 1, got {num_envs!r}")
+        self.task = get_task(name)
+        _check_seeds(self.task, seed, num_envs)
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        kwargs = dict(self.task.kwargs)
+        if max_steps is not None:
+            kwargs["max_episode_steps"] = int(max_steps)
+        self.formation = FormationTask(scenario=self.task.scenario, num_envs=num_envs,
+                                       learned="all", **kwargs)  # fmt: skip
+        f = self.formation
+        self.num_envs = num_envs
+        self.max_steps = f.max_episode_steps
+        self.group_map = {GROUP: list(f.learned)}
+        self._rngs = [np.random.default_rng() for _ in range(num_envs)]
+        self._make_specs()
+        if seed is not None:
+            self.set_seed(seed)
+
+    def _make_specs(self) -> None:
+        f, n = self.formation, self.num_envs
+        agents, a = f.num_learned, f.action_dim
+        group = (n, agents)
+
+        def box(low: Any, high: Any, shape: tuple[int, ...]) -> Bounded:
+            lo = torch.as_tensor(np.asarray(low, dtype=np.float32)).expand(shape).clone()
+            hi = torch.as_tensor(np.asarray(high, dtype=np.float32)).expand(shape).clone()
+            return Bounded(low=lo, high=hi, shape=shape, dtype=torch.float32, device=self.device)
+
+        def number(dtype: torch.dtype = torch.float32, *tail: int) -> Unbounded:
+            return Unbounded(shape=(*group, *tail), dtype=dtype, device=self.device)
+
+        info = {"expert_action": number(torch.float32, a), "slot_distance": number(),
+                "time": number(), **{k: number() for k in _STEP_TERMS},
+                **{k: Categorical(2, group, dtype=torch.bool, device=self.device)
+                   for k in _STEP_FLAGS}}  # fmt: skip
+        self.observation_spec = Composite(
+            {GROUP: Composite({"observation": box(f.obs_low, f.obs_high, (*group, f.obs_dim)),
+                               "info": Composite(info, shape=group, device=self.device)},
+                              shape=group, device=self.device),
+             "state": box(f.state_low, f.state_high, (n, len(f.state_low)))},
+            shape=(n,), device=self.device,
+        )  # fmt: skip
+        self.action_spec = Composite(
+            {GROUP: Composite({"action": box(-1.0, 1.0, (*group, a))}, shape=group,
+                              device=self.device)},
+            shape=(n,), device=self.device,
+        )  # fmt: skip
+        self.reward_spec = Composite(
+            {GROUP: Composite({"reward": number(torch.float32, 1)}, shape=group,
+                              device=self.device)},
+            shape=(n,), device=self.device,
+        )  # fmt: skip
+
+        def flag(shape: tuple[int, ...]) -> Categorical:
+            return Categorical(2, (*shape, 1), dtype=torch.bool, device=self.device)
+
+        ends = ("done", "terminated", "truncated")
+        self.done_spec = Composite(
+            {**{k: flag((n,)) for k in ends},
+             GROUP: Composite({k: flag(group) for k in ends}, shape=group, device=self.device)},
+            shape=(n,), device=self.device,
+        )  # fmt: skip
+
+    def _set_seed(self, seed: int | None) -> None:
+        _check_seeds(self.task, seed, self.num_envs)
+        if seed is None:
+            self._rngs = [np.random.default_rng() for _ in range(self.num_envs)]
+        else:
+            self._rngs = [np.random.default_rng(seed + e) for e in range(self.num_envs)]
+
+    def _tensor(self, x: Any, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        return torch.as_tensor(np.ascontiguousarray(x)).to(device=self.device, dtype=dtype)
+
+    def _output(self, out: dict[str, Any] | None) -> TensorDict:
+        """The TensorDict of the task now: after a step (``out``: its outcome) or a reset."""
+        f, n = self.formation, self.num_envs
+        group = (n, f.num_learned)
+        t = self._tensor
+        time = t(f.time())[:, None].expand(group)
+        info: dict[str, torch.Tensor] = {"expert_action": t(f.expert_actions()),
+                                         "slot_distance": t(f.slot_distance()),
+                                         "time": time}  # fmt: skip
+        if out is None:
+            zero = torch.zeros(group, device=self.device)
+            info.update(dict.fromkeys(_STEP_TERMS, zero))
+            no = torch.zeros(group, dtype=torch.bool, device=self.device)
+            info.update(dict.fromkeys(_STEP_FLAGS, no))
+            terminated = truncated = torch.zeros((n, 1), dtype=torch.bool, device=self.device)
+        else:
+            info.update({k: t(out[k]) for k in _STEP_TERMS})
+            info.update({k: t(out[k], torch.bool)[:, None].expand(group) for k in _STEP_FLAGS})
+            terminated = t(out["terminated"], torch.bool)[:, None]
+            truncated = t(out["truncated"], torch.bool)[:, None]
+        done = terminated | truncated
+        per_agent = (*group, 1)
+        g = {"observation": t(f.observations()), "info": _td(info, group, self.device),
+             "done": done[:, None].expand(per_agent),
+             "terminated": terminated[:, None].expand(per_agent),
+             "truncated": truncated[:, None].expand(per_agent)}  # fmt: skip
+        if out is not None:
+            g["reward"] = t(out["reward"])[..., None]
+        root = {GROUP: _td(g, group, self.device), "state": t(f.global_state()),
+                "done": done, "terminated": terminated, "truncated": truncated}  # fmt: skip
+        return _td(root, (n,), self.device)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        mask = None
+        if tensordict is not None:
+            for key in ("_reset", (GROUP, "_reset")):
+                value = tensordict.get(key, None)
+                if value is not None:
+                    value = value.reshape(self.num_envs, -1).any(-1)
+                    mask = value if mask is None else mask | value
+        envs = (list(range(self.num_envs)) if mask is None
+                else mask.nonzero().reshape(-1).tolist())  # fmt: skip
+        if envs:
+            seeds = [int(self._rngs[e].integers(0, 2**63 - 1)) for e in envs]
+            self.formation.reset(seeds, None if len(envs) == self.num_envs else envs)
+        return self._output(None)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        f = self.formation
+        action = tensordict.get((GROUP, "action")).detach().to("cpu", torch.float32).numpy()
+        f.step(_check_action(action, (self.num_envs, f.num_learned, f.action_dim)))
+        return self._output(f.outcome())
+
+
+def _td(source: dict[str, Any], batch_size: tuple[int, ...], device: Any) -> TensorDict:
+    """A TensorDict of tensors built here with the right shapes, device and dtypes: without
+    TensorDict's per-key validation (a third of a step's cost in TorchRL otherwise)."""
+    return TensorDict._new_unsafe(source, batch_size=torch.Size(batch_size), device=device)
+
+
 def make_env(name: str, seed: int | None = None, device: Any = "cpu",
-             max_steps: int | None = None) -> EnvBase:  # fmt: skip
-    """The TorchRL env of task ``name`` (a ``shoal.tasks`` name): its PettingZoo parallel env
-    through ``PettingZooWrapper``, every follower in ``GROUP``, the global state returned.
-    ``seed`` must be one of the task's training seeds (the test seeds are the suite's)."""
+             max_steps: int | None = None, num_envs: int = 1) -> ShoalEnv:  # fmt: skip
+    """The batched TorchRL env of task ``name`` (``ShoalEnv``: ``num_envs`` envs, env e on
+    training seed ``seed + e``)."""
+    return ShoalEnv(name, num_envs=num_envs, seed=seed, device=device, max_steps=max_steps)
+
+
+def make_pettingzoo_env(name: str, seed: int | None = None, device: Any = "cpu",
+                        max_steps: int | None = None) -> EnvBase:  # fmt: skip
+    """The unbatched route: task ``name``'s PettingZoo parallel env through TorchRL's
+    ``PettingZooWrapper``, every follower in ``GROUP``, the global state returned (the same
+    keys as ``ShoalEnv`` without its batch dimension; several ms a step in the wrapper against a
+    fraction of a ms in the env: for comparisons and checks). ``seed`` must be one of the
+    task's training seeds."""
     import pettingzoo
     import shoal  # noqa: F401  (registers the bench ids with PettingZoo)
+    from torchrl.envs import PettingZooWrapper
 
     task = get_task(name)
-    if seed is not None and seed not in task.train_seeds:
-        raise ValueError(f"task {name}: seed {seed} is not a training seed (train on "
-                         f"{task.train_seeds.start}…{task.train_seeds.stop - 1} only)")  # fmt: skip
+    _check_seeds(task, seed, 1)
     kwargs = {} if max_steps is None else {"max_cycles": int(max_steps)}
     env = pettingzoo.make("parallel", task.gym_id, **kwargs)
     return PettingZooWrapper(env=env, return_state=True, use_mask=False,
@@ -113,12 +299,12 @@ class ShoalTaskClass(TaskClass):
 
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None,
                     device: Any) -> Any:  # fmt: skip
-        """An env maker (picklable: BenchMARL's parallel collection ships it): one unbatched
-        env, which BenchMARL batches in a ``SerialEnv``/``ParallelEnv`` of ``num_envs``."""
+        """An env maker (picklable): one batched ``ShoalEnv`` of ``num_envs`` envs (BenchMARL's
+        vectorised path: its collector steps it whole; env e on training seed ``seed + e``)."""
         if not continuous_actions:
             raise ValueError("Shoal's followers take continuous actions only")
         return functools.partial(make_env, self.task.name, seed, device,
-                                 self.config["max_steps"])  # fmt: skip
+                                 self.config["max_steps"], num_envs)  # fmt: skip
 
     def supports_continuous_actions(self) -> bool:
         return True
@@ -127,7 +313,10 @@ class ShoalTaskClass(TaskClass):
         return False
 
     def max_steps(self, env: EnvBase) -> int:
-        return int(env.max_cycles if hasattr(env, "max_cycles") else env.base_env.max_cycles)
+        for attr in ("max_steps", "max_cycles"):  # ShoalEnv's, the PettingZoo env's
+            if hasattr(env, attr):
+                return int(getattr(env, attr))
+        return self.max_steps(env.base_env)
 
     def has_render(self, env: EnvBase) -> bool:
         return False
@@ -136,7 +325,7 @@ class ShoalTaskClass(TaskClass):
         return dict(env.group_map)
 
     def _only(self, env: EnvBase, key: str) -> Composite:
-        spec = env.observation_spec.clone()
+        spec = env.full_observation_spec_unbatched.clone()
         for group in self.group_map(env):
             for k in list(spec[group].keys()):
                 if k != key:
@@ -152,10 +341,10 @@ class ShoalTaskClass(TaskClass):
         return self._only(env, "info")
 
     def state_spec(self, env: EnvBase) -> Composite | None:
-        return Composite({"state": env.observation_spec["state"].clone()})
+        return Composite({"state": env.full_observation_spec_unbatched["state"].clone()})
 
     def action_spec(self, env: EnvBase) -> Composite:
-        return env.full_action_spec
+        return env.full_action_spec_unbatched
 
     def action_mask_spec(self, env: EnvBase) -> Composite | None:
         return None
@@ -216,17 +405,21 @@ _check_members()
 
 class SlotRmseCallback(Callback):
     """Logs ``eval/shoal/slot_rmse`` (m) after each BenchMARL evaluation: the evaluation
-    episodes' samples in the task's window, pooled. The last value is ``self.last``."""
+    episodes' samples in the task's window, pooled. The last value is ``self.last``; every
+    evaluation's (env steps trained, value or None: no sample in the window) is in
+    ``self.history``."""
 
     def __init__(self) -> None:
         super().__init__()
         self.last: float | None = None
+        self.history: list[tuple[int, float | None]] = []
 
     def on_evaluation_end(self, rollouts: list[TensorDictBase]) -> None:
         task = self.experiment.task
         if not isinstance(task, ShoalTaskClass) or not rollouts:
             return
         value = slot_rmse(rollouts, task.task.window_start())
+        self.history.append((int(self.experiment.total_frames), value))
         if value is None:
             return
         self.last = value

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 pytest.importorskip("benchmarl")
 
@@ -19,17 +20,20 @@ import shoal
 from shoal.tasks import TASKS
 from shoal_agents.benchmarl import (
     GROUP,
+    ShoalEnv,
     ShoalTask,
     ShoalTaskClass,
     SlotRmseCallback,
     make_env,
+    make_pettingzoo_env,
     policy_of,
     slot_rmse,
     task_name,
 )
 
-# TorchRL's PettingZoo wrapper names the PettingZoo version it was tested with; BenchMARL 1.5
-# uses TorchRL's collector (deprecated in TorchRL 0.11) and warns of episodes longer than a batch.
+# TorchRL's PettingZoo wrapper (the unbatched route) names the PettingZoo version it was tested
+# with; BenchMARL 1.5 uses TorchRL's collector (deprecated in TorchRL 0.11) and warns of
+# episodes longer than a batch.
 pytestmark = [
     pytest.mark.filterwarnings("ignore:PettingZoo in TorchRL is tested:UserWarning"),
     pytest.mark.filterwarnings("ignore::DeprecationWarning"),
@@ -47,12 +51,16 @@ def test_the_family_lists_every_bench_task() -> None:
 
 
 @pytest.mark.parametrize("member", list(ShoalTask), ids=lambda m: m.name.lower())
-def test_each_task_builds_its_env_with_the_specs_of_the_bench_task(member: ShoalTask) -> None:
+def test_each_task_builds_its_batched_env_with_the_specs_of_the_bench_task(
+    member: ShoalTask,
+) -> None:
     task = member.get_task()
     bench = TASKS[task_name(member.name)]
-    env = task.get_env_fun(num_envs=1, continuous_actions=True, seed=0, device="cpu")()
+    env = task.get_env_fun(num_envs=3, continuous_actions=True, seed=0, device="cpu")()
+    assert isinstance(env, ShoalEnv) and env.batch_size == (3,)
     agents = [f"follower_{i}" for i in range(bench.followers)]
     assert task.group_map(env) == {GROUP: agents}
+    # BenchMARL reads one env's specs (unbatched), as of its vectorised tasks.
     obs = task.observation_spec(env)
     assert obs[GROUP, "observation"].shape == (bench.followers, bench.observation_size)
     assert list(obs[GROUP].keys()) == ["observation"] and "state" not in list(obs.keys())
@@ -60,35 +68,74 @@ def test_each_task_builds_its_env_with_the_specs_of_the_bench_task(member: Shoal
     assert act.shape == (bench.followers, bench.action_size)
     assert float(act.space.low.min()) == -1.0 and float(act.space.high.max()) == 1.0
     assert {"slot_distance", "time"} <= set(task.info_spec(env)[GROUP, "info"].keys())
-    # The state is the PettingZoo env's state(): the global state of centralised critics.
-    raw = env._env  # the wrapped pettingzoo.make("parallel", bench.gym_id)
-    assert raw.metadata["name"] == "formation_v1" and raw.task.obs_dim == bench.observation_size
-    assert task.state_spec(env)["state"].shape == raw.state_space.shape
+    # The state is the global state of centralised critics (the PettingZoo env's state()).
+    f = env.formation
+    assert f.obs_dim == bench.observation_size and f.num_envs == 3
+    assert task.state_spec(env)["state"].shape == f.state_low.shape
     assert task.action_mask_spec(env) is None
-    assert task.max_steps(env) == raw.max_cycles
+    assert task.max_steps(env) == f.scenario_steps == env.max_steps
     assert task.supports_continuous_actions() and not task.supports_discrete_actions()
     with pytest.raises(ValueError, match="continuous actions only"):
         task.get_env_fun(num_envs=1, continuous_actions=False, seed=0, device="cpu")
 
 
-def test_the_env_flies_the_pettingzoo_episode_and_the_metric_reads_its_infos() -> None:
-    env = make_env("paper-v1", seed=3, max_steps=5)
+def test_the_batched_env_passes_torchrl_s_spec_check_and_resets_only_the_masked_envs() -> None:
+    from torchrl.envs.utils import check_env_specs
+
+    env = make_env("paper-noisy-v2", seed=5, num_envs=3, max_steps=4)
+    check_env_specs(env)
+    td = env.rollout(10, break_when_any_done=False)  # TorchRL resets each env as it ends
+    assert td.batch_size == (3, 10)
+    done = td["next", "done"][..., 0]
+    assert done[:, [3, 7]].all() and int(done.sum()) == 6
+    assert (td["next", GROUP, "done"][..., 0] == done[..., None]).all()
+    assert td["next", GROUP, "reward"].shape == (3, 10, 2, 1)
+    # A partial reset: env 1 starts again (its next seed), envs 0 and 2 carry on.
+    first = env.reset()
+    step = env.rand_step(first.clone())["next"]
+    t = env.formation.time().copy()
+    mask = step.clone()  # what TorchRL's collectors hand reset: the last data and the mask
+    mask.set("_reset", torch.tensor([[False], [True], [False]]))
+    after = env.reset(mask)
+    np.testing.assert_array_equal(env.formation.time(), [t[0], 0.0, t[2]])
+    obs = after[GROUP, "observation"]
+    assert torch.equal(obs[[0, 2]], step[GROUP, "observation"][[0, 2]])
+    assert not torch.equal(obs[1], first[GROUP, "observation"][1])  # a new episode
+    assert not torch.equal(obs[1], step[GROUP, "observation"][1])
+    with pytest.raises(ValueError, match="not a training seed"):
+        make_env("paper-v1", seed=TASKS["paper-v1"].train_seeds.stop - 2, num_envs=3)
+    with pytest.raises(ValueError, match="not a training seed"):
+        env.set_seed(TASKS["paper-v1"].test_seeds.start)
+
+
+def test_env_e_of_seed_s_flies_the_pettingzoo_episode_of_seed_s_plus_e() -> None:
+    env = make_env("paper-v1", seed=3, num_envs=2)
+    td = env.reset()
+    for e in range(2):
+        raw = pettingzoo.make("parallel", "shoal/bench-paper-v1")
+        obs, _ = raw.reset(seed=3 + e)
+        first = td[GROUP, "observation"][e].numpy()
+        np.testing.assert_array_equal(first, np.stack([obs[a] for a in raw.possible_agents]))
+        np.testing.assert_array_equal(td["state"][e].numpy(), raw.state())
+    # The unbatched route (TorchRL's PettingZooWrapper) flies the same first observation.
+    wrapped = make_pettingzoo_env("paper-v1", seed=3, max_steps=5)
+    np.testing.assert_array_equal(wrapped.reset()[GROUP, "observation"].numpy(),
+                                  td[GROUP, "observation"][0].numpy())  # fmt: skip
+    with pytest.raises(ValueError, match="not a training seed"):
+        make_pettingzoo_env("paper-v1", seed=TASKS["paper-v1"].test_seeds.start)
+
+
+def test_the_metric_reads_the_env_s_infos() -> None:
+    env = make_env("paper-v1", seed=3, num_envs=2, max_steps=5)
     td = env.rollout(10, break_when_any_done=False)
-    assert td.batch_size == (10,) and bool(td["next", "done"][4])  # max_steps: 5 steps
-    raw = pettingzoo.make("parallel", "shoal/bench-paper-v1")
-    obs, _ = raw.reset(seed=3)
-    first = td[GROUP, "observation"][0].numpy()
-    np.testing.assert_array_equal(first, np.stack([obs[a] for a in raw.possible_agents]))
     info = td["next", GROUP, "info"]
     d, t = info["slot_distance"].double(), info["time"].double()
     assert slot_rmse(td, 0.0) == pytest.approx(math.sqrt(float((d**2).mean())))
     assert slot_rmse(td, float(t.max()) + 1.0) is None
-    late = t >= float(t[2, 0])
-    assert slot_rmse([td, td], float(t[2, 0])) == pytest.approx(
+    late = t >= float(t[0, 2, 0])
+    assert slot_rmse([td, td], float(t[0, 2, 0])) == pytest.approx(
         math.sqrt(float((d[late] ** 2).mean()))
     )
-    with pytest.raises(ValueError, match="not a training seed"):
-        make_env("paper-v1", seed=TASKS["paper-v1"].test_seeds.start)
 
 
 @pytest.mark.parametrize("algo", ["mappo", "ippo"])
@@ -100,9 +147,10 @@ def test_a_benchmarl_experiment_runs_and_logs_the_slot_rmse(algo: str, tmp_path:
     cfg = ExperimentConfig.get_from_yaml()
     cfg.loggers, cfg.render, cfg.save_folder = ["csv"], False, str(tmp_path)
     cfg.on_policy_collected_frames_per_batch, cfg.on_policy_n_envs_per_worker = 40, 2
+    cfg.evaluation_episodes = 2
     cfg.on_policy_n_minibatch_iters, cfg.on_policy_minibatch_size = 1, 20
     cfg.max_n_frames, cfg.max_n_iters = None, 1
-    cfg.evaluation_interval, cfg.evaluation_episodes = 40, 1
+    cfg.evaluation_interval = 40
     cfg.checkpoint_at_end = False
     model = MlpConfig.get_from_yaml()
     model.num_cells = [16]
@@ -114,10 +162,12 @@ def test_a_benchmarl_experiment_runs_and_logs_the_slot_rmse(algo: str, tmp_path:
     experiment = Experiment(task=task, algorithm_config=algorithm, model_config=model, seed=0,
                             config=cfg, callbacks=[callback])  # fmt: skip
     experiment.run()
+    assert experiment.test_env.batch_size == (2,)  # the batched env, not a SerialEnv
     assert experiment.total_frames == 40 and experiment.group_map == {
         GROUP: ["follower_0", "follower_1"]
     }
     assert callback.last is not None and math.isfinite(callback.last)
+    assert callback.history == [(40, callback.last)]
     logged = {p.stem: p for p in Path(experiment.folder_name).rglob("*.csv")}
     rows = {k: list(csv.reader(logged[k].read_text().splitlines()))
             for k in ("collection_shoal_slot_rmse", "eval_shoal_slot_rmse")}  # fmt: skip
