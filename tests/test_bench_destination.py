@@ -77,7 +77,7 @@ def test_the_rule(tmp_path, capsys) -> None:
 def test_every_script_that_writes_results_follows_it() -> None:
     """Each script under benchmarks/ that writes into benchmarks/results/ takes
     --write-results and names no results folder of its own."""
-    skip = {"destination.py", "docs_tables.py", "bench_benchmarl.py", "reference_model.py",
+    skip = {"destination.py", "docs_tables.py", "reference_model.py",
             "instructions.py"}  # fmt: skip
     for path in sorted(BENCH.glob("*.py")):
         if path.name in skip:
