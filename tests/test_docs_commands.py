@@ -27,7 +27,6 @@ import subprocess
 import sys
 import time
 import tomllib
-import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -320,17 +319,16 @@ PYTHON = [(d.name, n, t) for d in DOCS for lang, n, t in _blocks(d) if lang == "
 
 @pytest.mark.parametrize(("doc", "line", "text"), PYTHON, ids=[f"{d}:{n}" for d, n, _ in PYTHON])
 def test_each_python_snippet_runs(doc: str, line: int, text: str, tmp_path: Path) -> None:
-    code = compile(text, f"{doc}:{line}", "exec")
+    """Each snippet as a user's script, ``python snippet.py`` in a fresh folder: its own
+    process (a snippet that starts Ray or installs signal handlers leaves this one alone)."""
+    compile(text, f"{doc}:{line}", "exec")
     if "https://" in text:  # reads a remote server: compiled, not run
         return
-    with (
-        contextlib.chdir(tmp_path),
-        open(os.devnull, "w") as null,
-        contextlib.redirect_stdout(null),
-        warnings.catch_warnings(),
-    ):
-        warnings.simplefilter("default")  # as a user's script sees them (the suite: errors)
-        exec(code, {"__name__": "__doc_snippet__"})
+    script = tmp_path / "snippet.py"
+    script.write_text(text)
+    r = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=600)  # fmt: skip
+    assert r.returncode == 0, f"{doc}:{line}: exit {r.returncode}: {r.stderr.strip()[-3000:]}"
 
 
 TOML = [(d.name, n, t) for d in DOCS for lang, n, t in _blocks(d) if lang == "toml"]
