@@ -281,7 +281,7 @@ def _ray_for(commands: list[Command]) -> Iterator[str | None]:
         return
     import ray
 
-    ctx = ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ctx = ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         yield ctx.address_info["gcs_address"]
     finally:
@@ -326,7 +326,10 @@ def test_each_python_snippet_runs(doc: str, line: int, text: str, tmp_path: Path
         return
     script = tmp_path / "snippet.py"
     script.write_text(text)
-    r = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True,
+    # RAY_ADDRESS=local: a snippet that starts Ray starts its own (Ray would otherwise attach
+    # to whatever cluster this machine last recorded, a dead one included, and wait for it).
+    env = {**os.environ, "RAY_ADDRESS": "local"}
+    r = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True,
                        text=True, timeout=600)  # fmt: skip
     assert r.returncode == 0, f"{doc}:{line}: exit {r.returncode}: {r.stderr.strip()[-3000:]}"
 
