@@ -27,7 +27,7 @@ import subprocess
 import sys
 import time
 import tomllib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -208,7 +208,7 @@ def _uses_ray(argv: list[str]) -> bool:
     )
 
 
-def _run(c: Command, cwd: Path, ray_address: str | None = None) -> None:
+def _run(c: Command, cwd: Path) -> None:
     (cwd / ".tiny").mkdir(exist_ok=True)
     for name, text in TINY.items():
         (cwd / ".tiny" / f"{name}.toml").write_text(text)
@@ -220,8 +220,6 @@ def _run(c: Command, cwd: Path, ray_address: str | None = None) -> None:
         rc, err = _main(argv, cwd)
     else:
         env = {**os.environ, **dict(c.env), "PYTHONUNBUFFERED": "1"}
-        if ray_address is not None and _uses_ray(argv):  # the block's one Ray, not one each
-            env["RAY_ADDRESS"] = ray_address
         r = subprocess.run(_program(argv), cwd=cwd, env=env, capture_output=True, text=True,
                            timeout=900)  # fmt: skip
         rc, err = r.returncode, r.stderr.strip() or r.stdout.strip()
@@ -265,30 +263,12 @@ def test_each_documented_command_block_runs(doc: str, block: int, tmp_path: Path
     (as the README's comment says) with its budget cut too."""
     before = _results_digest()
     commands = [c for c in COMMANDS if (c.doc, c.block) == (doc, block)]
-    with _ray_for(
-        [c for c in commands if _rule(c)[0] == "run" and _uses_ray(list(c.argv))]
-    ) as address:
-        _run_block(commands, tmp_path, address)
+    _run_block(commands, tmp_path)
     assert _results_digest() == before, "a documented command with a cut budget changed "
     "benchmarks/results/"
 
 
-@contextlib.contextmanager
-def _ray_for(commands: list[Command]) -> Iterator[str | None]:
-    """One local Ray for a block's Ray commands (each would start and stop its own)."""
-    if not commands:
-        yield None
-        return
-    import ray
-
-    ctx = ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
-    try:
-        yield ctx.address_info["gcs_address"]
-    finally:
-        ray.shutdown()
-
-
-def _run_block(commands: list[Command], tmp_path: Path, address: str | None) -> None:
+def _run_block(commands: list[Command], tmp_path: Path) -> None:
     for c in commands:
         action, _ = _rule(c)
         if action == "parse":
@@ -301,7 +281,7 @@ def _run_block(commands: list[Command], tmp_path: Path, address: str | None) -> 
                 _SCRIPTS_RUN.add(key)
             if c.argv[:2] == ("shoal-agents", "sweep") and "--config" in c.argv:
                 _sweep_config(tmp_path / c.argv[c.argv.index("--config") + 1])
-            _run(c, tmp_path, address)
+            _run(c, tmp_path)
 
 
 def _sweep_config(path: Path) -> None:
