@@ -128,3 +128,20 @@ def test_the_v2_reward_has_no_terms_the_metric_does_not_score() -> None:
     assert info["reward_effort"] == 0.0 and info["reward_smoothness"] == 0.0
     assert reward == pytest.approx(np.exp(-((info["slot_distance"] / 1.0) ** 2)))
     env.close()
+
+
+def test_the_envs_register_whatever_the_import_order() -> None:
+    """import shoal registers with Gymnasium/PettingZoo when they are imported (shoal.hooks),
+    also after a library probed for them with importlib.util.find_spec (TorchRL does)."""
+    import subprocess
+    import sys
+
+    check = ("import pettingzoo, gymnasium\nassert 'shoal/bench-paper-v1' in "
+             "pettingzoo.parallel_registry\n"
+             "assert 'shoal/Formation-v1' in gymnasium.registry\n")  # fmt: skip
+    for first in ("import shoal", "import pettingzoo, shoal",
+                  "import shoal, importlib.util\nimportlib.util.find_spec('pettingzoo')\n"
+                  "importlib.util.find_spec('gymnasium')"):  # fmt: skip
+        r = subprocess.run([sys.executable, "-c", first + "\n" + check], capture_output=True,
+                           text=True, timeout=120)  # fmt: skip
+        assert r.returncode == 0, (first, r.stderr)

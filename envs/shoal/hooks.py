@@ -25,21 +25,27 @@ class _AfterImport:
     removes itself."""
 
     def __init__(self, name: str, hook: Callable[[ModuleType], None]) -> None:
-        self.name, self.hook = name, hook
+        self.name, self.hook, self.busy = name, hook, False
 
     def find_spec(self, fullname: str, path: Any, target: Any = None) -> ModuleSpec | None:
-        if fullname != self.name:
+        if fullname != self.name or self.busy:
             return None
-        with _LOCK:
-            if self in sys.meta_path:
-                sys.meta_path.remove(self)
-        spec = importlib.util.find_spec(fullname)
+        # Stays in sys.meta_path until the module executes: importlib.util.find_spec(name)
+        # (a library probing whether it is installed) asks the finders without importing.
+        self.busy = True
+        try:
+            spec = importlib.util.find_spec(fullname)
+        finally:
+            self.busy = False
         if spec is None or spec.loader is None:
             return spec
         exec_module, hook = spec.loader.exec_module, self.hook
 
         def run(module: ModuleType) -> None:
             exec_module(module)
+            with _LOCK:
+                if self in sys.meta_path:
+                    sys.meta_path.remove(self)
             hook(module)
 
         spec.loader.exec_module = run  # type: ignore[method-assign]
