@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+import signal
 import sys
 from pathlib import Path
 
@@ -212,10 +213,12 @@ def local_ray():
     # The creators go to the runner by value, as a user's script's do (its __main__).
     cloudpickle.register_pickle_by_value(sys.modules[__name__])
     quiet = {"env_vars": {"PYTHONWARNINGS": "ignore::DeprecationWarning"}}
+    sigterm = signal.getsignal(signal.SIGTERM)  # ray.init installs its own; shutdown keeps it
     ray.init(address="local", num_cpus=1, include_dashboard=False, logging_level="ERROR",
              runtime_env=quiet)  # fmt: skip
     yield ray
     ray.shutdown()
+    signal.signal(signal.SIGTERM, sigterm)
     cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
 
 

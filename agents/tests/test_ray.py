@@ -63,6 +63,7 @@ class _Cluster:
         self.address = self.c.address
         self.session = self.c.head_node.get_session_dir_path()
         quiet = {"env_vars": {"PYTHONWARNINGS": "ignore::DeprecationWarning"}}
+        self.sigterm = signal.getsignal(signal.SIGTERM)  # ray.init installs its own
         ray.init(address=self.address, logging_level="ERROR", runtime_env=quiet)
         self.nodes = {n["NodeID"] for n in ray.nodes() if n["Alive"]}
         self.down = False
@@ -71,6 +72,7 @@ class _Cluster:
         if not self.down:
             ray.shutdown()
             self.c.shutdown()
+            signal.signal(signal.SIGTERM, self.sigterm)  # ray.shutdown leaves Ray's
             self.down = True
 
 
