@@ -1,9 +1,11 @@
 """Shoal's module graphs, their cycles and their floors (stdlib only).
 
-    python tests/layers.py              # a text summary of every package
-    python tests/layers.py --check      # exit 1 on a cycle, an upward edge or an unmapped module
+    python tests/layers.py              # a text summary of every package, then the rules
+    python tests/layers.py --check      # exit 1 on a cycle, an upward edge, an unmapped module
+                                        # or a broken cross-package rule
     python tests/layers.py --mermaid    # one Mermaid `graph TD` per package, floors as subgraphs
-    python tests/layers.py --package rust/core --check    # one package only
+                                        # (ARCHITECTURE.md's graphs are this output)
+    python tests/layers.py --package rust/core --check    # one package (and its rules) only
 
 Four packages are parsed, each its own graph:
 
@@ -12,9 +14,15 @@ Four packages are parsed, each its own graph:
   → ``lib``). An edge for every ``crate::a::b`` path in code — ``use`` statements, grouped
   ones (``use crate::{a, b::{c, d}}``) included, and inline paths (``crate::rng::stream(…)``) —
   resolved to the longest module prefix; ``super::x`` and ``self::x`` resolved from the
-  module's place; a ``use x::…`` whose first segment is a child module of the current one.
-  Comments, strings and ``#[cfg(test)]`` items (``mod tests { … }``) are left out: edges from
-  tests do not count. ``mod x;`` declarations are not edges.
+  module's place; a path that starts with a child module of the current one, in a ``use x::…``
+  or inline (``pickle::f(…)`` in ``lib.rs``, whose children are the top-level modules;
+  ``phases::step(…)`` in ``world/mod.rs``), as Rust resolves it. Any other first segment is no
+  edge: an extern crate (``std::``, ``toml::``, ``shoal_core::``, ``::x::``), a type
+  (``Vec::new``), or a module named only after a ``use`` (whose edge the ``use`` gives); a path
+  is read whole (``std::path::Path`` names no module ``path``). Comments, strings and
+  ``#[cfg(test)]`` items (``mod tests { … }``) are left out: edges from tests do not count.
+  ``mod x;`` declarations are not edges. (Not read: names that only a glob ``use super::*``
+  brings in, used bare.)
 - ``envs/shoal`` and ``agents/shoal_agents`` (Python, by ``ast``): ``import pkg.x``,
   ``from pkg.x import …``, ``from pkg import x`` (x a submodule; otherwise the edge goes to the
   package's ``__init__``), relative imports, anywhere in the file (inside functions too); the
@@ -27,6 +35,17 @@ Floors: ``FLOORS`` below maps each package's modules to a floor number (``name::
 covers a module's submodules). An edge may go to a lower floor or along a floor (if that does
 not close a cycle), never to a higher one. ``--check`` fails on any cycle (a strongly connected
 component of more than one module), any upward edge, and any module the map does not place.
+
+Cross-package rules (``RULES``; ``--check`` fails on any violation, each names its file):
+
+- ``envs/shoal`` never imports ``shoal_agents``: no ``import shoal_agents…``, ``from
+  shoal_agents… import``, ``importlib.import_module("shoal_agents…")`` or ``__import__`` of it in
+  any module, anywhere in the file (inside functions too).
+- ``rust/core`` has no pyo3: ``rust/core/Cargo.toml`` has no ``pyo3``/``numpy`` (or
+  ``pyo3-*``) dependency in any table — ``[dependencies]``, ``[dev-dependencies]``,
+  ``[build-dependencies]``, ``[target.'…'.dependencies]``, a renamed one by its ``package`` —
+  and no ``rust/core/src`` file has ``pyo3::``, ``numpy::`` or ``extern crate pyo3`` in its
+  code (comments and strings do not count; its tests do).
 """
 
 from __future__ import annotations
@@ -35,6 +54,7 @@ import argparse
 import ast
 import re
 import sys
+import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -135,12 +155,21 @@ RUST_TOKEN = re.compile(
 )
 CFG_TEST = re.compile(r"#\[cfg\(\s*test\s*\)\]")
 USE = re.compile(r"\buse\s+([^;]*);")
-PATH = re.compile(r"\b(crate|super|self)((?:\s*::\s*(?:super|\w+))+)")
+# A path in code: ``crate::a::b``, ``super::x``, ``child::f`` (``::name::…``, an extern crate, is
+# group 1 and skipped). It starts after no word character and no ``:``, so it is always a whole
+# path: ``std::path::Path`` is one, not a ``path::Path`` inside it.
+PATH = re.compile(r"(?<![\w:])(::\s*)?(\w+)((?:\s*::\s*\w+)+)")
 
 
 def strip_rust(src: str) -> str:
-    """The code without comments and string contents (newlines kept for nothing: one line)."""
-    return RUST_TOKEN.sub(lambda m: " " if m.group(0).startswith("/") else '""', src)
+    """The code without comments and string contents; their newlines stay, so a line of the
+    result is the source's line."""
+
+    def blank(m: re.Match[str]) -> str:
+        text = m.group(0)
+        return (" " if text.startswith("/") else '""') + "\n" * text.count("\n")
+
+    return RUST_TOKEN.sub(blank, src)
 
 
 def _skip_item(code: str, start: int) -> int:
@@ -260,7 +289,9 @@ def rust_edges_of(code: str, module: str, modules: set[str]) -> set[str]:
                 targets.add(t)
     rest = USE.sub(" ", code)
     for m in PATH.finditer(rest):
-        segs = (m.group(1), *[s for s in re.split(r"\s*::\s*", m.group(2)) if s])
+        if m.group(1):
+            continue
+        segs = (m.group(2), *[s for s in re.split(r"\s*::\s*", m.group(3)) if s])
         t = resolve_rust(segs, module, modules)
         if t is not None:
             targets.add(t)
@@ -377,6 +408,97 @@ def build(package: str, root: Path = ROOT) -> Graph:
     directory, language = PACKAGES[package]
     src = root / directory
     return rust_graph(package, src) if language == "rust" else python_graph(package, src)
+
+
+# ---------------------------------------------------------------- the cross-package rules
+
+AGENTS = "shoal_agents"  # the agents' import name: envs/shoal never imports it
+BINDING_CRATES = ("pyo3", "numpy")  # the binding's crates: rust/core never depends on them
+DEPENDENCY_TABLES = ("dependencies", "dev-dependencies", "build-dependencies",
+                     "dev_dependencies", "build_dependencies")  # fmt: skip
+BINDING_PATH = re.compile(
+    r"(?<![\w:])(?:::\s*)?(pyo3|numpy)\s*::|\bextern\s+crate\s+(pyo3|numpy)\b"
+)
+
+
+def imports_of(tree: ast.AST, pkg: str) -> list[tuple[int, str]]:
+    """Every import of ``pkg`` or a module under it in a module, anywhere in the file (inside
+    functions too), as (line, the statement): ``import pkg.x``, ``from pkg.x import y`` and
+    ``importlib.import_module("pkg.x")`` / ``__import__("pkg")`` with a literal name."""
+    found: list[tuple[int, str]] = []
+
+    def under(name: str) -> bool:
+        return name.split(".")[0] == pkg
+
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, f"import {a.name}") for a in node.names if under(a.name)]
+        elif isinstance(node, ast.ImportFrom) and not node.level and under(node.module or ""):
+            names = ", ".join(a.name for a in node.names)
+            found.append((node.lineno, f"from {node.module} import {names}"))
+        elif isinstance(node, ast.Call) and node.args:
+            func = node.func
+            name = func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", None)
+            arg = node.args[0]
+            if (name in ("import_module", "__import__") and isinstance(arg, ast.Constant)
+                    and isinstance(arg.value, str) and under(arg.value)):  # fmt: skip
+                found.append((node.lineno, f"{name}({arg.value!r})"))
+    return sorted(found)
+
+
+def shoal_imports_no_agents(root: Path = ROOT) -> list[str]:
+    """Rule: no module of envs/shoal imports shoal_agents (the environments come first: the
+    agents are built on them, never the other way)."""
+    src = root / PACKAGES["envs/shoal"][0]
+    out = []
+    for path in sorted(src.rglob("*.py")):
+        rel = path.relative_to(root).as_posix()
+        for line, what in imports_of(ast.parse(path.read_text(), str(path)), AGENTS):
+            out.append(f"{rel}:{line}: imports {AGENTS} ({what})")
+    return out
+
+
+def core_has_no_pyo3(root: Path = ROOT) -> list[str]:
+    """Rule: the core crate knows no Python: ``rust/core/Cargo.toml`` has no pyo3 or numpy
+    dependency in any table (``[dependencies]``, ``[dev-dependencies]``,
+    ``[build-dependencies]``, ``[target.'cfg(…)'.dependencies]``; renamed ones by their
+    ``package``), and no ``rust/core/src`` file names ``pyo3::``/``numpy::`` in code (comments
+    and strings do not count; its tests do) or declares ``extern crate pyo3``."""
+    src = root / PACKAGES["rust/core"][0]
+    manifest = src.parent / "Cargo.toml"
+    rel_manifest = manifest.relative_to(root).as_posix()
+    out = []
+    data = tomllib.loads(manifest.read_text()) if manifest.exists() else {}
+    tables = [(t, data.get(t)) for t in DEPENDENCY_TABLES]
+    for target, spec in (data.get("target") or {}).items():
+        tables += [(f"target.{target!r}.{t}", spec.get(t)) for t in DEPENDENCY_TABLES]
+    for table, deps in tables:
+        for key, dep in (deps or {}).items():
+            crate = dep.get("package", key) if isinstance(dep, dict) else key
+            if crate.replace("_", "-").split("-")[0] in BINDING_CRATES:
+                named = key if crate == key else f"{key} (package {crate})"
+                out.append(f"{rel_manifest}: [{table}] depends on {named}")
+    for path in sorted(src.rglob("*.rs")):
+        code = strip_rust(path.read_text())
+        rel = path.relative_to(root).as_posix()
+        for m in BINDING_PATH.finditer(code):
+            line = code.count("\n", 0, m.start()) + 1
+            what = f"extern crate {m.group(2)}" if m.group(2) else f"{m.group(1)}::"
+            out.append(f"{rel}:{line}: references {what} (the core has no pyo3)")
+    return out
+
+
+# name → (the packages it is about, the check: its violations, each naming a file)
+RULES: dict[str, tuple[tuple[str, ...], Callable[[Path], list[str]]]] = {
+    "envs/shoal never imports shoal_agents": (("envs/shoal",), shoal_imports_no_agents),
+    "rust/core has no pyo3": (("rust/core",), core_has_no_pyo3),
+}
+
+
+def rule_violations(packages: list[str] | None = None, root: Path = ROOT) -> dict[str, list[str]]:
+    """Each rule about one of ``packages`` (all by default) → its violations."""
+    return {name: check(root) for name, (about, check) in RULES.items()
+            if packages is None or set(about) & set(packages)}  # fmt: skip
 
 
 # ---------------------------------------------------------------- analysis
@@ -525,10 +647,11 @@ def main(argv: list[str] | None = None) -> int:
     mode.add_argument("--mermaid", action="store_true", help="print Mermaid graphs")
     parser.add_argument("--package", choices=sorted(PACKAGES), action="append",
                         help="only this package (repeatable)")  # fmt: skip
+    parser.add_argument("--root", type=Path, default=ROOT, help="the tree (default: this one)")
     args = parser.parse_args(argv)
     failed = False
     for package in args.package or list(PACKAGES):
-        r = report(package)
+        r = report(package, args.root)
         failed |= not r.ok
         if args.mermaid:
             print("```mermaid")
@@ -536,6 +659,14 @@ def main(argv: list[str] | None = None) -> int:
             print("```")
         else:
             print(summary(r, FLOORS[package]))
+    if not args.mermaid:  # the Mermaid output is the graphs only (ARCHITECTURE.md's)
+        rules = rule_violations(args.package, args.root)
+        if rules:
+            print("== rules")
+        for name, violations in rules.items():
+            failed |= bool(violations)
+            print(f"  {name}: {'FAILS' if violations else 'ok'}")
+            print("".join(f"    {v}\n" for v in violations), end="")
     return 1 if args.check and failed else 0
 
 
