@@ -8,6 +8,7 @@ import threading
 import numpy as np
 import pytest
 import shoal
+
 from conftest import random_actions, zero_actions
 
 

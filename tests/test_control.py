@@ -11,8 +11,9 @@ import sys
 import numpy as np
 import pytest
 import shoal
-from conftest import OFF_SLOT_TOML
 from shoal.cli import RUNS, main
+
+from conftest import OFF_SLOT_TOML
 
 
 def test_default_controllers_and_overrides() -> None:
