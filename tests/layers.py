@@ -93,7 +93,7 @@ FLOORS: dict[str, dict[str, int]] = {
     },
     "envs/shoal": {
         # 1 leaves: no shoal imports of their own
-        "kinematics": 1, "stats": 1, "currents": 1, "hooks": 1,
+        "kinematics": 1, "stats": 1, "currents": 1, "hooks": 1, "seeding": 1,
         # 2 the batched task over the core's World; the frozen benchmark tasks
         "formation": 2, "tasks": 2,
         # 3 what draws or records a task

@@ -51,6 +51,7 @@ from benchmarl.experiment.callback import Callback
 from shoal.formation import STEP_FLAGS as _STEP_FLAGS
 from shoal.formation import STEP_TERMS as _STEP_TERMS
 from shoal.gym_env import _check_action
+from shoal.seeding import next_world_seed
 from shoal.tasks import TASKS
 from shoal.tasks import get as get_task
 from tensordict import TensorDict, TensorDictBase
@@ -226,7 +227,7 @@ class ShoalEnv(EnvBase):
         envs = (list(range(self.num_envs)) if mask is None
                 else mask.nonzero().reshape(-1).tolist())  # fmt: skip
         if envs:
-            seeds = [int(self._rngs[e].integers(0, 2**63 - 1)) for e in envs]
+            seeds = [next_world_seed(self._rngs[e]) for e in envs]
             self.formation.reset(seeds, None if len(envs) == self.num_envs else envs)
         return self._output(None)
 

@@ -207,7 +207,9 @@ class Collector:
         self.env_time = 0.0
 
     def _seeds(self, envs: Any) -> list[int]:
-        return [int(self.env_rngs[e].integers(0, 2**63 - 1)) for e in envs]
+        from shoal.seeding import next_world_seed
+
+        return [next_world_seed(self.env_rngs[e]) for e in envs]
 
     def critic_input(
         self, obs: NDArray[Any], state: NDArray[Any] | None, b: Behaviour
@@ -538,7 +540,7 @@ def validation_runs(policy: Policy, scenario: str, episodes: int) -> list[float]
     """Slot RMSE (bench's ``slot_rmse``: every follower, the task's window; ∞ for an episode
     that ended early) of each of the first ``episodes`` validation seeds, flown in batches as
     bench flies test seeds."""
-    from shoal.tasks import world_seed
+    from shoal.seeding import world_seed
 
     from shoal_agents.evaluation import EPISODE_BATCH, run_episodes
 

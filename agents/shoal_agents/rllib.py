@@ -43,6 +43,7 @@ import shoal
 from gymnasium import spaces
 from numpy.typing import NDArray
 from shoal.formation import FormationTask
+from shoal.seeding import next_world_seed
 
 from shoal_agents.cluster import connect, require_ray
 from shoal_agents.config import read_config
@@ -119,7 +120,7 @@ def _define_env() -> type:
             if seed is not None:
                 self._rng = np.random.default_rng(seed)
             # The world seed as formation_v1.parallel_env draws it: the same episode.
-            self.task.reset([int(self._rng.integers(0, 2**63 - 1))])
+            self.task.reset([next_world_seed(self._rng)])
             self.agents = list(self.possible_agents)
             obs = self._observations()
             return {a: obs[i] for i, a in enumerate(self.agents)}, {}

@@ -41,6 +41,7 @@ from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 from shoal.formation import FormationTask, check_seed, learned_names
 from shoal.gym_env import TASK_ARGS, _check_actions, _task_kwargs
 from shoal.render import TaskRendering, episode_state
+from shoal.seeding import next_world_seed
 
 __all__ = ["FormationParallelEnv", "env", "parallel_env", "raw_env"]
 
@@ -113,7 +114,7 @@ class FormationParallelEnv(TaskRendering, ParallelEnv, EzPickle):
     ) -> tuple[dict[str, NDArray[np.float32]], dict[str, dict[str, Any]]]:
         if seed is not None:
             self._rng = np.random.default_rng(check_seed(seed))
-        self.task.reset([int(self._rng.integers(0, 2**63 - 1))])
+        self.task.reset([next_world_seed(self._rng)])
         self.agents = list(self.possible_agents)
         if self._renderer is not None:
             self._renderer.reset()

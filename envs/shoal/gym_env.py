@@ -23,6 +23,7 @@ from shoal.formation import (
     learned_names,
 )
 from shoal.render import Renderer, TaskRendering, episode_state, require_reset
+from shoal.seeding import next_world_seed
 
 _FLOATS = (np.dtype(np.float32), np.dtype(np.float64))
 
@@ -149,7 +150,8 @@ class FormationEnv(TaskRendering, gym.Env[NDArray[np.float32], NDArray[np.float3
     The components are in ``info`` (``reward_formation`` …).
 
     ## Starting State
-    The scenario's start poses. Randomisation, drawn per episode from the env's seed:
+    The scenario's start poses. Randomisation, drawn per episode from the env's seed (the
+    episode's world seed, ``shoal.seeding.next_world_seed`` of the env's generator):
     ``start_offset`` (m, ± per axis, every follower's start), ``path_shift`` (m, ± horizontal
     shift of the leader's path, the slots and the starts), ``flow_speed`` (a (low, high) range
     of a multiplier of the current), ``disturbance_scale`` (range of a multiplier of the
@@ -261,8 +263,7 @@ class FormationEnv(TaskRendering, gym.Env[NDArray[np.float32], NDArray[np.float3
         if self._length_changed:
             self.task.set_max_episode_steps(None)  # the TimeLimit wrapper truncates
             self._length_changed = False
-        episode_seed = int(self.np_random.integers(0, 2**63 - 1))
-        self.task.reset([episode_seed])
+        self.task.reset([next_world_seed(self.np_random)])
         if self._renderer is not None:
             self._renderer.reset()
         if self.render_mode == "human":
@@ -362,7 +363,7 @@ class FormationVectorEnv(VectorEnv):
         self.__dict__.update(state)
 
     def _next_seed(self, e: int) -> int:
-        return int(self._rngs[e].integers(0, 2**63 - 1))
+        return next_world_seed(self._rngs[e])
 
     def _reset_envs(self, envs: NDArray[np.intp]) -> None:
         self.task.reset([self._next_seed(e) for e in envs], envs=[int(e) for e in envs])

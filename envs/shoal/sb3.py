@@ -30,6 +30,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from shoal.formation import FormationTask, check_seed, learned_names
 from shoal.gym_env import TASK_ARGS, _check_action, _task_kwargs
 from shoal.render import Renderer
+from shoal.seeding import next_world_seed
 
 __all__ = ["FormationVecEnv"]
 
@@ -68,7 +69,7 @@ class FormationVecEnv(VecEnv):
         return x.reshape(self.num_envs, *x.shape[2:])
 
     def _reset_worlds(self, worlds: Sequence[int]) -> None:
-        self.task.reset([int(self._rngs[w].integers(0, 2**63 - 1)) for w in worlds],
+        self.task.reset([next_world_seed(self._rngs[w]) for w in worlds],
                         envs=[int(w) for w in worlds])  # fmt: skip
         for w in worlds:
             renderer = self._renderers[w]

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 from shoal.formation import OBSERVATION_VERSIONS, FormationTask
+from shoal.seeding import world_seed
 
 #: The exploration noise's stream of an episode: ``default_rng([seed, NOISE_STREAM])``.
 NOISE_STREAM = 0xDA27
@@ -99,11 +100,9 @@ def _task(scenario: str, controller: str, recipe: Recipe) -> FormationTask:
     return task
 
 
-def episode_seed(seed: int) -> int:
-    """The world seed of the episode an environment reset with ``seed`` flies: the first draw
-    of ``numpy.random.default_rng(seed)`` in [0, 2⁶³ − 1), as ``FormationEnv.reset``,
-    ``formation_v1`` and ``FormationVecEnv`` draw it (tested against them)."""
-    return int(np.random.default_rng(seed).integers(0, 2**63 - 1))
+#: The world seed of the episode an environment reset with ``seed`` flies:
+#: :func:`shoal.seeding.world_seed` itself (the environments' rule, tested against them).
+episode_seed = world_seed
 
 
 def episode(
@@ -116,8 +115,8 @@ def episode(
     physical units."""
     recipe = recipe or Recipe()
     task = _task(scenario, controller, recipe)
-    world_seed = episode_seed(seed)
-    task.reset([world_seed])
+    world = world_seed(seed)
+    task.reset([world])
     rng = np.random.default_rng([seed, NOISE_STREAM])
     obs, acts, labels, cmds, rews, terms, truncs = [task.observations()[0]], [], [], [], [], [], []
     zeros = np.zeros((1, task.num_learned, task.action_dim))
@@ -156,5 +155,5 @@ def episode(
         "terminations": np.array(terms),
         "truncations": np.array(truncs),
         "seed": np.array(seed),
-        "world_seed": np.array(world_seed),
+        "world_seed": np.array(world),
     }
