@@ -497,9 +497,12 @@ def read_contract(side: Path, contract: dict[str, Any] | None = None) -> dict[st
     if task.get("action_mode", "absolute") not in ("absolute", "residual"):
         raise _field(side, "task.action_mode", f"must be absolute or residual, got "
                      f"{task['action_mode']!r}")  # fmt: skip
+    from shoal._core import OBSERVATION_VERSIONS
+
     version = task.get("observation_version")
-    if version is not None and (type(version) is not int or version not in (1, 2)):
-        raise _field(side, "task.observation_version", f"must be 1 or 2, got {version!r}")
+    if version is not None and (type(version) is not int or version not in OBSERVATION_VERSIONS):
+        raise _field(side, "task.observation_version", f"must be one of "
+                     f"{list(OBSERVATION_VERSIONS)}, got {version!r}")  # fmt: skip
     for key in ("observation_version", "controller_state"):
         if key in ins and key in task and ins[key] != task[key]:
             raise _field(side, f"input.{key}", f"{ins[key]!r} contradicts task.{key} "

@@ -6,6 +6,7 @@ policy of theirs is loaded."""
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import logging
@@ -17,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
-from shoal.formation import OBS_DIM_WITHOUT_ACTION
+from shoal._core import observation_bounds
 
 from shoal_agents.policies import ANALYTIC, BASELINES, MODEL_FORMAT, MODEL_KEY, ActFn, Policy
 
@@ -26,10 +27,40 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+#: The action sizes of the core's actuation modes: thrusters 3, propeller and fins 5 (the
+#: thrust and four fins), wrench 6 (checked against every preset by the tests).
+ACTION_SIZES = (3, 5, 6)
+#: What ``World.observation_extras`` can be: 0, or 1 with an acoustic link (the packet's age).
+OBSERVATION_EXTRAS = (0, 1)
+
+
+@functools.cache
+def observation_readings(obs_dim: int) -> tuple[tuple[int, int, bool], ...]:
+    """Every (action size, extras, controller state) of a task whose observation has
+    ``obs_dim`` values, by the core's layout (``observation_bounds``: ``OBS_BASE`` + A, then
+    the packet's age on a link, then ``OBS_CONTROLLER_STATE`` values with the controller
+    state). More than one action size may fit: 30 values are 5 actions and the packet's age
+    (``ocean``) or 6 actions (``paper_wrench``)."""
+    return tuple((a, e, cs) for cs in (False, True) for e in OBSERVATION_EXTRAS
+                 for a in ACTION_SIZES
+                 if len(observation_bounds(a, e, cs)[0]) == obs_dim)  # fmt: skip
+
 
 def _action_dim(obs: NDArray[np.float32], action_dim: int | None) -> int:
-    """The action size: given, or read off the observation (24 + A values, see FormationEnv)."""
-    return obs.shape[-1] - OBS_DIM_WITHOUT_ACTION if action_dim is None else action_dim
+    """The action size: given (what ``Policy.act_in`` passes: the task's), or read off the
+    observation's size where it tells one (``observation_readings``); a ``ValueError`` where it
+    does not."""
+    if action_dim is not None:
+        return action_dim
+    n = int(obs.shape[-1])
+    sizes = sorted({a for a, _, _ in observation_readings(n)})
+    if len(sizes) == 1:
+        return sizes[0]
+    what = (f"is that of {' or '.join(map(str, sizes))} actions" if sizes
+            else "is no Shoal task's")  # fmt: skip
+    raise ValueError(f"an observation of {n} values {what}: give the action size "
+                     "(load_policy(..., action_dim=A), or policy.act_in(task.action_dim) as "
+                     "evaluate does)")  # fmt: skip
 
 
 def load_policy(spec: str, *, action_dim: int | None = None, seed: int = 0,
@@ -38,10 +69,11 @@ def load_policy(spec: str, *, action_dim: int | None = None, seed: int = 0,
     SB3 ``model.zip`` (PPO or SAC) or of a behaviour-cloned ``.pt``.
 
     ``zero`` and ``random`` act in ``action_dim`` dimensions; by default in the evaluated
-    scenario's (3 thrusts for ``paper``, 6 wrench components for ``paper_wrench``), read off
-    each observation. ``inference_budget``: the seconds each inference call of an ``.onnx``
-    may take (``deploy.inference_budget``). Raises ``ValueError`` (one line) for anything
-    else."""
+    task's (3 thrusts for ``paper``, 6 wrench components for ``paper_wrench``: evaluation asks
+    ``Policy.act_in`` with the task's size); their ``act`` without a size reads it off each
+    observation's size where that tells one (``observation_readings``). ``inference_budget``:
+    the seconds each inference call of an ``.onnx`` may take (``deploy.inference_budget``).
+    Raises ``ValueError`` (one line) for anything else."""
     if not isinstance(spec, str):
         raise TypeError(f"a policy spec is a name or a path (str), got {type(spec).__name__}")
     if spec in ANALYTIC:

@@ -6,7 +6,7 @@
 | Actions | `Box(-1, 1, (A,), float32)` per agent (A = 3 thrusts in `paper`, 6 in `paper_wrench`) |
 | Parallel API | yes: `parallel_env()` (native); AEC by conversion: `env()` (wrapped), `raw_env()` |
 | Agents | the learned followers, `follower_0` … (default: all followers) |
-| Observation shape | `(D,)` float32 per agent: D = 24 + A (+1 acoustic, +12 controller_state) |
+| Observation shape | `(D,)` float32 per agent: the core's layout (`task.observation_layout()`) |
 | State shape | `(L D + 12 V + 1,)` float32 (`state()`, `state_space`) |
 
 Observations, actions, rewards and episode end are those of `shoal.gym_env.FormationEnv`
@@ -174,7 +174,8 @@ class FormationParallelEnv(TaskRendering, ParallelEnv, EzPickle):
     def state(self) -> NDArray[np.float32]:
         """The global state, a float32 vector in ``state_space``, for centralised critics:
 
-        - every learned follower's observation, in ``possible_agents`` order (L × (24 + A));
+        - every learned follower's observation, in ``possible_agents`` order (L × D, D its
+          size: ``task.obs_dim``);
         - per vehicle of the world, the leader first and then every follower (learned or
           not), in the world's order: its position minus the workspace centre (m, NED), its
           inertial velocity (m/s) and sin, cos of its roll, pitch, yaw (12 × V);

@@ -125,21 +125,16 @@ class FormationEnv(TaskRendering, gym.Env[NDArray[np.float32], NDArray[np.float3
     (× ``residual_scale`` × limit) and the sum clipped to the limits.
 
     ## Observation Space
-    ``Box(float32, (24 + A [+ 1] [+ 12],))``, in the follower's body frame (every value, its unit,
-    frame and bounds: ``env.unwrapped.task.observation_layout()``, docs/envs.md):
-
-    | index | observation | unit |
-    |---|---|---|
-    | 0–2 | slot position error (position − slot, as the follower believes it) | m |
-    | 3–5 | slot velocity error | m/s |
-    | 6–11 | sin, cos of roll, pitch and heading error | – |
-    | 12–17 | body velocity u v w p q r | m/s, rad/s |
-    | 18–20 | the leader's velocity as the follower knows it (version 2) | m/s |
-    | 21–21+A | previous action | – |
-    | 21+A | range to the nearest other vehicle, as the follower knows them | m |
-    | 22+A, 23+A | sin, cos of its horizontal bearing | – |
-    | 24+A | with an acoustic link: the age of the last packet | s |
-    | then 12 | with ``controller_state``: the follower's own adaptive SMC's ∫ε and f̃ | – |
+    ``Box(float32, (D,))``, in the follower's body frame, clipped to its bounds. Every value
+    (index, name, meaning, unit, frame, bounds) is the core's layout,
+    ``shoal._core.observation_layout(A, extras, version, controller_state)`` — this env's:
+    ``env.unwrapped.task.observation_layout()``; docs/envs.md's tables are rendered from it.
+    In order: the slot position and velocity errors, the attitude (sin, cos of roll, pitch and
+    heading error), the body velocity, the leader's velocity as the follower knows it, the
+    previous action (A values), the range and bearing of the nearest other vehicle
+    (``shoal._core.OBS_BASE`` + A values so far); with an acoustic link the age of the last
+    packet (``extras`` = ``World.observation_extras`` = 1); with ``controller_state`` the
+    follower's own adaptive SMC memory (``OBS_CONTROLLER_STATE`` values).
 
     Version 2 (``observation_version``, the default) reads the leader and the teammates from
     what the follower heard; version 1, frozen for the v1 tasks, from their own navigation.
