@@ -1,7 +1,8 @@
 """One rule from an environment's seed to its episodes' world seeds (``shoal.seeding``): its
 draws are pinned, every environment resets its task with them (the Gymnasium env, made or
 constructed, the vector env, the PettingZoo env, the SB3 VecEnv), and the rule is written out in
-``shoal.seeding`` only. The learners' batched envs and the datasets: agents/tests/test_seeding.py.
+``shoal.seeding`` only. The learners' batched envs and the datasets:
+agents/tests/test_learner_seeds.py.
 """
 
 from __future__ import annotations
