@@ -27,7 +27,6 @@ import json
 import platform
 import sys
 import time
-import tomllib
 from typing import Any
 
 import matplotlib
@@ -37,7 +36,7 @@ import destination
 import matplotlib.pyplot as plt
 import numpy as np
 import shoal
-from shoal.cli import PAPER_TABLE2, seed_statistics
+from shoal.cli import CONDITIONS, PAPER_TABLE2, RUNS, condition_scenario, seed_statistics
 from shoal.stats import summary
 
 #: The committed run's budget (``destination.Protocol``).
@@ -46,10 +45,12 @@ AXES = ("x", "y", "z")
 LEFT = "follower_0"
 
 
-def batch(text: str, kind: str, seeds: list[int], steps: int | None = None) -> dict[str, Any]:
+def batch(
+    scenario: shoal.Scenario, kind: str, seeds: list[int], steps: int | None = None
+) -> dict[str, Any]:
     """Fly the followers with `kind` in a batch of one env per seed; per-step series of every
     env (slot distances, commands, MPC solve times)."""
-    world = shoal.World.from_toml(text, len(seeds))
+    world = shoal.World(scenario, len(seeds))
     for name in world.vehicle_names[1:]:
         world.set_controller(name, kind)
     world.reset(seed=seeds)
@@ -110,15 +111,9 @@ def main(argv: list[str] | None = None) -> int:
 
     # 1. The paper scenario.
     paper: dict[str, Any] = {}
-    for kind in ("adaptive_smc", "adaptive_smc_mpc", "traditional_smc"):
-        for condition, text in (
-            ("water", 'base = "paper"\n'),
-            (
-                "still_water",
-                'base = "paper"\n[flow]\nkind = "none"\n[disturbance]\nbound = [0.0, 0.0, 0.0]\n',
-            ),
-        ):
-            run = batch(text, kind, seeds, steps)
+    for kind in RUNS:
+        for condition in CONDITIONS:
+            run = batch(condition_scenario("paper", condition), kind, seeds, steps)
             w = run["world"]
             paper.setdefault(kind, {})[condition] = {
                 "seed_0": left_table(w),
@@ -167,8 +162,8 @@ def main(argv: list[str] | None = None) -> int:
 
     # 2. Ablation presets, seed 0.
     for preset in ("paper_wrench", "paper_torpedo"):
-        run = batch(f'base = "{preset}"\n', "adaptive_smc", [0], steps)
-        conv = tomllib.loads(run["world"].scenario_toml)["metrics"]["convergence_time"]
+        run = batch(shoal.Scenario(preset), "adaptive_smc", [0], steps)
+        conv = run["world"].scenario.metrics["convergence_time"]
         after = run["time"] >= conv
         peak = float(run["distance"][after][:, 0, 1:].max())
         out[preset] = {"seed_0": left_table(run["world"]), "max_slot_distance_after_m": peak}
@@ -183,33 +178,28 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{preset}: max slot distance after {conv:g} s: {peak:.3f} m")
 
     # 3. The abrupt current change over the seeds.
-    change = tomllib.loads(shoal.preset_toml("current_step"))["flow"]["change_time"]
+    step = shoal.Scenario("current_step")
+    change = step.section("flow")["change_time"]
+
+    def mpc(**settings: Any) -> shoal.Scenario:
+        return step.derive({"controller": {"mpc": settings}})
+
     variants = {
-        "adaptive_smc": ("adaptive_smc", 'base = "current_step"\n'),
-        "adaptive_smc_mpc": ("adaptive_smc_mpc", 'base = "current_step"\n'),
-        "mpc_nowcast": (
-            "adaptive_smc_mpc",
-            'base = "current_step"\n[controller.mpc]\nforecast = "now"\n',
-        ),
-        "mpc_no_flow_knowledge": (
-            "adaptive_smc_mpc",
-            'base = "current_step"\n[controller.mpc]\nforecast = "none"\n',
-        ),
-        "mpc_smc_residual": (
-            "adaptive_smc_mpc",
-            'base = "current_step"\n[controller.mpc]\nobserver_gain = 0.0\n',
-        ),
+        "adaptive_smc": ("adaptive_smc", step),
+        "adaptive_smc_mpc": ("adaptive_smc_mpc", step),
+        "mpc_nowcast": ("adaptive_smc_mpc", mpc(forecast="now")),
+        "mpc_no_flow_knowledge": ("adaptive_smc_mpc", mpc(forecast="none")),
+        "mpc_smc_residual": ("adaptive_smc_mpc", mpc(observer_gain=0.0)),
         "mpc_forecast_error": (
             "adaptive_smc_mpc",
-            'base = "current_step"\n[controller.mpc]\n'
-            "forecast_gain_error = 0.2\nforecast_time_error = 0.3\n",
+            mpc(forecast_gain_error=0.2, forecast_time_error=0.3),
         ),
     }
     step_runs: dict[str, Any] = {}
     series: dict[str, dict[str, Any]] = {}
     step_micros = np.zeros(0)
-    for name, (kind, text) in variants.items():
-        run = batch(text, kind, seeds)
+    for name, (kind, variant) in variants.items():
+        run = batch(variant, kind, seeds)
         wdw = window(run, change, change + 20.0)
         series[name] = run
         step_runs[name] = {k: summary(v) for k, v in wdw.items()}
@@ -250,18 +240,21 @@ def main(argv: list[str] | None = None) -> int:
         checks.append((f"MPC p99 solve ≤ 200 µs ({label})", p99 <= 200.0, f"{p99:.1f} µs"))
 
     # 4. Robustness, sensors, leader-anchored formation (seed 0 and seed statistics).
+    paper_sc = shoal.Scenario("paper")
+    noise = {"position_noise": 0.02, "velocity_noise": 0.01, "attitude_noise": 0.002,
+             "angular_rate_noise": 0.002}  # fmt: skip
+    delayed = {"anchor": "leader_state", "comm_delay": 0.5, "comm_position_noise": 0.05,
+               "comm_velocity_noise": 0.02}  # fmt: skip
     extra = {
-        "model_error_-30%": 'base = "paper"\n[controller]\nmodel_error = -0.3\n',
-        "model_error_+30%": 'base = "paper"\n[controller]\nmodel_error = 0.3\n',
-        "sensor_noise": 'base = "paper"\n[sensors]\nposition_noise = 0.02\n'
-        "velocity_noise = 0.01\nattitude_noise = 0.002\nangular_rate_noise = 0.002\n",
-        "leader_state_anchor": 'base = "paper"\n[formation]\nanchor = "leader_state"\n',
-        "leader_state_delay_0.5s": 'base = "paper"\n[formation]\nanchor = "leader_state"\n'
-        "comm_delay = 0.5\ncomm_position_noise = 0.05\ncomm_velocity_noise = 0.02\n",
+        "model_error_-30%": paper_sc.derive({"controller": {"model_error": -0.3}}),
+        "model_error_+30%": paper_sc.derive({"controller": {"model_error": 0.3}}),
+        "sensor_noise": paper_sc.derive({"sensors": noise}),
+        "leader_state_anchor": paper_sc.derive({"formation": {"anchor": "leader_state"}}),
+        "leader_state_delay_0.5s": paper_sc.derive({"formation": delayed}),
     }
     out["variants"] = {}
-    for name, text in extra.items():
-        run = batch(text, "adaptive_smc", seeds, steps)
+    for name, variant in extra.items():
+        run = batch(variant, "adaptive_smc", seeds, steps)
         st = seed_statistics(run["world"])
         out["variants"][name] = st
         pm = st["left_follower"]["position_error"]

@@ -56,7 +56,6 @@ import math
 import sys
 import tempfile
 import time
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -132,7 +131,7 @@ def fly(scenario: str | Path, seeds: list[int]) -> dict[str, Any]:
     world = shoal.World(str(scenario), len(seeds))
     world.reset(seed=seeds)
     zeros = np.zeros((world.num_envs, world.num_vehicles, world.action_dim))
-    convergence = tomllib.loads(world.scenario_toml)["metrics"]["convergence_time"]
+    convergence = world.scenario.metrics["convergence_time"]
     positions, distance, times = [], [], []
     for _ in range(round(world.duration / world.control_dt)):
         state = world.step(zeros)

@@ -56,11 +56,28 @@ TARGETS = {
 }
 
 
-def _set(text: str, old: str, new: str) -> str:
-    """``text`` with its one line ``old`` replaced (the preset's resolved TOML must hold it)."""
-    if text.count(old) != 1:
-        raise SystemExit(f"the ocean preset's TOML no longer holds {old!r} once")
-    return text.replace(old, new)
+#: An edit of a scenario: (section, key, the value it must hold, the new value; None removes
+#: the key, so it takes its default).
+Edit = tuple[str, str, Any, Any]
+
+
+def _set(scenario: shoal.Scenario, *edits: Edit) -> shoal.Scenario:
+    """``scenario`` with each edit made (``Scenario.derive``). A key that does not hold the
+    value the edit expects stops the run: the preset changed under the benchmark."""
+    tables: dict[str, dict[str, Any]] = {}
+    for section, key, old, new in edits:
+        top, *inner = section.split(".")
+        table = tables.setdefault(top, scenario.section(top) or {})
+        for name in inner:
+            table = table.get(name, {})
+        if table.get(key) != old:
+            raise SystemExit(f"the preset {scenario.name!r} no longer holds {section}.{key} = "
+                             f"{old!r} (it holds {table.get(key)!r})")  # fmt: skip
+        if new is None:
+            table.pop(key, None)
+        else:
+            table[key] = new
+    return scenario.derive(tables, drop=list(tables))
 
 
 def sign_flips(seeds: list[int]) -> dict[str, Any]:
@@ -118,52 +135,43 @@ def speed(steps: int, rounds: int = 5) -> dict[str, Any]:
 
 #: ocean_v3's liberties, each given back (the value `ocean` flies), and harder probes: what each
 #: costs the adaptive SMC. (line in the resolved ocean_v3 TOML, its replacement)
-V3_ABLATIONS: dict[str, list[tuple[str, str]]] = {
+V3_ABLATIONS: dict[str, list[Edit]] = {
     "the current known (oracle nowcast)": [
-        ('current = "water_track"\n', ""),
-        ("current_noise = 0.02\n", ""),
-        ("current_bias = 0.01\n", ""),
-        ("current_time_constant = 2.0\n", ""),
+        ("navigation", "current", "water_track", None),
+        ("navigation", "current_noise", 0.02, None),
+        ("navigation", "current_bias", 0.01, None),
+        ("navigation", "current_time_constant", 2.0, None),
     ],
-    "water track without lag (τ = 0)": [
-        ("current_time_constant = 2.0", "current_time_constant = 0.0")
-    ],
-    "water track without bias": [("current_bias = 0.01", "current_bias = 0.0")],
+    "water track without lag (τ = 0)": [("navigation", "current_time_constant", 2.0, 0.0)],
+    "water track without bias": [("navigation", "current_bias", 0.01, 0.0)],
     "a packet a second, 10 % lost": [
-        ("\nperiod = 2.0\n", "\nperiod = 1.0\n"),
-        ("loss = 0.2", "loss = 0.1"),
+        ("acoustic", "period", 2.0, 1.0),
+        ("acoustic", "loss", 0.2, 0.1),
     ],
     "packets not quantised": [
-        ("position_noise = 0.029", "position_noise = 0.0"),
-        ("velocity_noise = 0.006", "velocity_noise = 0.0"),
+        ("acoustic", "position_noise", 0.029, 0.0),
+        ("acoustic", "velocity_noise", 0.006, 0.0),
     ],
-    "high-end bearing (0.01 rad)": [
-        ("relative_bearing_noise = 0.0175", "relative_bearing_noise = 0.01")
-    ],
-    "fins' lag 0.1 s": [("fin_time_constant = 0.2", "fin_time_constant = 0.1")],
-    "harder: low-cost bearing (2°)": [
-        ("relative_bearing_noise = 0.0175", "relative_bearing_noise = 0.0349")
-    ],
+    "high-end bearing (0.01 rad)": [("acoustic", "relative_bearing_noise", 0.0175, 0.01)],
+    "fins' lag 0.1 s": [("actuation", "fin_time_constant", 0.2, 0.1)],
+    "harder: low-cost bearing (2°)": [("acoustic", "relative_bearing_noise", 0.0175, 0.0349)],
     "harder: a packet every 4 s, 40 % lost": [
-        ("\nperiod = 2.0\n", "\nperiod = 4.0\n"),
-        ("loss = 0.2", "loss = 0.4"),
+        ("acoustic", "period", 2.0, 4.0),
+        ("acoustic", "loss", 0.2, 0.4),
     ],
-    "harder: USBL fixes every 10 s": [("fix_period = 2.0", "fix_period = 10.0")],
-    "harder: disturbance 6 N": [("bound = [2.0, 2.0, 2.0]", "bound = [6.0, 6.0, 6.0]")],
+    "harder: USBL fixes every 10 s": [("navigation", "fix_period", 2.0, 10.0)],
+    "harder: disturbance 6 N": [("disturbance", "bound", [2.0] * 3, [6.0] * 3)],
 }
 
 
 def tier_v3(seeds: list[int], steps: int | None) -> dict[str, Any]:
     """ocean_v3: the four laws, the adaptive SMC with the oracle current and with exact
     information, and the cost of each liberty (V3_ABLATIONS)."""
-    text = shoal.World("ocean_v3").scenario_toml
-    table = ocean.ocean_table(text, RUNS, seeds, steps)
+    v3 = shoal.Scenario("ocean_v3")
+    table = ocean.ocean_table(v3, RUNS, seeds, steps)
     ablations: dict[str, Any] = {}
     for name, edits in V3_ABLATIONS.items():
-        variant = text
-        for old, new in edits:
-            variant = _set(variant, old, new)
-        world = shoal.World.from_toml(variant, len(seeds))
+        world = shoal.World(_set(v3, *edits), len(seeds))
         ablations[name] = ocean.fly_table(world, seeds, steps)
     table["adaptive_smc (oracle current)"] = ablations["the current known (oracle nowcast)"]
     print(f"\nocean_v3:\n{ocean.format_table(table)}")
@@ -174,26 +182,26 @@ def tier_v3(seeds: list[int], steps: int | None) -> dict[str, Any]:
 def chatter_sources(seeds: list[int], steps: int | None) -> dict[str, Any]:
     """Where ocean_v3's σ sign changes and fin reversals come from: the adaptive SMC with each
     source of noise taken away in turn (and all of them)."""
-    text = shoal.World("ocean_v3").scenario_toml
-    quiet = ocean._drop_section(text, "sensors")
+    v3 = shoal.Scenario("ocean_v3")
+    quiet = v3.derive(drop=["sensors"])
     variants = {
-        "ocean_v3": text,
+        "ocean_v3": v3,
         "no attitude and rate noise": quiet,
-        "… and no DVL noise": _set(quiet, "dvl_noise = 0.01", "dvl_noise = 0.0"),
-        "… and exact navigation (the current known)": ocean.oracle_toml(quiet, link=False),
-        "… and a perfect link (exact information)": ocean.oracle_toml(quiet),
+        "… and no DVL noise": _set(quiet, ("navigation", "dvl_noise", 0.01, 0.0)),
+        "… and exact navigation (the current known)": ocean.oracle(quiet, link=False),
+        "… and a perfect link (exact information)": ocean.oracle(quiet),
         # A law that corrects less of σ per step (it assumes a stronger response than the
         # nominal model's): less deadbeat on the noise, and the tracking it costs.
         "ocean_v3, the law's response margin 2": _set(
-            text, "response_margin = 1.0", "response_margin = 2.0"
+            v3, ("controller.smc", "response_margin", 1.0, 2.0)
         ),
         "ocean_v3, the law's response margin 4": _set(
-            text, "response_margin = 1.0", "response_margin = 4.0"
+            v3, ("controller.smc", "response_margin", 1.0, 4.0)
         ),
     }
     out = {}
     for name, variant in variants.items():
-        out[name] = ocean.fly_table(shoal.World.from_toml(variant, len(seeds)), seeds, steps)
+        out[name] = ocean.fly_table(shoal.World(variant, len(seeds)), seeds, steps)
         r = out[name]
         print(f"  {name:<44} σ sign changes {100 * r['sigma_flips_mean']:.0f} % (worst seed "
               f"{100 * r['sigma_flips']:.0f} %), fin reversals {100 * r['fin_reversals_mean']:.0f}"
@@ -240,29 +248,32 @@ def main(argv: list[str] | None = None) -> int:
     results = destination.destination(args, "bench_ocean", protocol=PROTOCOL,
                                       given=args.results)  # fmt: skip
     seeds = list(range(args.seeds))
-    text = shoal.World("ocean").scenario_toml
+    sea = shoal.Scenario("ocean")
     t0 = time.perf_counter()
-    table = ocean.ocean_table(text, RUNS, seeds, args.steps)
+    table = ocean.ocean_table(sea, RUNS, seeds, args.steps)
     print(ocean.format_table(table))
+    randomize = sea.section("randomize") or {}
     ablations = {
-        "exact leader (navigation on)": ocean.oracle_toml(text, navigation=False),
-        "exact navigation (acoustic link on)": ocean.oracle_toml(text, link=False),
-        "no parameter error": ocean._drop_section(text, "randomize.parameter_error"),
+        "exact leader (navigation on)": ocean.oracle(sea, navigation=False),
+        "exact navigation (acoustic link on)": ocean.oracle(sea, link=False),
+        "no parameter error": _set(
+            sea, ("randomize", "parameter_error", randomize.get("parameter_error"), None)
+        ),
         "no start offsets": _set(
-            _set(text, "start_distance = [1.0, 2.0]", "start_distance = [0.0, 0.0]"),
-            "start_heading = 0.5236",
-            "start_heading = 0.0",
+            sea,
+            ("randomize", "start_distance", [1.0, 2.0], [0.0, 0.0]),
+            ("randomize", "start_heading", 0.5236, 0.0),
         ),
-        "layers as steps (the paper's)": _set(text, "layer_transition = 2.0\n", ""),
+        "layers as steps (the paper's)": _set(sea, ("flow", "layer_transition", 2.0, None)),
         "the leader's own position (no relative fix)": _set(
-            text, "relative = true", "relative = false"
+            sea, ("acoustic", "relative", True, False)
         ),
-        "no depth sensor": _set(text, "depth_noise = 0.02\n", ""),
+        "no depth sensor": _set(sea, ("navigation", "depth_noise", 0.02, None)),
         "guidance on the crab angle (no current measured)": _set(
-            text, 'current = "measured"', 'current = "crab"'
+            sea, ("controller.guidance", "current", "measured", "crab")
         ),
         "the last packet (no leader filter)": _set(
-            text, 'tracking = "filter"', 'tracking = "last_packet"'
+            sea, ("acoustic", "tracking", "filter", "last_packet")
         ),
     }
     ablation_rows = {}
@@ -270,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
         rows = ocean.ocean_table(variant, ["adaptive_smc"], seeds, args.steps)
         print(f"\n{name}:\n{ocean.format_table(rows)}")
         ablation_rows[name] = rows
-    oracle_mpc = _set(text, 'forecast = "now"', 'forecast = "path"')
+    oracle_mpc = _set(sea, ("controller.mpc", "forecast", "now", "path"))
     rows = ocean.ocean_table(oracle_mpc, ["adaptive_smc_mpc"], seeds, args.steps)
     rows.pop("adaptive_smc (perfect link, exact navigation)")
     print(f"\nthe MPC with the oracle forecast (path):\n{ocean.format_table(rows)}")

@@ -32,9 +32,9 @@ from pathlib import Path
 import destination
 import numpy as np
 import shoal.tasks
-from shoal import World
+from shoal import Scenario
 from shoal.formation import FormationTask
-from shoal.ocean import oracle_toml
+from shoal.ocean import oracle
 from shoal_agents.native_ppo import VALIDATION_SEEDS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -105,10 +105,10 @@ def main(argv: list[str] | None = None) -> None:
     seeds = list(VALIDATION_SEEDS)[: args.episodes]
     smc = decompose(task.scenario, seeds)
     with tempfile.TemporaryDirectory() as tmp:
-        # The same sea with exact information (shoal.ocean.oracle_toml: the leader's true
-        # state over a perfect link, navigation on the true state): only the information moves.
+        # The same sea with exact information (shoal.ocean.oracle: the leader's true state
+        # over a perfect link, navigation on the true state): only the information moves.
         perfect = Path(tmp) / "perfect.toml"
-        perfect.write_text(oracle_toml(World(task.scenario, 1).scenario_toml))
+        perfect.write_text(oracle(Scenario(task.scenario)).to_toml())
         exact = decompose(str(perfect), seeds)
     room = {
         "task": TASK, "episodes": args.episodes,

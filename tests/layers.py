@@ -85,10 +85,10 @@ FLOORS: dict[str, dict[str, int]] = {
         "lib": 10,
     },
     "rust/python": {
-        # 1 conversions and errors, 2 the World class (world.rs; pickle.rs adds its pickling
-        # methods), 3 the module registration
+        # 1 conversions and errors, 2 the Scenario and World classes (world.rs builds from
+        # scenario.rs; pickle.rs adds the World's pickling), 3 the module registration
         "error": 1, "convert": 1, "outputs": 1, "fields": 1,
-        "world": 2, "pickle": 2,
+        "scenario": 2, "world": 2, "pickle": 2,
         "lib": 3,
     },
     "envs/shoal": {

@@ -544,10 +544,10 @@ def _read_rrd(path):
 
 def test_viewer_recording_reads_back(tmp_path) -> None:
     from shoal import viewer
-    from shoal.cli import condition_text, fly
+    from shoal.cli import condition_scenario, fly
 
     world, rec = fly("paper", "adaptive_smc", [0, 1], 40)
-    water = shoal.World.from_toml(condition_text("paper", "water"), 1)
+    water = shoal.World(condition_scenario("paper", "water"), 1)
     water.reset(seed=0)
     path = tmp_path / "episode.rrd"
     viewer.write_rrd(path, water, rec, flow_every=10)

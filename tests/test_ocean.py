@@ -275,7 +275,7 @@ def test_the_ocean_preset_is_a_gymnasium_and_a_pettingzoo_env() -> None:
 def test_the_ocean_starts_are_off_their_slots_as_configured() -> None:
     w = shoal.World("ocean", 32)
     state = w.reset(seed=list(range(32)))
-    slots = tomllib.loads(w.scenario_toml)["vehicles"]
+    slots = w.scenario.vehicles
     start = np.array([v["position"] for v in slots])
     d = np.linalg.norm(state["position"][:, 1:] - start[1:], axis=-1)
     assert d.min() >= 1.0 - 1e-9 and d.max() <= 2.0 + 1e-9

@@ -126,7 +126,7 @@ RULE = re.compile(r"integers\(\s*0\s*,\s*2\s*\*\*\s*63\s*-\s*1\s*\)")
 HOME = "envs/shoal/seeding.py"
 #: Files that still write the rule out, each to import it from the home module instead; an
 #: entry is an error once its file no longer has it (remove the entry).
-PENDING = {"envs/shoal/tasks.py"}
+PENDING: set[str] = set()
 
 
 def test_the_rule_is_written_in_its_home_module_only() -> None:

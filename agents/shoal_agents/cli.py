@@ -285,9 +285,9 @@ def _too_short(r: Any, steps: int | None) -> str | None:
         return None
     import math
 
-    from shoal import World
+    from shoal import Scenario
 
-    dt = World(r.scenario).control_dt
+    dt = Scenario(r.scenario).control_dt
     conv = float(r.convergence_time)
     if steps * dt >= conv - 1e-9:
         return None

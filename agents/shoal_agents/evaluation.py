@@ -30,13 +30,12 @@ import logging
 import math
 import os
 import sys
-import tomllib
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from shoal import World
+from shoal import METRICS_DEFAULTS, Scenario, World
 from shoal.formation import FormationTask
 from shoal.stats import mean_ci
 from tqdm import tqdm
@@ -66,9 +65,9 @@ class EvaluationResult:
     max_error_after_ci95: float = math.nan
     formation_score_tight: float = math.nan
     formation_score_tight_ci95: float = math.nan
-    score_length: float = 1.0
+    score_length: float = METRICS_DEFAULTS["score_length"]
     tight_score_length: float = TIGHT_SCORE_LENGTH
-    convergence_time: float = 11.0
+    convergence_time: float = METRICS_DEFAULTS["convergence_time"]
     ended_early: int = 0
     steps: int | None = None
     task: dict[str, Any] = field(default_factory=dict)
@@ -103,15 +102,9 @@ def json_safe(obj: Any) -> Any:
     return obj
 
 
-def metrics_config(world: World) -> dict[str, float]:
+def metrics_config(world: World | Scenario) -> dict[str, float]:
     """The scenario's ``[metrics]`` settings (docs/scenarios.md), defaults filled in."""
-    cfg = tomllib.loads(world.scenario_toml).get("metrics", {})
-    return {
-        "convergence_time": float(cfg.get("convergence_time", 11.0)),
-        "score_length": float(cfg.get("score_length", 1.0)),
-        "convergence_threshold": float(cfg.get("convergence_threshold", 0.25)),
-        "collision_distance": float(cfg.get("collision_distance", 1.0)),
-    }
+    return (world.scenario if isinstance(world, World) else world).metrics
 
 
 class SlotErrors:

@@ -17,7 +17,7 @@ import os
 from pathlib import Path
 from typing import IO, Any
 
-from shoal.formation import scenario_base
+from shoal import Scenario
 
 from shoal_agents.evaluation import (
     EvaluationResult,
@@ -34,10 +34,13 @@ from shoal_agents.policies import Policy
 # Conditions: the scenario as trained on, and an unseen set (per-episode randomisation of the
 # current speed, disturbance and the analytic controllers' model error, and a shifted path),
 # both from seeds far from training's.
-UNSEEN = (
-    "[randomize]\nflow_speed = [0.6, 1.6]\ndisturbance = [0.5, 1.5]\n"
-    "model_error = [-0.3, 0.3]\npath_shift = 6.0\nstart_offset = 1.0\n"
-)
+UNSEEN = {
+    "flow_speed": [0.6, 1.6],
+    "disturbance": [0.5, 1.5],
+    "model_error": [-0.3, 0.3],
+    "path_shift": 6.0,
+    "start_offset": 1.0,
+}
 HELD_OUT_SEED = 50_000
 CONDITIONS = ("scenario", "unseen")  # the keys of each row
 KEYS = ("position_rmse_ss", "max_error_after", "formation_score", "formation_score_tight",
@@ -111,7 +114,7 @@ def leaderboard(
             policy.check_task(probe.obs_dim, probe.action_dim, scenario)
         loaded.append((spec, policy))
     out.mkdir(parents=True, exist_ok=True)
-    unseen_text = f"base = {json.dumps(scenario_base(scenario))}\n{UNSEEN}"
+    unseen_text = Scenario(scenario).derive({"randomize": UNSEEN}).to_toml()
     unseen = atomic_write(out / "unseen.toml", unseen_text)
     conditions = (("scenario", scenario), ("unseen", os.fspath(unseen)))
     rows = []
@@ -197,7 +200,6 @@ def _ray_results(
     """Every (policy, condition, seed) episode as a Ray task; the results as ``evaluate``'s."""
     import sys
 
-    from shoal import World
     from tqdm import tqdm
 
     from shoal_agents.cluster import connect, gather, require_ray
@@ -206,7 +208,7 @@ def _ray_results(
     ray = require_ray()
     seeds = [HELD_OUT_SEED + i for i in range(episodes)]
     scen_refs = {cond: scenario_ref(scen) for cond, scen in conditions}
-    cfgs = {cond: metrics_config(World(scen, 1)) for cond, scen in conditions}
+    cfgs = {cond: metrics_config(Scenario(scen)) for cond, scen in conditions}
     rows: dict[tuple[int, str], list[Any]] = {}
     nodes: list[str] = []
     with connect(address) as cluster:

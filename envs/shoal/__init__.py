@@ -16,6 +16,10 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 from shoal._core import (
+    ANALYTIC_KINDS,
+    CONTROLLER_KINDS,
+    METRICS_DEFAULTS,
+    SCENARIO_SECTIONS,
     STATUS_AGROUND,
     STATUS_BEYOND_DATA,
     STATUS_FAILED,
@@ -23,11 +27,13 @@ from shoal._core import (
     STATUS_PITCH_SINGULARITY,
     STATUS_RUNNING,
     InternalError,
+    Scenario,
     ScenarioError,
     SimulationError,
     World,
     __version__,
     _register_field_reader,
+    preset_control_steps,
     preset_toml,
     scenario_presets,
     vehicle_presets,
@@ -70,6 +76,10 @@ def __getattr__(name: str) -> Any:
 _register_field_reader(_read_field, os.path.join(os.path.dirname(__file__), "data"), _field_digest)
 
 __all__ = [
+    "ANALYTIC_KINDS",
+    "CONTROLLER_KINDS",
+    "METRICS_DEFAULTS",
+    "SCENARIO_SECTIONS",
     "STATUS_AGROUND",
     "STATUS_BEYOND_DATA",
     "STATUS_FAILED",
@@ -77,6 +87,7 @@ __all__ = [
     "STATUS_PITCH_SINGULARITY",
     "STATUS_RUNNING",
     "InternalError",
+    "Scenario",
     "ScenarioError",
     "SimulationError",
     "World",
@@ -86,29 +97,6 @@ __all__ = [
     "scenario_presets",
     "vehicle_presets",
 ]
-
-
-def _preset_steps(name: str) -> int:
-    """A preset's duration in control steps (what the envs truncate at by default), read from
-    its TOML and its bases' without building a world."""
-    import tomllib
-
-    preset, duration, control_dt = name, None, None
-    seen: set[str] = set()
-    while name not in seen:
-        seen.add(name)
-        cfg = tomllib.loads(preset_toml(name))
-        t = cfg.get("time", {})
-        duration = t.get("duration") if duration is None else duration
-        control_dt = t.get("control_dt") if control_dt is None else control_dt
-        base = cfg.get("base")
-        if (duration is not None and control_dt is not None) or not isinstance(base, str):
-            break
-        name = base
-    if duration is None or control_dt is None:  # not in the files: ask the core
-        world = World(preset, 1)
-        duration, control_dt = world.duration, world.control_dt
-    return round(duration / control_dt)
 
 
 #: The Gymnasium ids and their keyword arguments. ``FormationOcean-v1`` keeps the observation
@@ -145,7 +133,7 @@ def _register_gymnasium(gymnasium: Any) -> None:
                 env_id,
                 entry_point="shoal.gym_env:FormationEnv",
                 vector_entry_point="shoal.gym_env:FormationVectorEnv",
-                max_episode_steps=_preset_steps(str(kwargs.get("scenario", "paper"))),
+                max_episode_steps=preset_control_steps(str(kwargs.get("scenario", "paper"))),
                 kwargs=kwargs,
             )
 
@@ -176,7 +164,7 @@ def flow_velocity(
     y: ArrayLike,
     z: ArrayLike,
     t: ArrayLike,
-    scenario: str | os.PathLike[str] | World = "paper",
+    scenario: str | os.PathLike[str] | Scenario | World = "paper",
     *,
     seed: int | Sequence[int] | None = 0,
     env: int = 0,
@@ -184,7 +172,8 @@ def flow_velocity(
     """Water velocity (u, v, w) in m/s, inertial NED axes, at points (x, y, z) and times t.
 
     The inputs broadcast against each other; the three outputs have the broadcast shape.
-    ``scenario`` is a preset name, a path to a scenario TOML file, or a :class:`World` (whose
+    ``scenario`` is a preset name, a path to a scenario TOML file, a :class:`Scenario`, or a
+    :class:`World` (whose
     env ``env`` is queried as it is now). For a scenario, a one-env world is reset with
     ``seed``, which matters for the flows with per-episode random state: the Gauss–Markov
     current (returned in its reset state), a gridded flow's window (its file, start time and

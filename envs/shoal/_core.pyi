@@ -1,6 +1,7 @@
 """Type stubs of the compiled core, ``shoal._core`` (kept in step with rust/python/src/lib.rs)."""
 
 import os
+import pathlib
 from collections.abc import Mapping, Sequence
 from typing import Any, Literal, final
 
@@ -8,6 +9,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "ANALYTIC_KINDS",
+    "CONTROLLER_KINDS",
     "MAX_ARRAY_LEN",
     "MAX_FILE_BYTES",
     "MAX_GRID_VALUES",
@@ -20,12 +23,14 @@ __all__ = [
     "MAX_THREADS",
     "MAX_VEHICLES",
     "MAX_VEHICLE_SLOTS",
+    "METRICS_DEFAULTS",
     "OBSERVATION_VERSIONS",
     "OBS_BASE",
     "OBS_CONTROLLER_STATE",
     "OBS_LEADER_VELOCITY",
     "OBS_PREVIOUS_ACTION",
     "REWARD_WEIGHTS",
+    "SCENARIO_SECTIONS",
     "STATUS_AGROUND",
     "STATUS_BEYOND_DATA",
     "STATUS_FAILED",
@@ -33,6 +38,7 @@ __all__ = [
     "STATUS_PITCH_SINGULARITY",
     "STATUS_RUNNING",
     "InternalError",
+    "Scenario",
     "ScenarioError",
     "SimulationError",
     "World",
@@ -41,6 +47,7 @@ __all__ = [
     "_world_from_state",
     "observation_bounds",
     "observation_layout",
+    "preset_control_steps",
     "preset_toml",
     "scenario_presets",
     "vehicle_presets",
@@ -78,6 +85,16 @@ REWARD_WEIGHTS: dict[str, float]
 OBS_CONTROLLER_STATE: int
 #: The observation versions a task can ask for (docs/envs.md).
 OBSERVATION_VERSIONS: tuple[int, ...]
+_Kind = Literal["adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid", "external"]
+#: Every controller kind, in the core's order (``external``: actions from ``World.step``).
+CONTROLLER_KINDS: tuple[_Kind, ...]
+#: The analytic controllers: ``CONTROLLER_KINDS`` without ``external``.
+ANALYTIC_KINDS: tuple[_Kind, ...]
+#: The ``[metrics]`` defaults: convergence_time, score_length, convergence_threshold,
+#: collision_distance.
+METRICS_DEFAULTS: dict[str, float]
+#: A scenario's sections besides name, description and vehicles (what ``derive`` may drop).
+SCENARIO_SECTIONS: tuple[str, ...]
 
 class ScenarioError(ValueError):
     """A scenario or vehicle description that cannot be used (the message names the field)."""
@@ -89,6 +106,67 @@ class InternalError(SimulationError):
     """An internal error (a bug in Shoal): the call failed without harming the process."""
 
 _StateDict = dict[str, NDArray[np.float64] | NDArray[np.uint8]]
+_FlowKind = Literal["none", "uniform", "meandering_jet", "gauss_markov", "gridded"]
+
+@final
+class Scenario:
+    """A compiled scenario: a preset's name, a scenario file, or ``Scenario.from_toml(text)``.
+    Read-only; ``derive`` makes another."""
+
+    def __new__(cls, scenario: _ScenarioArg) -> Scenario: ...
+    @staticmethod
+    def from_toml(text: str, base_dir: str | os.PathLike[str] | None = None) -> Scenario: ...
+    def derive(
+        self,
+        overrides: Mapping[str, Any] | None = None,
+        drop: Sequence[str] | None = None,
+    ) -> Scenario: ...
+    def to_toml(self) -> str: ...
+    def section(self, name: str) -> dict[str, Any] | None: ...
+    @property
+    def sections(self) -> list[str]: ...
+    @property
+    def name(self) -> str: ...
+    @property
+    def description(self) -> str: ...
+    @property
+    def base_dir(self) -> pathlib.Path | None: ...
+    @property
+    def physics_dt(self) -> float: ...
+    @property
+    def control_dt(self) -> float: ...
+    @property
+    def substeps(self) -> int: ...
+    @property
+    def duration(self) -> float: ...
+    @property
+    def control_steps(self) -> int: ...
+    @property
+    def workspace(self) -> tuple[list[float], list[float]]: ...
+    @property
+    def num_vehicles(self) -> int: ...
+    @property
+    def vehicle_names(self) -> list[str]: ...
+    @property
+    def vehicles(self) -> list[dict[str, Any]]: ...
+    @property
+    def controllers(self) -> list[_Kind]: ...
+    @property
+    def actuation_mode(self) -> Literal["wrench", "thrusters", "propeller_fins"]: ...
+    @property
+    def action_dim(self) -> int: ...
+    @property
+    def action_limit(self) -> list[float]: ...
+    @property
+    def flow_kind(self) -> _FlowKind: ...
+    @property
+    def flow_files(self) -> dict[str, list[list[str]]]: ...
+    @property
+    def metrics(self) -> dict[str, float]: ...
+    def __eq__(self, value: object, /) -> bool: ...
+    def __reduce__(self) -> tuple[object, tuple[str, pathlib.Path | None]]: ...
+
+_ScenarioArg = Scenario | str | os.PathLike[str]
 
 @final
 class World:
@@ -96,7 +174,7 @@ class World:
 
     def __new__(
         cls,
-        scenario: str | os.PathLike[str] | None = None,
+        scenario: _ScenarioArg | None = None,
         num_envs: int | None = None,
         *,
         threads: int | None = None,
@@ -162,6 +240,8 @@ class World:
     def scenario_name(self) -> str: ...
     @property
     def scenario_toml(self) -> str: ...
+    @property
+    def scenario(self) -> Scenario: ...
     @property
     def flow_fields(self) -> list[dict[str, Any]]: ...
     @property
@@ -243,6 +323,7 @@ def observation_layout(
 def scenario_presets() -> list[str]: ...
 def vehicle_presets() -> list[str]: ...
 def preset_toml(name: str) -> str: ...
+def preset_control_steps(name: str) -> int: ...
 def _register_field_reader(
     reader: Any, data_dir: str | os.PathLike[str] | None = None, digest: Any = None
 ) -> None: ...

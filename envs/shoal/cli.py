@@ -18,11 +18,10 @@ import argparse
 import json
 import sys
 import time
-import tomllib
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
-from shoal import ScenarioError, World, __version__
+from shoal import ANALYTIC_KINDS, Scenario, ScenarioError, World, __version__
 
 if TYPE_CHECKING:  # the commands import what they use: `shoal --help` loads no NumPy
     import numpy as np
@@ -30,7 +29,8 @@ if TYPE_CHECKING:  # the commands import what they use: `shoal --help` loads no 
     from shoal.episode import Recording
 
 TRIM_SURGE_FORCE = 8.34  # N: the LAUV's 1.43 m/s trim (da Silva et al., 2007)
-RUNS = ("adaptive_smc", "adaptive_smc_mpc", "traditional_smc")
+#: The paper's three controllers (its Table 2 and figures): the analytic kinds but the PID.
+RUNS = tuple(k for k in ANALYTIC_KINDS if k != "pid")
 RESULTS_SCHEMA = "shoal.results/2"
 
 # The paper's Table 2 (spiral, 3-D, left follower): max after convergence at t = 11 s, RMSE
@@ -51,7 +51,7 @@ def open_loop_command(world: World) -> np.ndarray:
     if world.actuation_mode in ("wrench", "propeller_fins"):
         cmd[..., 0] = TRIM_SURGE_FORCE
     else:
-        act = tomllib.loads(world.scenario_toml)["actuation"]
+        act = world.scenario.section("actuation")
         gain = act["k1"] * act["l1"] + act["k2"] * act["l2"]
         cmd[..., 0] = cmd[..., 1] = TRIM_SURGE_FORCE / gain
     return cmd
@@ -109,14 +109,13 @@ CONDITIONS = ("water", "still_water")
 LEFT = "follower_0"
 
 
-def condition_text(scenario: str, condition: str) -> str:
-    """Scenario TOML for a condition: the scenario itself, or it with still water."""
-    from shoal.formation import scenario_base
-
-    text = f"base = {json.dumps(scenario_base(scenario))}\n"
+def condition_scenario(scenario: str, condition: str) -> Scenario:
+    """The scenario of a condition: the scenario itself, or it in still water (no flow, no
+    disturbance)."""
+    chosen = Scenario(scenario)
     if condition == "still_water":
-        text += '[flow]\nkind = "none"\n[disturbance]\nbound = [0.0, 0.0, 0.0]\n'
-    return text
+        return chosen.derive({"flow": {"kind": "none"}, "disturbance": {"bound": [0.0] * 3}})
+    return chosen
 
 
 def fly(
@@ -126,7 +125,7 @@ def fly(
     ``len(seeds)`` envs; env 0 (``seeds[0]``) is recorded for the figures."""
     from shoal.episode import record
 
-    world = World.from_toml(condition_text(scenario, condition), len(seeds))
+    world = World(condition_scenario(scenario, condition), len(seeds))
     for name in world.vehicle_names[1:]:
         world.set_controller(name, kind)
     world.reset(seed=seeds)
@@ -197,22 +196,20 @@ def run_formation(
     result["duration_s"] = float(recordings[(RUNS[0], "water")].time[-1])
     result["control_dt"] = world.control_dt
     result["actuation"] = world.actuation_mode
-    cfg = tomllib.loads(world.scenario_toml)
-    result["allocation"] = cfg.get("actuation", {}).get("allocation")
-    result["convergence_time_for_table"] = cfg["metrics"]["convergence_time"]
+    result["allocation"] = world.scenario.section("actuation").get("allocation")
+    result["convergence_time_for_table"] = world.scenario.metrics["convergence_time"]
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(result, indent=2) + "\n")
-    water = World.from_toml(condition_text(scenario, "water"), 1)
+    water = World(condition_scenario(scenario, "water"), 1)
     water.reset(seed=seed)
     smc = recordings[("adaptive_smc", "water")]
-    if tomllib.loads(water.scenario_toml).get("flow", {}).get("kind") == "gridded":
+    if water.scenario.flow_kind == "gridded":
         figures.flow_2d(water, out / "flow_2d.png", title="Gridded current (one depth per third)")
         figures.flow_field(water, out / "flow_field.png")
     else:
         figures.flow_2d(water, out / "flow_2d.png")
     figures.flow_3d(water, out / "flow_3d.png")
     figures.formation_3d(water, smc, out / "formation_3d.png")
-    settings = tomllib.loads(water.scenario_toml)
     figures.control_inputs(
         smc, out / "control_inputs.png", limit=float(np.max(water.action_limit[:3]))
     )
@@ -221,7 +218,7 @@ def run_formation(
         smc,
         recordings[("traditional_smc", "water")],
         out / "tracking_errors.png",
-        after=float(settings["metrics"]["convergence_time"]),
+        after=water.scenario.metrics["convergence_time"],
     )
     figures.mpc_comparison(
         smc, recordings[("adaptive_smc_mpc", "water")], out / "mpc_vs_smc.png", water.actuation_mode
@@ -238,15 +235,16 @@ def _pm(s: dict[str, float], digits: int = 3) -> str:
     return f"{s['mean']:.{digits}f} ± {s['ci95']:.{digits}f}"
 
 
-#: The controllers of the ocean tier's table (each flies every follower).
-OCEAN_RUNS = ("adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid")
+#: The controllers of the ocean tier's table (each flies every follower): every analytic one.
+OCEAN_RUNS = ANALYTIC_KINDS
 OCEAN_SCHEMA = "shoal.ocean/1"
 
 
-def is_ocean(cfg: dict[str, Any]) -> bool:
+def is_ocean(scenario: Scenario) -> bool:
     """A scenario of the ocean tier: an acoustic link, navigation or the propeller and fins."""
-    mode = cfg.get("actuation", {}).get("mode")
-    return "acoustic" in cfg or "navigation" in cfg or mode == "propeller_fins"
+    sections = scenario.sections
+    return ("acoustic" in sections or "navigation" in sections
+            or scenario.actuation_mode == "propeller_fins")  # fmt: skip
 
 
 def run_ocean(
@@ -258,9 +256,8 @@ def run_ocean(
     from shoal.episode import record
 
     seeds = list(range(seed, seed + num_seeds))
-    probe = World(scenario, 1)
     t0 = time.perf_counter()
-    rows = ocean.ocean_table(probe.scenario_toml, list(OCEAN_RUNS), seeds, steps)
+    rows = ocean.ocean_table(Scenario(scenario), list(OCEAN_RUNS), seeds, steps)
     result: dict[str, Any] = {
         "schema": OCEAN_SCHEMA,
         "shoal_version": __version__,
@@ -480,12 +477,11 @@ def main(argv: list[str] | None = None) -> int:
             print("shoal: --rerun needs the Rerun SDK: pip install rerun-sdk", file=sys.stderr)
             return 2
     try:
-        probe = World(args.scenario, 1)
-        cfg = tomllib.loads(probe.scenario_toml)
-        flow = cfg.get("flow", {})
+        probe = Scenario(args.scenario)
+        flow = probe.section("flow")
         if (
             args.steps is not None
-            and flow.get("kind") == "gridded"
+            and probe.flow_kind == "gridded"
             and flow.get("beyond", "error") == "error"
             and args.steps * probe.control_dt > probe.duration + 1e-9
         ):
@@ -495,8 +491,8 @@ def main(argv: list[str] | None = None) -> int:
                 f'{probe.duration:g} s): lengthen [time] duration, or set [flow] beyond = "hold" '
                 "to hold the last record"
             )
-        has_formation = "formation" in cfg
-        if has_formation and is_ocean(cfg):
+        has_formation = "formation" in probe.sections
+        if has_formation and is_ocean(probe):
             result = run_ocean(args.scenario, args.out, args.seed, args.steps, args.seeds)
             print_ocean(result, args.out)
         elif has_formation:

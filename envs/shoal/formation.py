@@ -9,10 +9,8 @@ the SB3 VecEnv are thin layers over it, so they cannot drift apart.
 
 from __future__ import annotations
 
-import json
 import math
 import os
-import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -21,22 +19,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from shoal._core import (
-    OBS_BASE,
+    ANALYTIC_KINDS,
     OBS_PREVIOUS_ACTION,
     OBSERVATION_VERSIONS,
     REWARD_WEIGHTS,
+    Scenario,
     World,
     observation_bounds,
     observation_layout,
-    scenario_presets,
 )
 
 F32 = np.float32
-#: The analytic controllers a vehicle can be flown by (the core's names).
-ANALYTIC = ("adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid")
-#: Observation values besides the previous action: obs_dim = OBS_DIM_WITHOUT_ACTION + action_dim
-#: (the core's ``OBS_BASE``).
-OBS_DIM_WITHOUT_ACTION = OBS_BASE
+#: The analytic controllers a vehicle can be flown by (the core's ``ANALYTIC_KINDS``).
+ANALYTIC = ANALYTIC_KINDS
 
 
 @dataclass(frozen=True)
@@ -47,17 +42,6 @@ class RewardWeights:
     effort: float = REWARD_WEIGHTS["effort"]
     smoothness: float = REWARD_WEIGHTS["smoothness"]
     collision: float = REWARD_WEIGHTS["collision"]
-
-
-def scenario_base(scenario: str | os.PathLike[str]) -> str:
-    """``scenario`` as a ``base = …`` value, by Shoal's one rule for every entry point: a str
-    that is a preset's name is that preset; any other str, and every ``os.PathLike``, is a
-    file path (made absolute here, so the text that starts from it can live anywhere)."""
-    if isinstance(scenario, str) and scenario in scenario_presets():
-        return scenario
-    if not isinstance(scenario, str | os.PathLike):
-        raise TypeError(f"scenario must be a preset name or a path, got {type(scenario).__name__}")
-    return os.path.abspath(os.fspath(scenario))
 
 
 def learned_names(learned: Sequence[str] | str) -> list[str] | str:
@@ -100,7 +84,7 @@ class FormationTask:
     def __init__(
         self,
         *,
-        scenario: str | os.PathLike[str] = "paper",
+        scenario: str | os.PathLike[str] | Scenario = "paper",
         num_envs: int = 1,
         learned: Sequence[str] | str = ("follower_0",),
         others: str = "adaptive_smc",
@@ -155,7 +139,7 @@ class FormationTask:
             "disturbance": disturbance_scale,
             "model_error": model_error,
         }
-        lines = []
+        drawn: dict[str, float | list[float]] = {}
         for key, value in randomize.items():
             if value is None or value == 0.0:
                 continue
@@ -163,14 +147,11 @@ class FormationTask:
                 if len(value) != 2 or not all(isinstance(x, int | float) for x in value):
                     raise ValueError(f"{key} must be a (low, high) pair, got {value!r}")
                 value = [float(x) for x in value]
-            lines.append(f"{key} = {json.dumps(value)}")
-        if lines:
-            # Per-episode randomisation is data: a scenario that starts from the chosen one.
-            base = scenario_base(scenario)
-            text = f"base = {json.dumps(base)}\n[randomize]\n" + "\n".join(lines) + "\n"
-            self.world = World.from_toml(text, num_envs, threads=threads)
-        else:
-            self.world = World(scenario, num_envs, threads=threads)
+            drawn[key] = value
+        chosen = Scenario(scenario)
+        # Per-episode randomisation is data: the chosen scenario with a [randomize] section.
+        self.world = World(chosen.derive({"randomize": drawn}) if drawn else chosen, num_envs,
+                           threads=threads)  # fmt: skip
         names = self.world.vehicle_names
         followers = names[1:]
         if not followers:
@@ -211,10 +192,9 @@ class FormationTask:
                 f"fields, got {type(reward_weights).__name__}"
             )
         self.weights = reward_weights or RewardWeights()
-        cfg = tomllib.loads(self.world.scenario_toml)
-        metrics = cfg.get("metrics", {})
-        self.score_length = float(metrics.get("score_length", 1.0))
-        self.collision_distance = float(metrics.get("collision_distance", 1.0))
+        metrics = self.world.scenario.metrics
+        self.score_length = metrics["score_length"]
+        self.collision_distance = metrics["collision_distance"]
         extras = self.world.observation_extras  # the acoustic packet's age, when heard
         self.observation_version = int(observation_version)
         self.controller_state = controller_state

@@ -13,43 +13,39 @@ construction."""
 
 from __future__ import annotations
 
-import re
 from typing import Any
 
 import numpy as np
 
-from shoal._core import World
+from shoal._core import Scenario, World
 
 #: The window starts no earlier than this (s): the ocean tier's followers start 1–2 m and up to
 #: 30° off their slots.
 STEADY_FROM = 30.0
 
 
-def _drop_section(text: str, name: str) -> str:
-    """The TOML text without the table ``[name]`` (a resolved scenario's layout: a header line,
-    then its keys up to the next header)."""
-    return re.sub(r"(?m)^\[" + re.escape(name) + r"\]\n(?:(?!\[).*\n?)*", "", text)
-
-
 #: A perfect acoustic link: the leader's true state every control step, lost never, heard at
 #: the next step (0.1 s old).
-PERFECT_LINK = (
-    "[acoustic]\nperiod = 0.1\nprocessing_delay = 0.0\nsound_speed = 10000.0\nloss = 0.0\n"
-    "max_range = 100000.0\n"
-)
+PERFECT_LINK = {
+    "period": 0.1,
+    "processing_delay": 0.0,
+    "sound_speed": 10000.0,
+    "loss": 0.0,
+    "max_range": 100000.0,
+}
 
 
-def oracle_toml(scenario_toml: str, link: bool = True, navigation: bool = True) -> str:
+def oracle(scenario: Scenario, link: bool = True, navigation: bool = True) -> Scenario:
     """The same scenario with exact information: the leader's true state over a perfect link
     (the same course-framed anchor, so the rows compare) and navigation on the true state (no
     ``[navigation]``); ``link`` / ``navigation`` False keep that part as it is. A scenario that
     hears its leader exactly already (no ``[acoustic]``: ``paper_lauv``) keeps its anchor."""
-    text = scenario_toml
-    if navigation:
-        text = _drop_section(text, "navigation")
-    if link and re.search(r"(?m)^\[acoustic\]$", text):  # a scenario without a link keeps none
-        text = _drop_section(text, "acoustic") + "\n" + PERFECT_LINK
-    return text
+    drop = ["navigation"] if navigation else []
+    overrides = {}
+    if link and "acoustic" in scenario.sections:  # a scenario without a link keeps none
+        drop.append("acoustic")
+        overrides["acoustic"] = PERFECT_LINK
+    return scenario.derive(overrides, drop=drop)
 
 
 def sign_changes(x: np.ndarray) -> np.ndarray:
@@ -162,19 +158,15 @@ def fly_table(world: World, seeds: list[int], steps: int | None = None) -> dict[
 
 
 def ocean_table(
-    scenario_toml: str, kinds: list[str], seeds: list[int], steps: int | None = None
+    scenario: Scenario, kinds: list[str], seeds: list[int], steps: int | None = None
 ) -> dict[str, Any]:
     """Every controller kind in ``kinds`` flying the followers of the scenario, and the
     adaptive SMC again with exact information: the leader over a perfect link, exact navigation."""
     rows: dict[str, Any] = {}
-    for label, text, kind in [(k, scenario_toml, k) for k in kinds] + [
-        (
-            "adaptive_smc (perfect link, exact navigation)",
-            oracle_toml(scenario_toml),
-            "adaptive_smc",
-        )
+    for label, variant, kind in [(k, scenario, k) for k in kinds] + [
+        ("adaptive_smc (perfect link, exact navigation)", oracle(scenario), "adaptive_smc")
     ]:
-        world = World.from_toml(text, len(seeds))
+        world = World(variant, len(seeds))
         for name in world.vehicle_names[1:]:
             world.set_controller(name, kind)
         rows[label] = fly_table(world, seeds, steps)

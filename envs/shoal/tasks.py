@@ -35,7 +35,8 @@ import hashlib
 from dataclasses import dataclass, field
 from typing import Any
 
-from shoal._core import World
+from shoal._core import Scenario
+from shoal.seeding import world_seed
 
 __all__ = ["TASKS", "Task", "TaskChangedError", "get", "names", "world_seed"]
 
@@ -149,17 +150,9 @@ def scenario_digest(preset: str) -> str:
     depend on where Shoal is installed)."""
     from shoal.currents import data_dir
 
-    text = World(preset, 1).scenario_toml
+    text = Scenario(preset).to_toml()
     text = text.replace(str(data_dir()) + "/", "shoal/data/")
     return hashlib.sha256(text.encode()).hexdigest()
-
-
-def world_seed(seed: int) -> int:
-    """The world seed of the episode an environment reset with ``seed`` flies (the first
-    draw of ``numpy.random.default_rng(seed)`` in [0, 2⁶³ − 1), as every Shoal env draws it)."""
-    import numpy as np
-
-    return int(np.random.default_rng(seed).integers(0, 2**63 - 1))
 
 
 TRAIN = range(0, 1_000_000)

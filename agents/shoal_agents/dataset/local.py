@@ -68,7 +68,7 @@ def generate(
     out = Path(out).resolve()
     if out.exists():
         raise ValueError(f"{out} exists: datasets are never overwritten")
-    shoal.World(scenario)  # a bad scenario (ScenarioError) before anything is created
+    shoal.Scenario(scenario)  # a bad scenario (ScenarioError) before anything is created
     with signals_interrupt():
         tmp: Path | None = None
         where: str | None = None
@@ -186,18 +186,18 @@ def finish(
     minari_dataset: bool, run: dict[str, Any], recipe: Recipe,
 ) -> dict[str, Any]:  # fmt: skip
     """metadata.json, the Minari view (``root/minari``) and, last, the manifest."""
-    world = shoal.World(scenario)
+    compiled = shoal.Scenario(scenario)
     meta = {
         "format": FORMAT,
         "controller": controller,
         "scenario": scenario,
         "recipe": recipe.to_dict(),
-        "scenario_toml": world.scenario_toml,
+        "scenario_toml": compiled.to_toml(),
         "seeds": seeds,
         "world_seeds": [episode_seed(s) for s in seeds],
-        "agents": world.vehicle_names[1:],
-        "action_limit": world.action_limit.tolist(),
-        "control_dt": world.control_dt,
+        "agents": compiled.vehicle_names[1:],
+        "action_limit": compiled.action_limit,
+        "control_dt": compiled.control_dt,
         "versions": versions(),
     }
     text = (json.dumps(meta, indent=2) + "\n").encode()

@@ -69,8 +69,7 @@ def write_minari(
         )
         for i, v in enumerate(views)
     ]  # fmt: skip
-    world = shoal.World(scenario, 1)
-    steps = round(world.duration / world.control_dt)  # FormationTask.scenario_steps
+    steps = shoal.Scenario(scenario).control_steps  # FormationTask.scenario_steps
     env_id, kwargs = _env(scenario, recipe)
     with _minari_root(tmp / "minari"), warnings.catch_warnings():
         # Gymnasium calls a task id of an older version (bench-ocean-v2) "out of date".

@@ -42,11 +42,11 @@ PROGRESS_FORMAT = "shoal.dataset-progress/1"
 
 def scenario_ref(scenario: str | os.PathLike[str]) -> tuple[str, str]:
     """How a task on another node gets the scenario: a preset by name, a file by its merged
-    TOML (``World.scenario_toml``, which reproduces the world; the nodes need not share a
+    TOML (``Scenario.to_toml()``, which reproduces the world; the nodes need not share a
     filesystem)."""
     if isinstance(scenario, str) and scenario in shoal.scenario_presets():
         return ("preset", scenario)
-    return ("toml", shoal.World(scenario).scenario_toml)
+    return ("toml", shoal.Scenario(scenario).to_toml())
 
 
 @contextlib.contextmanager

@@ -59,6 +59,24 @@ pub const SCENARIO_PRESETS: &[(&str, &str)] = &[
     ("swarm", include_str!("../../../scenarios/swarm.toml")),
 ];
 
+/// The sections of a scenario besides `name`, `description` and `[[vehicles]]`, in the
+/// order a resolved scenario writes them: the ones `Scenario::derive` may drop.
+pub const SECTIONS: &[&str] = &[
+    "time",
+    "workspace",
+    "actuation",
+    "flow",
+    "disturbance",
+    "path",
+    "formation",
+    "controller",
+    "metrics",
+    "sensors",
+    "randomize",
+    "acoustic",
+    "navigation",
+];
+
 /// Vehicle presets shipped with Shoal: (name, TOML text).
 pub const VEHICLE_PRESETS: &[(&str, &str)] = &[
     (
@@ -997,11 +1015,6 @@ impl Scenario {
         })
     }
 
-    /// Does the scenario define a formation (vehicles after the first are followers)?
-    pub fn has_formation(&self) -> bool {
-        self.config.formation.is_some()
-    }
-
     /// Set the controller of vehicle `v` (the configuration follows, so `to_toml` keeps it).
     pub fn set_controller(&mut self, v: usize, kind: ControllerKind) {
         self.kinds[v] = kind;
@@ -1019,6 +1032,57 @@ impl Scenario {
         toml::to_string(&self.config).expect("a validated scenario serialises")
     }
 
+    /// The scenario's configuration as a TOML tree (vehicle models inline, defaults filled).
+    pub fn to_table(&self) -> toml::Table {
+        toml::Table::try_from(&self.config).expect("a validated scenario serialises")
+    }
+
+    /// The top-level sections the scenario has, in [`SECTIONS`]' order: the defaulted ones
+    /// always (`time`, `workspace`, …), an optional one (`acoustic`, `randomize`, …) when given.
+    pub fn sections(&self) -> Vec<&'static str> {
+        let table = self.to_table();
+        SECTIONS
+            .iter()
+            .copied()
+            .filter(|s| table.contains_key(*s))
+            .collect()
+    }
+
+    /// Another scenario from this one: the sections named in `drop` removed whole (a
+    /// defaulted section then takes its defaults), then `overrides` merged over the rest by
+    /// the rule of `base =` (tables key by key, a table whose `kind`/`mode` tag differs
+    /// replaced whole, arrays replaced), then validated and compiled like a file. Relative
+    /// paths in `overrides` (a gridded flow's files) resolve against `base_dir`.
+    pub fn derive(
+        &self,
+        overrides: toml::Table,
+        drop: &[String],
+        base_dir: Option<&Path>,
+    ) -> Result<Self, ScenarioError> {
+        let mut table = self.to_table();
+        for name in drop {
+            if !SECTIONS.contains(&name.as_str()) {
+                return Err(ScenarioError::invalid(
+                    "drop",
+                    format!(
+                        "{name:?} is not a section a scenario can drop ({})",
+                        SECTIONS.join(", ")
+                    ),
+                ));
+            }
+            table.remove(name.as_str());
+        }
+        if overrides.contains_key("base") {
+            return Err(ScenarioError::invalid(
+                "base",
+                "a derived scenario's base is the scenario it is derived from",
+            ));
+        }
+        let origin = format!("derived from {:?}", self.config.name);
+        let config: ScenarioConfig = from_merged(&merge(table, overrides), &origin)?;
+        Self::from_config(config, base_dir)
+    }
+
     pub fn num_vehicles(&self) -> usize {
         self.models.len()
     }
@@ -1029,6 +1093,22 @@ impl Scenario {
 
     pub fn control_dt(&self) -> f64 {
         self.config.time.control_dt
+    }
+}
+
+/// A preset's `[time]`, its bases resolved, without compiling it (no vehicle, flow or field
+/// file is loaded): what the Python registry reads for an env's episode length.
+pub fn preset_time(name: &str) -> Result<TimeConfig, ScenarioError> {
+    let Some((_, text)) = SCENARIO_PRESETS.iter().find(|(n, _)| *n == name) else {
+        return Err(ScenarioError::NotFound(format!(
+            "no scenario preset named {name:?}"
+        )));
+    };
+    let origin = format!("preset {name:?}");
+    let merged = resolve_base(parse(text, &origin)?, &origin, None, 0)?;
+    match merged.get("time") {
+        Some(t) => from_merged(t.as_table().unwrap_or(&toml::Table::new()), &origin),
+        None => Ok(TimeConfig::default()),
     }
 }
 
@@ -1199,6 +1279,67 @@ fn resolve_model(model: &str, base_dir: Option<&Path>) -> Result<VehicleParams, 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn derive_drops_whole_sections_and_merges_like_base() {
+        let ocean = Scenario::load("ocean_v3").unwrap();
+        // Nothing asked: the same scenario, to the byte.
+        let same = ocean.derive(toml::Table::new(), &[], None).unwrap();
+        assert_eq!(same.to_toml(), ocean.to_toml());
+        assert!(ocean.sections().contains(&"navigation"));
+        // Dropped, then merged: the same as a file written that way over the resolved text.
+        let drop = vec!["navigation".to_string(), "acoustic".to_string()];
+        let link: toml::Table = toml::from_str("[acoustic]\nperiod = 0.1\nloss = 0.0\n").unwrap();
+        let derived = ocean.derive(link, &drop, None).unwrap();
+        assert!(!derived.sections().contains(&"navigation"));
+        let mut by_hand = ocean.to_table();
+        by_hand.remove("navigation");
+        by_hand.insert(
+            "acoustic".into(),
+            toml::from_str::<toml::Table>("period = 0.1\nloss = 0.0\n")
+                .unwrap()
+                .into(),
+        );
+        let text = toml::to_string(&by_hand).unwrap();
+        assert_eq!(
+            derived.to_toml(),
+            Scenario::from_toml(&text, "t", None).unwrap().to_toml()
+        );
+        // A table retagged replaces the base's whole; keys of the same tag merge.
+        let still: toml::Table = toml::from_str("[flow]\nkind = \"none\"\n").unwrap();
+        let paper = Scenario::load("paper").unwrap();
+        let derived = paper.derive(still, &[], None).unwrap();
+        assert_eq!(derived.config.flow, FlowConfig::None);
+        let shorter: toml::Table = toml::from_str("[time]\nduration = 5.0\n").unwrap();
+        let derived = paper.derive(shorter, &[], None).unwrap();
+        assert_eq!(derived.config.time.duration, 5.0);
+        assert_eq!(derived.config.time.control_dt, paper.config.time.control_dt);
+        // Refused, naming what is wrong.
+        let e = paper
+            .derive(toml::Table::new(), &["vehicles".into()], None)
+            .unwrap_err();
+        assert!(
+            e.to_string().contains("\"vehicles\" is not a section"),
+            "{e}"
+        );
+        let base: toml::Table = toml::from_str("base = \"ocean\"\n").unwrap();
+        let e = paper.derive(base, &[], None).unwrap_err();
+        assert!(e.to_string().contains("base"), "{e}");
+        let bad: toml::Table = toml::from_str("[time]\ncontrol_dt = -1.0\n").unwrap();
+        let e = paper.derive(bad, &[], None).unwrap_err();
+        assert!(e.to_string().contains("time.control_dt"), "{e}");
+    }
+
+    #[test]
+    fn preset_time_is_the_compiled_scenarios() {
+        for (name, _) in SCENARIO_PRESETS {
+            let time = preset_time(name).unwrap();
+            if let Ok(sc) = Scenario::load(name) {
+                assert_eq!(time, sc.config.time, "{name}");
+            }
+        }
+        assert!(preset_time("nosuch").is_err());
+    }
 
     #[test]
     fn presets_load() {

@@ -7,10 +7,8 @@ use std::hash::{BuildHasher, Hasher};
 use numpy::{PyArrayDescrMethods, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
+use shoal_core::World as CoreWorld;
 use shoal_core::control::ControllerKind;
-use shoal_core::{Scenario, World as CoreWorld};
-
-use crate::error::{catch, scenario_err};
 
 /// A non-negative int argument (bools and floats refused) at most `max`.
 pub(crate) fn int_arg(obj: &Bound<'_, PyAny>, name: &str, max: u64) -> PyResult<u64> {
@@ -287,26 +285,6 @@ pub(crate) fn env_arg(w: &CoreWorld, env: &Bound<'_, PyAny>) -> PyResult<usize> 
     let e = usize_arg(env, "env", usize::MAX)?;
     check_env(w, e)?;
     Ok(e)
-}
-
-/// A scenario argument: a preset name or a path (str), or an `os.PathLike` (always a path).
-pub(crate) fn load_scenario(scenario: &Bound<'_, PyAny>) -> PyResult<Scenario> {
-    if let Ok(spec) = scenario.extract::<String>() {
-        return catch(|| Scenario::load(&spec).map_err(|e| scenario_err(&e)));
-    }
-    if scenario.hasattr("__fspath__")? {
-        let path: std::path::PathBuf = scenario
-            .py()
-            .import("os")?
-            .call_method1("fspath", (scenario,))?
-            .extract()
-            .map_err(|_| PyTypeError::new_err("scenario: os.fspath() must give a str path"))?;
-        return catch(|| Scenario::load_file(&path).map_err(|e| scenario_err(&e)));
-    }
-    Err(PyTypeError::new_err(format!(
-        "scenario must be a preset name, a path (str or os.PathLike), got {}",
-        type_name(scenario)
-    )))
 }
 
 pub(crate) fn finite_times(t: &numpy::ndarray::ArrayView1<'_, f64>, what: &str) -> PyResult<()> {

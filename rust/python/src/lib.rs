@@ -1,5 +1,5 @@
 //! `shoal._core`: the PyO3 binding of `shoal-core`, one file per concept — module
-//! registration here; the `World` class (`world.rs`), argument conversion (`convert.rs`),
+//! registration here; the `Scenario` class (`scenario.rs`), the `World` class (`world.rs`), argument conversion (`convert.rs`),
 //! output dicts (`outputs.rs`), pickling (`pickle.rs`), errors (`error.rs`), the field reader
 //! of gridded flows (`fields.rs`). It converts and
 //! validates arrays, releases the GIL while stepping and maps errors; all physics, control and
@@ -13,6 +13,7 @@ mod error;
 mod fields;
 mod outputs;
 mod pickle;
+mod scenario;
 mod world;
 
 use pyo3::prelude::*;
@@ -44,14 +45,24 @@ fn preset_toml(name: &str) -> PyResult<&'static str> {
         .ok_or_else(|| ScenarioError::new_err(format!("no preset named {name:?}")))
 }
 
+/// A preset's episode length in control steps (duration / control_dt, rounded), read from its
+/// `[time]` and its bases' without compiling it (no field file is loaded).
+#[pyfunction]
+fn preset_control_steps(name: &str) -> PyResult<u64> {
+    let t = shoal_core::scenario::preset_time(name).map_err(|e| error::scenario_err(&e))?;
+    Ok((t.duration / t.control_dt).round() as u64)
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
     m.add_class::<World>()?;
+    m.add_class::<scenario::Scenario>()?;
     m.add_function(wrap_pyfunction!(pickle::_world_from_state, m)?)?;
     m.add_function(wrap_pyfunction!(scenario_presets, m)?)?;
     m.add_function(wrap_pyfunction!(vehicle_presets, m)?)?;
     m.add_function(wrap_pyfunction!(preset_toml, m)?)?;
+    m.add_function(wrap_pyfunction!(preset_control_steps, m)?)?;
     m.add_function(wrap_pyfunction!(fields::_register_field_reader, m)?)?;
     m.add("ScenarioError", py.get_type::<ScenarioError>())?;
     m.add("SimulationError", py.get_type::<SimulationError>())?;
@@ -64,7 +75,41 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("STATUS_NON_FINITE", 1u8)?;
     m.add("STATUS_PITCH_SINGULARITY", 2u8)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    facts(m)?;
     task(m)?;
+    Ok(())
+}
+
+/// Facts the core owns that Python lists would otherwise restate: the controller kinds (in the
+/// core's order, `external` last; `ANALYTIC_KINDS` without it), the `[metrics]` defaults, the
+/// scenario's sections.
+fn facts(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    use shoal_core::control::ControllerKind;
+    let kinds = ControllerKind::ALL.map(ControllerKind::name);
+    m.add(
+        "CONTROLLER_KINDS",
+        pyo3::types::PyTuple::new(m.py(), kinds)?,
+    )?;
+    let analytic: Vec<&str> = kinds
+        .into_iter()
+        .filter(|k| *k != ControllerKind::External.name())
+        .collect();
+    m.add(
+        "ANALYTIC_KINDS",
+        pyo3::types::PyTuple::new(m.py(), analytic)?,
+    )?;
+    let d = shoal_core::metrics::MetricsConfig::default();
+    let metrics = pyo3::types::PyDict::new(m.py());
+    metrics.set_item("convergence_time", d.convergence_time)?;
+    metrics.set_item("score_length", d.score_length)?;
+    metrics.set_item("convergence_threshold", d.convergence_threshold)?;
+    metrics.set_item("collision_distance", d.collision_distance)?;
+    m.add("METRICS_DEFAULTS", metrics)?;
+    let sections = shoal_core::scenario::SECTIONS;
+    m.add(
+        "SCENARIO_SECTIONS",
+        pyo3::types::PyTuple::new(m.py(), sections)?,
+    )?;
     Ok(())
 }
 

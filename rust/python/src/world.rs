@@ -13,8 +13,8 @@ use pyo3::types::{PyDict, PyTuple};
 use shoal_core::{Scenario, Session, World as CoreWorld};
 
 use crate::convert::{
-    env_arg, finite_times, index_list, int_arg, load_scenario, parse_kind, read_f64_array,
-    refuse_masked, seed_list, usize_arg, vehicle_index, vehicle_names,
+    env_arg, finite_times, index_list, int_arg, parse_kind, read_f64_array, refuse_masked,
+    seed_list, usize_arg, vehicle_index, vehicle_names,
 };
 use crate::error::{
     InternalError, SimulationError, catch, panic_message, scenario_err, simulation_err,
@@ -171,7 +171,8 @@ fn build(
 
 #[pymethods]
 impl World {
-    /// World(scenario="paper", num_envs=1, *, threads=None, controllers=None, expert=False)
+    /// World(scenario="paper", num_envs=1, *, threads=None, controllers=None, expert=False):
+    /// `scenario` a `Scenario`, a preset's name or a path (str or os.PathLike).
     #[new]
     #[pyo3(signature = (scenario = None, num_envs = None, *, threads = None, controllers = None,
         expert = None))]
@@ -184,7 +185,7 @@ impl World {
         expert: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let sc = match scenario {
-            Some(s) => load_scenario(s)?,
+            Some(s) => crate::scenario::load(s)?.inner,
             None => catch(|| Scenario::load("paper").map_err(|e| scenario_err(&e)))?,
         };
         let one = 1usize.into_pyobject(py)?.into_any();
@@ -564,6 +565,16 @@ impl World {
     #[getter]
     fn scenario_toml(&self) -> PyResult<String> {
         with_world(self, false, |w| Ok(w.scenario().to_toml()))
+    }
+    /// The scenario this world flies (its controllers as set now), as a `Scenario`.
+    #[getter]
+    fn scenario(&self) -> PyResult<crate::scenario::Scenario> {
+        with_world(self, false, |w| {
+            Ok(crate::scenario::Scenario {
+                inner: w.scenario().clone(),
+                base_dir: None,
+            })
+        })
     }
     /// The fields of a gridded flow (empty for the analytic flows), one dict per file flown:
     /// `file` (absolute path), `sha256` (of its bytes, what a saved world is checked against),
@@ -977,9 +988,5 @@ fn reserve(v: &mut Vec<f64>, n: usize, what: &str) -> PyResult<()> {
 }
 
 fn actuation_mode(w: &CoreWorld) -> &'static str {
-    match w.scenario().actuator {
-        shoal_core::actuation::Actuator::Wrench { .. } => "wrench",
-        shoal_core::actuation::Actuator::Thrusters { .. } => "thrusters",
-        shoal_core::actuation::Actuator::PropellerFins { .. } => "propeller_fins",
-    }
+    crate::scenario::actuation_mode(w.scenario())
 }

@@ -36,15 +36,17 @@ pub enum ControllerKind {
 }
 
 impl ControllerKind {
+    /// Every kind: the analytic controllers in the paper's order, then `External`.
+    pub const ALL: [Self; 5] = [
+        Self::AdaptiveSmc,
+        Self::AdaptiveSmcMpc,
+        Self::TraditionalSmc,
+        Self::Pid,
+        Self::External,
+    ];
+
     pub fn parse(s: &str) -> Option<Self> {
-        Some(match s {
-            "adaptive_smc" => Self::AdaptiveSmc,
-            "adaptive_smc_mpc" => Self::AdaptiveSmcMpc,
-            "traditional_smc" => Self::TraditionalSmc,
-            "pid" => Self::Pid,
-            "external" => Self::External,
-            _ => return None,
-        })
+        Self::ALL.into_iter().find(|k| k.name() == s)
     }
     pub fn name(self) -> &'static str {
         match self {
