@@ -46,7 +46,7 @@ from shoal.gym_env import FormationVectorEnv
 #: The committed run's budget (``destination.Protocol``).
 PROTOCOL = {"seeds": 20, "steps": None, "speed_steps": 100}
 SPEED_ENVS = 1024
-RUNS = ["adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid"]
+RUNS = list(shoal.ANALYTIC_KINDS)
 TARGETS = {
     "max_after_p95": 0.30,
     "steady_mean": 0.10,

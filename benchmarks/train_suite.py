@@ -45,11 +45,12 @@ from pathlib import Path
 from typing import Any
 
 import destination
+from shoal import ANALYTIC_KINDS
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = destination.COMMITTED / "suite"
 CLI = [str(Path(sys.executable).with_name("shoal-agents"))]
-ANALYTIC = ("adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid")
+ANALYTIC = ANALYTIC_KINDS
 #: The tasks with learned rows: the exact-information v1 tasks and the v2 tasks.
 LEARNED_TASKS = ("paper-v1", "current-step-v1", "torpedo-v1", "paper-noisy-v2", "ocean-v2",
                  "ocean-gridded-v2", "swarm-v2")  # fmt: skip

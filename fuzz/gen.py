@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import tomlemit
+from shoal._core import CONTROLLER_KINDS
 
 NAN = float("nan")
 INF = float("inf")
@@ -81,7 +82,7 @@ INTERESTING = [
     1e10,
 ]
 VALUE_LABELS = {id(v): repr(v) for v in INTERESTING}
-KINDS = ["adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid", "external"]
+KINDS = list(CONTROLLER_KINDS)  # the core's names (ControllerKind)
 ENUM_STRINGS = [
     "helix",
     "lawnmower",

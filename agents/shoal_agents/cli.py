@@ -18,6 +18,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from shoal._core import ANALYTIC_KINDS
+
 from shoal_agents.version import __version__
 
 log = logging.getLogger("shoal_agents")
@@ -729,7 +731,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument(
         "--controller",
         default="adaptive_smc",
-        choices=("adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid"),
+        choices=ANALYTIC_KINDS,
         help="the expert that flies the episodes",
     )
     _scenario_or_task(d)
@@ -822,7 +824,7 @@ def build_parser() -> argparse.ArgumentParser:
         "leaderboard.md, .json and .png.",
         formatter_class=fmt,
     )
-    default_policies = ["adaptive_smc", "adaptive_smc_mpc", "traditional_smc", "pid", "zero"]
+    default_policies = [*ANALYTIC_KINDS, "zero"]
     lb.add_argument("--policies", nargs="+", default=default_policies, help=POLICY_HELP)
     lb.add_argument("--scenario", default="paper", help="preset name or scenario TOML path")
     lb.add_argument("--episodes", type=episodes_int, default=5,

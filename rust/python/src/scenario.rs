@@ -342,7 +342,7 @@ impl Scenario {
     /// Per-component command limit (commands are clipped to ±limit).
     #[getter]
     fn action_limit(&self) -> Vec<f64> {
-        self.inner.actuator.bounds().to_vec()
+        self.inner.actuator.bounds()
     }
     /// The `[flow]` kind: "none", "uniform", "meandering_jet", "gauss_markov" or "gridded".
     #[getter]
