@@ -706,298 +706,24 @@ impl Scenario {
         Self::from_config(config, base_dir)
     }
 
-    /// Validate and compile a configuration.
+    /// Validate and compile a configuration: a table of contents of named steps, in the
+    /// order their errors are reported (the first wrong thing found is the one named).
     pub fn from_config(
         mut config: ScenarioConfig,
         base_dir: Option<&Path>,
     ) -> Result<Self, ScenarioError> {
         limits::check_serialised(&config, "")?;
-        let t = &config.time;
-        for (name, v) in [
-            ("time.physics_dt", t.physics_dt),
-            ("time.control_dt", t.control_dt),
-            ("time.duration", t.duration),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(ScenarioError::invalid(
-                    name,
-                    format!("must be finite and > 0 s, got {v}"),
-                ));
-            }
-        }
-        if t.physics_dt < limits::MIN_PHYSICS_DT {
-            return Err(ScenarioError::invalid(
-                "time.physics_dt",
-                format!(
-                    "must be ≥ {} s, got {}",
-                    limits::MIN_PHYSICS_DT,
-                    t.physics_dt
-                ),
-            ));
-        }
-        let ratio = t.control_dt / t.physics_dt;
-        if ratio > limits::MAX_SUBSTEPS as f64 + 0.5 {
-            return Err(ScenarioError::invalid(
-                "time.control_dt",
-                format!(
-                    "control_dt / physics_dt is more than the limit of {} physics steps per \
-                     control step",
-                    limits::MAX_SUBSTEPS
-                ),
-            ));
-        }
-        if t.duration / t.physics_dt > limits::MAX_EPISODE_STEPS {
-            return Err(ScenarioError::invalid(
-                "time.duration",
-                format!(
-                    "duration / physics_dt is more than the limit of {:e} physics steps in an \
-                     episode",
-                    limits::MAX_EPISODE_STEPS
-                ),
-            ));
-        }
-        let substeps = ratio.round();
-        if substeps < 1.0 || (ratio - substeps).abs() > 1e-9 * ratio.max(1.0) {
-            return Err(ScenarioError::invalid(
-                "time.control_dt",
-                "must be an integer multiple of time.physics_dt",
-            ));
-        }
-        let ws = &config.workspace;
-        for i in 0..3 {
-            if !(ws.min[i].is_finite() && ws.max[i].is_finite() && ws.min[i] < ws.max[i]) {
-                return Err(ScenarioError::invalid(
-                    "workspace",
-                    format!(
-                        "min[{i}] must be < max[{i}] (both finite), got {} and {}",
-                        ws.min[i], ws.max[i]
-                    ),
-                ));
-            }
-        }
-        if config.vehicles.is_empty() {
-            return Err(ScenarioError::invalid(
-                "vehicles",
-                "at least one [[vehicles]] entry is needed",
-            ));
-        }
-        if config.vehicles.len() > limits::MAX_VEHICLES {
-            return Err(ScenarioError::invalid(
-                "vehicles",
-                format!(
-                    "{} vehicles, more than the limit of {}",
-                    config.vehicles.len(),
-                    limits::MAX_VEHICLES
-                ),
-            ));
-        }
-        let (lo, hi) = (ws.min, ws.max);
-        let mut models = Vec::with_capacity(config.vehicles.len());
-        for (i, v) in config.vehicles.iter_mut().enumerate() {
-            let field = format!("vehicles[{i}]");
-            if v.name.is_empty() {
-                return Err(ScenarioError::invalid(
-                    format!("{field}.name"),
-                    "must not be empty",
-                ));
-            }
-            let params = match (v.model.take(), v.params.take()) {
-                (Some(_), Some(_)) => {
-                    return Err(ScenarioError::invalid(
-                        field,
-                        "give either `model` or `params`, not both",
-                    ));
-                }
-                (None, None) => {
-                    return Err(ScenarioError::invalid(
-                        format!("{field}.model"),
-                        "missing: name a preset (lauv, remus100), a vehicle file, or give `params`",
-                    ));
-                }
-                (None, Some(p)) => p,
-                (Some(m), None) => {
-                    let p = resolve_model(&m, base_dir).map_err(|e| match e {
-                        ScenarioError::NotFound(msg) => {
-                            ScenarioError::invalid(format!("{field}.model"), msg)
-                        }
-                        other => other,
-                    })?;
-                    limits::check_serialised(&p, &format!("{field}.params"))?;
-                    p
-                }
-            };
-            models.push(VehicleModel::new(
-                params.clone(),
-                &format!("{field}.params"),
-            )?);
-            v.params = Some(params);
-            for (name, vals) in [
-                ("position", &v.position[..]),
-                ("attitude", &v.attitude[..]),
-                ("body_velocity", &v.body_velocity[..]),
-            ] {
-                if let Some(x) = vals.iter().find(|x| !x.is_finite()) {
-                    return Err(ScenarioError::invalid(
-                        format!("{field}.{name}"),
-                        format!("must be finite, got {x}"),
-                    ));
-                }
-            }
-            if (0..3).any(|k| v.position[k] < lo[k] || v.position[k] > hi[k]) {
-                return Err(ScenarioError::invalid(
-                    format!("{field}.position"),
-                    format!(
-                        "{:?} is outside the workspace {:?}–{:?}",
-                        v.position, lo, hi
-                    ),
-                ));
-            }
-            for k in 0..6 {
-                let (bound, unit) = if k < 3 {
-                    (limits::MAX_SPEED, " m/s")
-                } else {
-                    (limits::MAX_RATE, " rad/s")
-                };
-                limits::check_range(
-                    &format!("{field}.body_velocity[{k}]"),
-                    v.body_velocity[k],
-                    -bound,
-                    bound,
-                    unit,
-                )?;
-            }
-            if v.attitude[1].abs() >= 89.9f64.to_radians() {
-                return Err(ScenarioError::invalid(
-                    format!("{field}.attitude"),
-                    "pitch must be within ±89.9° (Euler angles are singular at ±90°)",
-                ));
-            }
-        }
-        for i in 0..config.vehicles.len() {
-            for j in 0..i {
-                if config.vehicles[i].name == config.vehicles[j].name {
-                    return Err(ScenarioError::invalid(
-                        format!("vehicles[{i}].name"),
-                        format!("the same name as vehicles[{j}]"),
-                    ));
-                }
-            }
-        }
-        let fields = match &mut config.flow {
-            crate::flow::FlowConfig::Gridded(g) => Some(crate::grid::load(
-                g,
-                base_dir,
-                lo,
-                hi,
-                config.time.duration,
-            )?),
-            _ => None,
-        };
-        let flow = Flow::with_fields(&config.flow, lo, hi, fields)?;
-        let actuator = Actuator::new(&config.actuation)?;
-        if actuator.has_fins() {
-            if let Some((i, m)) = models
-                .iter()
-                .enumerate()
-                .find(|(_, m)| m.params.fins.len() != crate::actuation::FINS)
-            {
-                return Err(ScenarioError::invalid(
-                    format!("vehicles[{i}]"),
-                    format!(
-                        "actuation mode \"propeller_fins\" deflects {} tail fins; this vehicle \
-                         has {} ([[fins]])",
-                        crate::actuation::FINS,
-                        m.params.fins.len()
-                    ),
-                ));
-            }
-        }
-        if let Some(d) = &config.disturbance {
-            d.validate(config.time.physics_dt)?;
-        }
-        config.controller.validate()?;
-        config.metrics.validate()?;
-        if let Some(r) = &config.randomize {
-            r.validate()?;
-        }
-        if let Some(s) = &config.sensors {
-            s.validate()?;
-            if config.navigation.is_some() && (s.position_noise > 0.0 || s.velocity_noise > 0.0) {
-                return Err(ScenarioError::invalid(
-                    "sensors.position_noise",
-                    "with [navigation] the position and velocity come from the navigation \
-                     filter: give their noise there (dvl_noise, fix_noise), not in [sensors]",
-                ));
-            }
-        }
-        if let Some(n) = &mut config.navigation {
-            n.resolve();
-            n.validate()?;
-        }
-        let acoustic_anchor = config
-            .formation
-            .as_ref()
-            .is_some_and(|f| f.anchor == crate::formation::Anchor::Acoustic);
-        match (&config.acoustic, acoustic_anchor) {
-            (Some(a), true) => a.validate(config.time.control_dt)?,
-            (Some(_), false) => {
-                return Err(ScenarioError::invalid(
-                    "acoustic",
-                    "the acoustic link carries the leader to the followers: it needs a \
-                     [formation] with anchor = \"acoustic\"",
-                ));
-            }
-            (None, true) => {
-                return Err(ScenarioError::invalid(
-                    "formation.anchor",
-                    "anchor = \"acoustic\" needs an [acoustic] section (its period, delays \
-                     and loss)",
-                ));
-            }
-            (None, false) => {}
-        }
-        let path = config.path.as_ref().map(LeaderPath::new).transpose()?;
-        if let Some(p) = &path {
-            check_path_over_episode(p, config.time.duration)?;
-        }
-        let n_followers = config.vehicles.len() - 1;
-        let offsets = match &config.formation {
-            Some(f) => {
-                if f.comm_delay / config.time.control_dt > limits::MAX_DELAY_STEPS as f64 {
-                    return Err(ScenarioError::invalid(
-                        "formation.comm_delay",
-                        format!(
-                            "{} s is more than {} control steps",
-                            f.comm_delay,
-                            limits::MAX_DELAY_STEPS
-                        ),
-                    ));
-                }
-                f.offsets(n_followers)?
-            }
-            None => Vec::new(),
-        };
-        let guided = path.is_some() || config.formation.is_some();
-        let default_kind = if guided {
-            ControllerKind::AdaptiveSmc
-        } else {
-            ControllerKind::External
-        };
-        let kinds: Vec<ControllerKind> = config
-            .vehicles
-            .iter()
-            .map(|v| v.controller.unwrap_or(default_kind))
-            .collect();
-        let nominal = models
-            .iter()
-            .enumerate()
-            .map(|(i, m)| {
-                VehicleModel::new(
-                    config.controller.nominal_params(&m.params),
-                    &format!("vehicles[{i}] (nominal model)"),
-                )
-            })
-            .collect::<Result<Vec<_>, _>>()?;
+        let substeps = check_time(&config.time)?;
+        check_workspace(&config.workspace)?;
+        let models = compile_vehicles(&mut config, base_dir)?;
+        let flow = compile_flow(&mut config, base_dir)?;
+        let actuator = compile_actuation(&config.actuation, &models)?;
+        check_sections(&mut config)?;
+        check_acoustic_link(&config)?;
+        let path = compile_path(&config)?;
+        let offsets = compile_formation(&config)?;
+        let kinds = controller_kinds(&config, path.is_some());
+        let nominal = nominal_models(&config.controller, &models)?;
         let controllers = ControllerSet::new(&config.controller);
         Ok(Self {
             disturbance: config.disturbance.clone(),
@@ -1005,7 +731,7 @@ impl Scenario {
             models,
             flow,
             actuator,
-            substeps: substeps as usize,
+            substeps,
             path,
             offsets,
             expert: vec![false; kinds.len()],
@@ -1110,6 +836,363 @@ pub fn preset_time(name: &str) -> Result<TimeConfig, ScenarioError> {
         Some(t) => from_merged(t.as_table().unwrap_or(&toml::Table::new()), &origin),
         None => Ok(TimeConfig::default()),
     }
+}
+
+// ---------------------------------------------------------------- the steps of `from_config`
+
+/// `[time]`: positive, finite steps within the limits; control_dt an integer multiple of
+/// physics_dt. Returns the physics steps per control step.
+fn check_time(t: &TimeConfig) -> Result<usize, ScenarioError> {
+    for (name, v) in [
+        ("time.physics_dt", t.physics_dt),
+        ("time.control_dt", t.control_dt),
+        ("time.duration", t.duration),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(ScenarioError::invalid(
+                name,
+                format!("must be finite and > 0 s, got {v}"),
+            ));
+        }
+    }
+    if t.physics_dt < limits::MIN_PHYSICS_DT {
+        return Err(ScenarioError::invalid(
+            "time.physics_dt",
+            format!(
+                "must be ≥ {} s, got {}",
+                limits::MIN_PHYSICS_DT,
+                t.physics_dt
+            ),
+        ));
+    }
+    let ratio = t.control_dt / t.physics_dt;
+    if ratio > limits::MAX_SUBSTEPS as f64 + 0.5 {
+        return Err(ScenarioError::invalid(
+            "time.control_dt",
+            format!(
+                "control_dt / physics_dt is more than the limit of {} physics steps per \
+                 control step",
+                limits::MAX_SUBSTEPS
+            ),
+        ));
+    }
+    if t.duration / t.physics_dt > limits::MAX_EPISODE_STEPS {
+        return Err(ScenarioError::invalid(
+            "time.duration",
+            format!(
+                "duration / physics_dt is more than the limit of {:e} physics steps in an \
+                 episode",
+                limits::MAX_EPISODE_STEPS
+            ),
+        ));
+    }
+    let substeps = ratio.round();
+    if substeps < 1.0 || (ratio - substeps).abs() > 1e-9 * ratio.max(1.0) {
+        return Err(ScenarioError::invalid(
+            "time.control_dt",
+            "must be an integer multiple of time.physics_dt",
+        ));
+    }
+    Ok(substeps as usize)
+}
+
+/// `[workspace]`: a finite box, min < max on each axis.
+fn check_workspace(ws: &WorkspaceConfig) -> Result<(), ScenarioError> {
+    for i in 0..3 {
+        if !(ws.min[i].is_finite() && ws.max[i].is_finite() && ws.min[i] < ws.max[i]) {
+            return Err(ScenarioError::invalid(
+                "workspace",
+                format!(
+                    "min[{i}] must be < max[{i}] (both finite), got {} and {}",
+                    ws.min[i], ws.max[i]
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// `[[vehicles]]`: one to the limit, each named, its model resolved inline (a preset, a file
+/// or `params`), its start finite and inside the workspace, the names unique.
+fn compile_vehicles(
+    config: &mut ScenarioConfig,
+    base_dir: Option<&Path>,
+) -> Result<Vec<VehicleModel>, ScenarioError> {
+    if config.vehicles.is_empty() {
+        return Err(ScenarioError::invalid(
+            "vehicles",
+            "at least one [[vehicles]] entry is needed",
+        ));
+    }
+    if config.vehicles.len() > limits::MAX_VEHICLES {
+        return Err(ScenarioError::invalid(
+            "vehicles",
+            format!(
+                "{} vehicles, more than the limit of {}",
+                config.vehicles.len(),
+                limits::MAX_VEHICLES
+            ),
+        ));
+    }
+    let (lo, hi) = (config.workspace.min, config.workspace.max);
+    let mut models = Vec::with_capacity(config.vehicles.len());
+    for (i, v) in config.vehicles.iter_mut().enumerate() {
+        let field = format!("vehicles[{i}]");
+        if v.name.is_empty() {
+            return Err(ScenarioError::invalid(
+                format!("{field}.name"),
+                "must not be empty",
+            ));
+        }
+        let params = match (v.model.take(), v.params.take()) {
+            (Some(_), Some(_)) => {
+                return Err(ScenarioError::invalid(
+                    field,
+                    "give either `model` or `params`, not both",
+                ));
+            }
+            (None, None) => {
+                return Err(ScenarioError::invalid(
+                    format!("{field}.model"),
+                    "missing: name a preset (lauv, remus100), a vehicle file, or give `params`",
+                ));
+            }
+            (None, Some(p)) => p,
+            (Some(m), None) => {
+                let p = resolve_model(&m, base_dir).map_err(|e| match e {
+                    ScenarioError::NotFound(msg) => {
+                        ScenarioError::invalid(format!("{field}.model"), msg)
+                    }
+                    other => other,
+                })?;
+                limits::check_serialised(&p, &format!("{field}.params"))?;
+                p
+            }
+        };
+        models.push(VehicleModel::new(
+            params.clone(),
+            &format!("{field}.params"),
+        )?);
+        v.params = Some(params);
+        for (name, vals) in [
+            ("position", &v.position[..]),
+            ("attitude", &v.attitude[..]),
+            ("body_velocity", &v.body_velocity[..]),
+        ] {
+            if let Some(x) = vals.iter().find(|x| !x.is_finite()) {
+                return Err(ScenarioError::invalid(
+                    format!("{field}.{name}"),
+                    format!("must be finite, got {x}"),
+                ));
+            }
+        }
+        if (0..3).any(|k| v.position[k] < lo[k] || v.position[k] > hi[k]) {
+            return Err(ScenarioError::invalid(
+                format!("{field}.position"),
+                format!(
+                    "{:?} is outside the workspace {:?}–{:?}",
+                    v.position, lo, hi
+                ),
+            ));
+        }
+        for k in 0..6 {
+            let (bound, unit) = if k < 3 {
+                (limits::MAX_SPEED, " m/s")
+            } else {
+                (limits::MAX_RATE, " rad/s")
+            };
+            limits::check_range(
+                &format!("{field}.body_velocity[{k}]"),
+                v.body_velocity[k],
+                -bound,
+                bound,
+                unit,
+            )?;
+        }
+        if v.attitude[1].abs() >= 89.9f64.to_radians() {
+            return Err(ScenarioError::invalid(
+                format!("{field}.attitude"),
+                "pitch must be within ±89.9° (Euler angles are singular at ±90°)",
+            ));
+        }
+    }
+    for i in 0..config.vehicles.len() {
+        for j in 0..i {
+            if config.vehicles[i].name == config.vehicles[j].name {
+                return Err(ScenarioError::invalid(
+                    format!("vehicles[{i}].name"),
+                    format!("the same name as vehicles[{j}]"),
+                ));
+            }
+        }
+    }
+    Ok(models)
+}
+
+/// `[flow]`: compiled over the workspace; a gridded flow's fields loaded for the episode.
+fn compile_flow(
+    config: &mut ScenarioConfig,
+    base_dir: Option<&Path>,
+) -> Result<Flow, ScenarioError> {
+    let (lo, hi) = (config.workspace.min, config.workspace.max);
+    let fields = match &mut config.flow {
+        crate::flow::FlowConfig::Gridded(g) => Some(crate::grid::load(
+            g,
+            base_dir,
+            lo,
+            hi,
+            config.time.duration,
+        )?),
+        _ => None,
+    };
+    let flow = Flow::with_fields(&config.flow, lo, hi, fields)?;
+    Ok(flow)
+}
+
+/// `[actuation]`: the actuator; with fins, every vehicle has the fins it deflects.
+fn compile_actuation(
+    actuation: &ActuationConfig,
+    models: &[VehicleModel],
+) -> Result<Actuator, ScenarioError> {
+    let actuator = Actuator::new(actuation)?;
+    if actuator.has_fins() {
+        if let Some((i, m)) = models
+            .iter()
+            .enumerate()
+            .find(|(_, m)| m.params.fins.len() != crate::actuation::FINS)
+        {
+            return Err(ScenarioError::invalid(
+                format!("vehicles[{i}]"),
+                format!(
+                    "actuation mode \"propeller_fins\" deflects {} tail fins; this vehicle \
+                     has {} ([[fins]])",
+                    crate::actuation::FINS,
+                    m.params.fins.len()
+                ),
+            ));
+        }
+    }
+    Ok(actuator)
+}
+
+/// The sections validated on their own: disturbance, controller, metrics, randomize, sensors
+/// (not beside navigation's noise), navigation (its defaults resolved first).
+fn check_sections(config: &mut ScenarioConfig) -> Result<(), ScenarioError> {
+    if let Some(d) = &config.disturbance {
+        d.validate(config.time.physics_dt)?;
+    }
+    config.controller.validate()?;
+    config.metrics.validate()?;
+    if let Some(r) = &config.randomize {
+        r.validate()?;
+    }
+    if let Some(s) = &config.sensors {
+        s.validate()?;
+        if config.navigation.is_some() && (s.position_noise > 0.0 || s.velocity_noise > 0.0) {
+            return Err(ScenarioError::invalid(
+                "sensors.position_noise",
+                "with [navigation] the position and velocity come from the navigation \
+                 filter: give their noise there (dvl_noise, fix_noise), not in [sensors]",
+            ));
+        }
+    }
+    if let Some(n) = &mut config.navigation {
+        n.resolve();
+        n.validate()?;
+    }
+    Ok(())
+}
+
+/// `[acoustic]` and `anchor = "acoustic"` go together.
+fn check_acoustic_link(config: &ScenarioConfig) -> Result<(), ScenarioError> {
+    let acoustic_anchor = config
+        .formation
+        .as_ref()
+        .is_some_and(|f| f.anchor == crate::formation::Anchor::Acoustic);
+    match (&config.acoustic, acoustic_anchor) {
+        (Some(a), true) => a.validate(config.time.control_dt)?,
+        (Some(_), false) => {
+            return Err(ScenarioError::invalid(
+                "acoustic",
+                "the acoustic link carries the leader to the followers: it needs a \
+                 [formation] with anchor = \"acoustic\"",
+            ));
+        }
+        (None, true) => {
+            return Err(ScenarioError::invalid(
+                "formation.anchor",
+                "anchor = \"acoustic\" needs an [acoustic] section (its period, delays \
+                 and loss)",
+            ));
+        }
+        (None, false) => {}
+    }
+    Ok(())
+}
+
+/// `[path]`: the leader's path, finite over the whole episode.
+fn compile_path(config: &ScenarioConfig) -> Result<Option<LeaderPath>, ScenarioError> {
+    let path = config.path.as_ref().map(LeaderPath::new).transpose()?;
+    if let Some(p) = &path {
+        check_path_over_episode(p, config.time.duration)?;
+    }
+    Ok(path)
+}
+
+/// `[formation]`: the followers' slot offsets (none without a formation), its broadcast
+/// delay within the limit.
+fn compile_formation(config: &ScenarioConfig) -> Result<Vec<[f64; 3]>, ScenarioError> {
+    let n_followers = config.vehicles.len() - 1;
+    let offsets = match &config.formation {
+        Some(f) => {
+            if f.comm_delay / config.time.control_dt > limits::MAX_DELAY_STEPS as f64 {
+                return Err(ScenarioError::invalid(
+                    "formation.comm_delay",
+                    format!(
+                        "{} s is more than {} control steps",
+                        f.comm_delay,
+                        limits::MAX_DELAY_STEPS
+                    ),
+                ));
+            }
+            f.offsets(n_followers)?
+        }
+        None => Vec::new(),
+    };
+    Ok(offsets)
+}
+
+/// The controller of each vehicle: its own, else the adaptive SMC when the scenario guides
+/// (a path or a formation), else `external`.
+fn controller_kinds(config: &ScenarioConfig, has_path: bool) -> Vec<ControllerKind> {
+    let guided = has_path || config.formation.is_some();
+    let default_kind = if guided {
+        ControllerKind::AdaptiveSmc
+    } else {
+        ControllerKind::External
+    };
+    config
+        .vehicles
+        .iter()
+        .map(|v| v.controller.unwrap_or(default_kind))
+        .collect()
+}
+
+/// The controllers' nominal model of each vehicle (`[controller] model_error`).
+fn nominal_models(
+    controller: &ControllerConfig,
+    models: &[VehicleModel],
+) -> Result<Vec<VehicleModel>, ScenarioError> {
+    models
+        .iter()
+        .enumerate()
+        .map(|(i, m)| {
+            VehicleModel::new(
+                controller.nominal_params(&m.params),
+                &format!("vehicles[{i}] (nominal model)"),
+            )
+        })
+        .collect()
 }
 
 /// The leader's desired motion, sampled over the episode, stays finite and within the

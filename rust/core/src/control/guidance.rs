@@ -97,19 +97,21 @@ fn matvec(m: &[[f64; 6]; 6], v: &[f64; 6]) -> [f64; 6] {
     out
 }
 
-/// Build the error coordinates for the actuation mode. In wrench mode the slots are η itself
-/// (x y z φ θ ψ, all active). In the three-thruster mode a guidance rule turns the position
-/// reference into a course and a speed (see docs/control.md): slot 0 is the surge-speed error,
-/// slot 2 the depth error, slot 5 the course error; the others are inactive.
-pub fn surface(
-    input: &ControlInput<'_>,
-    guidance: &GuidanceConfig,
-    state: &mut ControllerState,
-    integral_limit: &[f64; 6],
-) -> Surface {
-    let eta = input.eta;
-    let nu = input.nu;
-    let r = input.reference;
+/// The vehicle's attitude and the rates its motion gives: η̇ = J ν split into ṗ = R v and
+/// Θ̇ = T ω, with T's pieces (the pitch cosine kept off its singularity).
+struct Rates {
+    att: Attitude,
+    rot: nalgebra::Matrix3<f64>,
+    v: [f64; 3],
+    w: [f64; 3],
+    pdot: [f64; 3],
+    thdot: [f64; 3],
+    tmat: [[f64; 3]; 3],
+    ctheta: f64,
+    ttheta: f64,
+}
+
+fn rates(eta: &[f64; 6], nu: &[f64; 6]) -> Rates {
     let att = Attitude::new(eta[3], eta[4], eta[5]);
     let rot = att.rotation();
     let v = [nu[0], nu[1], nu[2]];
@@ -126,7 +128,7 @@ pub fn surface(
         .max(crate::kinematics::PITCH_SINGULARITY_COS)
         .copysign(att.ctheta);
     let ttheta = att.stheta / ctheta;
-    let (sphi, cphi, sth) = (att.sphi, att.cphi, att.stheta);
+    let (sphi, cphi) = (att.sphi, att.cphi);
     let tmat = [
         [1.0, sphi * ttheta, cphi * ttheta],
         [0.0, cphi, -sphi],
@@ -137,119 +139,51 @@ pub fn surface(
         tmat[1][1] * w[1] + tmat[1][2] * w[2],
         tmat[2][1] * w[1] + tmat[2][2] * w[2],
     ];
+    Rates {
+        att,
+        rot,
+        v,
+        w,
+        pdot,
+        thdot,
+        tmat,
+        ctheta,
+        ttheta,
+    }
+}
+
+/// Build the error coordinates for the actuation mode. In wrench mode the slots are η itself
+/// (x y z φ θ ψ, all active). In the three-thruster mode a guidance rule turns the position
+/// reference into a course and a speed (see docs/control.md): slot 0 is the surge-speed error,
+/// slot 2 the depth error, slot 5 the course error; the others are inactive. One function per
+/// mode fills the slots (`finned_guidance`, `thruster_guidance`, `pose_tracking`); the
+/// force-allocated thrusters then mask the attitude, and the integral is kept here.
+pub fn surface(
+    input: &ControlInput<'_>,
+    guidance: &GuidanceConfig,
+    state: &mut ControllerState,
+    integral_limit: &[f64; 6],
+) -> Surface {
+    let k = rates(input.eta, input.nu);
     let mut s = Surface {
         eps: [0.0; 6],
         eps_dot: [0.0; 6],
         integral: state.integral,
         active: [true; 6],
-        att,
+        att: k.att,
         to_body: [[0.0; 6]; 6],
         from_body: [[0.0; 6]; 6],
         accel_map: [[0.0; 6]; 6],
         accel_bias: [0.0; 6],
-        ddot_d: r.eta_ddot,
+        ddot_d: input.reference.eta_ddot,
         water: [0.0; 3],
     };
     if input.actuator.has_fins() {
-        finned_guidance(input, guidance, state, &mut s, pdot, thdot);
+        finned_guidance(input, guidance, state, &mut s, k.pdot, k.thdot);
     } else if is_guided(input.actuator) {
-        // Guidance: velocity command toward the moving reference.
-        let g = guidance;
-        let VelocityCommand {
-            speed,
-            course,
-            course_rate,
-            speed_rate: u_d_dot,
-            ..
-        } = velocity_command(r, eta, g);
-        let e_course = wrap(eta[5] - course);
-        // Surge speed: the command's projection on the heading (slow down when misaligned).
-        let u_d = speed * e_course.cos().max(0.0);
-        // Depth through pitch, as a torpedo flies: the heave thruster acts at the body origin,
-        // so it steers pitch only through the heave velocity it sets (the Munk and fin
-        // moments grow with u·w). Depth error → desired pitch → desired pitch moment →
-        // desired heave velocity w_d; the heave slot tracks w_d.
-        let theta_d = depth_pitch(input, g, state, pdot, 0.0);
-        let moment = -g.pitch_gain * wrap(eta[4] - theta_d) - g.pitch_rate_gain * nu[4];
-        let m_w = pitch_moment_per_heave(input.model, nu[0], &att);
-        let w_d = if m_w.abs() > 0.5 {
-            (moment / m_w).clamp(-g.max_heave, g.max_heave)
-        } else {
-            0.0
-        };
-        s.eps = [
-            nu[0] - u_d,
-            0.0,
-            nu[2] - w_d,
-            0.0,
-            wrap(eta[4] - theta_d),
-            e_course,
-        ];
-        s.eps_dot = [0.0, 0.0, 0.0, 0.0, thdot[1], thdot[2] - course_rate];
-        s.ddot_d = [u_d_dot, 0.0, 0.0, 0.0, 0.0, 0.0];
-        s.active = [true, false, true, false, false, true];
-        // Slot coordinates ≈ body coordinates (surge speed, heave, yaw) at small roll/pitch.
-        for i in 0..6 {
-            s.to_body[i][i] = 1.0;
-            s.from_body[i][i] = 1.0;
-            s.accel_map[i][i] = 1.0;
-        }
+        thruster_guidance(input, guidance, state, &mut s, &k);
     } else {
-        for i in 0..3 {
-            s.eps[i] = eta[i] - r.eta[i];
-            s.eps_dot[i] = pdot[i] - r.eta_dot[i];
-            s.eps[i + 3] = wrap(eta[i + 3] - r.eta[i + 3]);
-            s.eps_dot[i + 3] = thdot[i] - r.eta_dot[i + 3];
-        }
-        // J = diag(R, T); J^T maps generalised forces to the body wrench.
-        for i in 0..3 {
-            for j in 0..3 {
-                s.to_body[i][j] = rot[(j, i)];
-                s.from_body[i][j] = rot[(i, j)];
-                s.accel_map[i][j] = rot[(j, i)];
-                s.to_body[i + 3][j + 3] = tmat[j][i];
-                s.from_body[i + 3][j + 3] = tmat[i][j];
-            }
-        }
-        // T⁻¹
-        let tinv = [
-            [1.0, 0.0, -sth],
-            [0.0, cphi, ctheta * sphi],
-            [0.0, -sphi, ctheta * cphi],
-        ];
-        for i in 0..3 {
-            for j in 0..3 {
-                s.accel_map[i + 3][j + 3] = tinv[i][j];
-            }
-        }
-        // −J⁻¹ J̇ ν: linear −ω × v; angular −T⁻¹ Ṫ ω.
-        let wxv = [
-            w[1] * v[2] - w[2] * v[1],
-            w[2] * v[0] - w[0] * v[2],
-            w[0] * v[1] - w[1] * v[0],
-        ];
-        let (phid, thd) = (thdot[0], thdot[1]);
-        let c2 = ctheta * ctheta;
-        let dt_dphi = [
-            [0.0, cphi * ttheta, -sphi * ttheta],
-            [0.0, -sphi, -cphi],
-            [0.0, cphi / ctheta, -sphi / ctheta],
-        ];
-        let dt_dth = [
-            [0.0, sphi / c2, cphi / c2],
-            [0.0, 0.0, 0.0],
-            [0.0, sphi * ttheta / ctheta, cphi * ttheta / ctheta],
-        ];
-        let mut tdot_w = [0.0; 3];
-        for i in 0..3 {
-            for j in 0..3 {
-                tdot_w[i] += (phid * dt_dphi[i][j] + thd * dt_dth[i][j]) * w[j];
-            }
-        }
-        for i in 0..3 {
-            s.accel_bias[i] = -wxv[i];
-            s.accel_bias[i + 3] = -(0..3).map(|j| tinv[i][j] * tdot_w[j]).sum::<f64>();
-        }
+        pose_tracking(input, &mut s, &k);
     }
     if is_force_allocated(input.actuator) {
         // Three thrusters allocated on the body force: position only; the attitude is left to
@@ -272,6 +206,124 @@ pub fn surface(
     }
     state.integral = s.integral;
     s
+}
+
+/// The three thrusters under the guidance rule (a torpedo's): surge speed, depth through
+/// pitch, course.
+fn thruster_guidance(
+    input: &ControlInput<'_>,
+    guidance: &GuidanceConfig,
+    state: &mut ControllerState,
+    s: &mut Surface,
+    k: &Rates,
+) {
+    let (eta, nu, r) = (input.eta, input.nu, input.reference);
+    let (att, pdot, thdot) = (&k.att, k.pdot, k.thdot);
+    // Guidance: velocity command toward the moving reference.
+    let g = guidance;
+    let VelocityCommand {
+        speed,
+        course,
+        course_rate,
+        speed_rate: u_d_dot,
+        ..
+    } = velocity_command(r, eta, g);
+    let e_course = wrap(eta[5] - course);
+    // Surge speed: the command's projection on the heading (slow down when misaligned).
+    let u_d = speed * e_course.cos().max(0.0);
+    // Depth through pitch, as a torpedo flies: the heave thruster acts at the body origin,
+    // so it steers pitch only through the heave velocity it sets (the Munk and fin
+    // moments grow with u·w). Depth error → desired pitch → desired pitch moment →
+    // desired heave velocity w_d; the heave slot tracks w_d.
+    let theta_d = depth_pitch(input, g, state, pdot, 0.0);
+    let moment = -g.pitch_gain * wrap(eta[4] - theta_d) - g.pitch_rate_gain * nu[4];
+    let m_w = pitch_moment_per_heave(input.model, nu[0], att);
+    let w_d = if m_w.abs() > 0.5 {
+        (moment / m_w).clamp(-g.max_heave, g.max_heave)
+    } else {
+        0.0
+    };
+    s.eps = [
+        nu[0] - u_d,
+        0.0,
+        nu[2] - w_d,
+        0.0,
+        wrap(eta[4] - theta_d),
+        e_course,
+    ];
+    s.eps_dot = [0.0, 0.0, 0.0, 0.0, thdot[1], thdot[2] - course_rate];
+    s.ddot_d = [u_d_dot, 0.0, 0.0, 0.0, 0.0, 0.0];
+    s.active = [true, false, true, false, false, true];
+    // Slot coordinates ≈ body coordinates (surge speed, heave, yaw) at small roll/pitch.
+    for i in 0..6 {
+        s.to_body[i][i] = 1.0;
+        s.from_body[i][i] = 1.0;
+        s.accel_map[i][i] = 1.0;
+    }
+}
+
+/// Wrench mode (and the force-allocated thrusters before their mask): the slots are η itself,
+/// mapped to the body by J = diag(R, T).
+fn pose_tracking(input: &ControlInput<'_>, s: &mut Surface, k: &Rates) {
+    let (eta, r) = (input.eta, input.reference);
+    let (rot, v, w, pdot, thdot, tmat) = (&k.rot, k.v, k.w, k.pdot, k.thdot, k.tmat);
+    let (ctheta, ttheta) = (k.ctheta, k.ttheta);
+    let (sphi, cphi, sth) = (k.att.sphi, k.att.cphi, k.att.stheta);
+    for i in 0..3 {
+        s.eps[i] = eta[i] - r.eta[i];
+        s.eps_dot[i] = pdot[i] - r.eta_dot[i];
+        s.eps[i + 3] = wrap(eta[i + 3] - r.eta[i + 3]);
+        s.eps_dot[i + 3] = thdot[i] - r.eta_dot[i + 3];
+    }
+    // J = diag(R, T); J^T maps generalised forces to the body wrench.
+    for i in 0..3 {
+        for j in 0..3 {
+            s.to_body[i][j] = rot[(j, i)];
+            s.from_body[i][j] = rot[(i, j)];
+            s.accel_map[i][j] = rot[(j, i)];
+            s.to_body[i + 3][j + 3] = tmat[j][i];
+            s.from_body[i + 3][j + 3] = tmat[i][j];
+        }
+    }
+    // T⁻¹
+    let tinv = [
+        [1.0, 0.0, -sth],
+        [0.0, cphi, ctheta * sphi],
+        [0.0, -sphi, ctheta * cphi],
+    ];
+    for i in 0..3 {
+        for j in 0..3 {
+            s.accel_map[i + 3][j + 3] = tinv[i][j];
+        }
+    }
+    // −J⁻¹ J̇ ν: linear −ω × v; angular −T⁻¹ Ṫ ω.
+    let wxv = [
+        w[1] * v[2] - w[2] * v[1],
+        w[2] * v[0] - w[0] * v[2],
+        w[0] * v[1] - w[1] * v[0],
+    ];
+    let (phid, thd) = (thdot[0], thdot[1]);
+    let c2 = ctheta * ctheta;
+    let dt_dphi = [
+        [0.0, cphi * ttheta, -sphi * ttheta],
+        [0.0, -sphi, -cphi],
+        [0.0, cphi / ctheta, -sphi / ctheta],
+    ];
+    let dt_dth = [
+        [0.0, sphi / c2, cphi / c2],
+        [0.0, 0.0, 0.0],
+        [0.0, sphi * ttheta / ctheta, cphi * ttheta / ctheta],
+    ];
+    let mut tdot_w = [0.0; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            tdot_w[i] += (phid * dt_dphi[i][j] + thd * dt_dth[i][j]) * w[j];
+        }
+    }
+    for i in 0..3 {
+        s.accel_bias[i] = -wxv[i];
+        s.accel_bias[i + 3] = -(0..3).map(|j| tinv[i][j] * tdot_w[j]).sum::<f64>();
+    }
 }
 
 /// The guidance's velocity command towards the moving reference, v_c = ṗ_d + k (p_d − p)
