@@ -1040,6 +1040,10 @@ def main(argv: list[str] | None = None) -> int:
     from shoal import ScenarioError
 
     cancel = None
+    # A command leaves the process's SIGINT and SIGTERM handled as it found them: Ray installs
+    # handlers of its own (at import of ray.tune, at ray.init) and keeps them after it stops,
+    # which would change what a signal does to a program that calls main() and goes on.
+    handlers = _signal_handlers()
     try:
         _precheck(args)
         if _uses_torch(args):  # set when the command imports torch, after its own checks
@@ -1073,6 +1077,17 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if cancel is not None:
             cancel()
+        for sig, handler in handlers.items():
+            if handler is not None:  # None: installed outside Python, left as it is
+                signal.signal(sig, handler)
+
+
+def _signal_handlers() -> dict[int, Any]:
+    """SIGINT's and SIGTERM's handlers now (none outside the main thread, which cannot set
+    them)."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
 
 
 if __name__ == "__main__":
