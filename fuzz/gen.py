@@ -1423,12 +1423,23 @@ class Generator:
             env = r.choice(["0", "E - 1", "E", "-1", "10**9", "2**64", "True", "None", "'0'"])
             return {"src": f"w.metrics({env})", "kind": "hostile", "tag": f"metrics:{env}"}
         if which == 17:
+            # The learned followers' observations through the task (the one supported path),
+            # on a world of its own: hostile learned lists, a hostile collision distance (the
+            # scenario's [metrics]), observed after the world's reset, before or after the
+            # task's.
             learned = r.choice(["[1]", "[0]", "[]", "[V]", "[-1]", "[1, 1, 1]", "[2**64]"])
-            cd = fv()
+            # Most hostile distances are refused at the scenario: often a valid one, so that
+            # the learned list reaches the task.
+            cd = fv() if r.random() < 0.4 else r.choice(["0.0", "1.0", "1e6", "1e-300", "50.0"])
+            scen = r.choice(self.presets)
+            reset = r.random() < 0.5
+            calls = f"t.reset(seed=0), t.configure_task({learned}, max_episode_steps=5), "
+            calls += "t.task_reset(seed=0), " if reset else ""
+            sc = f"shoal.Scenario({scen!r}).derive({{'metrics': {{'collision_distance': {cd}}}}})"
             return {
-                "src": f"w.learner_outputs({learned}, {cd})",
+                "src": f"(lambda t: ({calls}t.task_observe())[-1])(shoal.World({sc}, 1))",
                 "kind": "hostile",
-                "tag": f"learner_outputs:{learned}:{cd}",
+                "tag": f"task_learners:{learned}:{cd}:{'reset' if reset else 'fresh'}",
             }
         if which == 18:
             veh = r.choice(

@@ -21,6 +21,7 @@ from pettingzoo.test import (
 )
 from pettingzoo.utils.conversions import parallel_to_aec
 from shoal import formation_v1
+from shoal._core import OBS_PREVIOUS_ACTION
 from shoal.gym_env import FormationEnv, FormationVectorEnv
 
 IDS = [
@@ -398,7 +399,8 @@ def _reference_observations(task) -> np.ndarray:
         np.sin(angles), np.cos(angles),
         s["body_velocity"][:, idx],
         np.einsum("elij,ej->eli", rot_t, vel[:, 0]),
-        task.prev_action,
+        # The previous action is the task's own (no public state holds it): read off the obs.
+        task.observations()[..., OBS_PREVIOUS_ACTION : OBS_PREVIOUS_ACTION + A],
         np.stack([np.take_along_axis(dist, near[..., None], -1)[..., 0],
                   np.sin(bearing), np.cos(bearing)], -1),
     ], -1)  # fmt: skip

@@ -205,13 +205,6 @@ class World:
     @property
     def observation_extras(self) -> int: ...
     def metrics(self, env: int | None = None) -> dict[str, Any]: ...
-    def learner_outputs(
-        self,
-        learned: Sequence[int],
-        collision_distance: float,
-        observation_version: int = 2,
-        controller_state: bool = False,
-    ) -> dict[str, NDArray[Any]]: ...
     @property
     def num_envs(self) -> int: ...
     @property

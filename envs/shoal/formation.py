@@ -20,7 +20,6 @@ from numpy.typing import NDArray
 
 from shoal._core import (
     ANALYTIC_KINDS,
-    OBS_PREVIOUS_ACTION,
     OBSERVATION_VERSIONS,
     REWARD_WEIGHTS,
     Scenario,
@@ -283,13 +282,6 @@ class FormationTask:
     def observations(self) -> NDArray[np.float32]:
         """(num_envs, num_learned, obs_dim) float32, clipped into the observation space."""
         return self._out["obs"].copy()
-
-    @property
-    def prev_action(self) -> NDArray[np.float64]:
-        """The last (clipped, normalised) action of each learned follower, as observed."""
-        a = self.action_dim
-        i = OBS_PREVIOUS_ACTION
-        return self._out["obs"][..., i : i + a].astype(np.float64)
 
     def slot_distance(self) -> NDArray[np.float64]:
         """Distance of each learned follower to its slot (num_envs, num_learned)."""

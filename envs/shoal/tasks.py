@@ -96,12 +96,6 @@ class Task:
     def version(self) -> int:
         return int(self.name.rsplit("-v", 1)[1])
 
-    def scenario_of(self, split: str) -> str:
-        """The preset ``split`` ("train" or "test") flies."""
-        if split not in ("train", "test"):
-            raise ValueError(f"split must be 'train' or 'test', got {split!r}")
-        return self.scenario if split == "train" else self.test_scenario
-
     def window_start(self) -> float:
         """Where the metrics' window starts (s): the test scenario's ``[metrics]
         convergence_time``, the time from which Table 2 and the ocean tier measure (frozen

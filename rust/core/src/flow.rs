@@ -583,11 +583,6 @@ impl Flow {
         }
     }
 
-    /// True when there is no current at all.
-    pub fn is_still(&self) -> bool {
-        matches!(self.field, Field::None)
-    }
-
     /// The compiled jet, if this is one.
     pub fn jet(&self) -> Option<&JetField> {
         match &self.field {

@@ -5,7 +5,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Mutex, TryLockError};
 
-use numpy::ndarray::{Array1, Array3};
+use numpy::ndarray::Array3;
 use numpy::{IntoPyArray, PyArray1, PyArray3, PyReadonlyArray1};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -412,67 +412,6 @@ impl World {
             )?;
             d.set_item("packets_sent", counts(true).into_pyarray(py))?;
             d.set_item("packets_received", counts(false).into_pyarray(py))?;
-            Ok(d)
-        })
-    }
-
-    /// Observations of the learned followers (vehicle indices), for the environments:
-    /// "obs" (num_envs, learned, obs_dim) with the previous-action block zero,
-    /// "slot_distance" (num_envs, learned), "collision" and "out_of_workspace" (num_envs,).
-    #[pyo3(signature = (learned, collision_distance, observation_version = 2,
-        controller_state = false))]
-    fn learner_outputs<'py>(
-        &self,
-        py: Python<'py>,
-        learned: &Bound<'py, PyAny>,
-        collision_distance: f64,
-        observation_version: u8,
-        controller_state: bool,
-    ) -> PyResult<Bound<'py, PyDict>> {
-        with_world(self, false, |w| {
-            let learned = index_list(learned, "learned", w.num_vehicles())?;
-            let versions = shoal_core::task::observation::OBSERVATION_VERSIONS;
-            if !versions.contains(&observation_version) {
-                return Err(PyValueError::new_err(format!(
-                    "observation_version must be one of {versions:?}, got {observation_version}"
-                )));
-            }
-            if !(collision_distance.is_finite() && collision_distance >= 0.0) {
-                return Err(PyValueError::new_err(format!(
-                    "collision_distance must be finite and ≥ 0, got {collision_distance}"
-                )));
-            }
-            let shoal_core::task::observation::LearnerOutputs {
-                obs,
-                distance: dist,
-                collision: coll,
-                outside: out,
-            } = shoal_core::task::observation::learner_outputs(
-                w,
-                &learned,
-                collision_distance,
-                &shoal_core::task::ObservationSpec {
-                    version: observation_version,
-                    controller_state,
-                },
-            );
-            let (e, l) = (w.num_envs(), learned.len());
-            let dim = obs.len() / (e * l).max(1);
-            let d = PyDict::new(py);
-            d.set_item(
-                "obs",
-                Array3::from_shape_vec((e, l, dim), obs)
-                    .expect("shape")
-                    .into_pyarray(py),
-            )?;
-            d.set_item(
-                "slot_distance",
-                numpy::ndarray::Array2::from_shape_vec((e, l), dist)
-                    .expect("shape")
-                    .into_pyarray(py),
-            )?;
-            d.set_item("collision", Array1::from(coll).into_pyarray(py))?;
-            d.set_item("out_of_workspace", Array1::from(out).into_pyarray(py))?;
             Ok(d)
         })
     }

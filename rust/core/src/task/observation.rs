@@ -324,7 +324,8 @@ pub struct LearnerOutputs {
 }
 
 /// Observations and episode-end inputs of the learned followers `learned` (vehicle indices)
-/// of every env of `world`, for the environment adapters (docs/envs.md).
+/// of every env of `world`: what `TaskState::step` and `TaskState::observe` build their outputs
+/// from (docs/envs.md).
 pub fn learner_outputs(
     world: &World,
     learned: &[usize],
