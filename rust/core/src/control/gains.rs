@@ -254,7 +254,8 @@ impl Default for GuidanceConfig {
 #[serde(default, deny_unknown_fields)]
 pub struct ControllerConfig {
     /// Relative parameter error of the controllers' nominal model: masses and inertias
-    /// × (1 + e), damping × (1 − e), buoyancy assumed equal to weight. In (−0.9, 0.9).
+    /// × (1 + e), damping × (1 − e) (the quadratic couplings excepted, a known lapse:
+    /// [`ControllerConfig::nominal_params`]), buoyancy assumed equal to weight. In (−0.9, 0.9).
     pub model_error: f64,
     pub smc: SmcGains,
     pub traditional: TraditionalGains,
@@ -378,7 +379,22 @@ impl ControllerConfig {
         Ok(())
     }
 
-    /// The nominal model the controllers use for a plant vehicle.
+    /// The nominal model the controllers use for a plant vehicle, `model_error` = e (the
+    /// paper's nominal model that differs from the plant, one scalar for every parameter):
+    /// mass, inertias, products of inertia and the weight × (1 + e), added mass × (1 + e), the
+    /// linear and quadratic damping diagonals and the linear damping couplings × (1 − e),
+    /// buoyancy assumed equal to the nominal weight (the nominal ĝ has no net buoyancy:
+    /// docs/control.md). Fins, hull lift, cross-flow drag, the damping fade, density and the
+    /// centres are the plant's.
+    ///
+    /// Against [`nominal_params_per_parameter`] with e = [e, e, −e, any] (its damping error
+    /// is signed the other way) it differs in two places only, pinned by the tests below:
+    /// - buoyancy, by design: here B̂ = Ŵ = W (1 + e); there B̂ = B (1 + e₃), Ŵ = W (1 + e₀).
+    /// - the quadratic damping couplings (Y_r|r|, Z_q|q|, M_w|w|, N_v|v|): the plant's here,
+    ///   × (1 + e₂) there. A known lapse, not a design: the couplings came into the vehicle
+    ///   model after this function and were never scaled here, so "damping × (1 − e)" holds
+    ///   for every damping term but these. Kept as it is: scaling them would change the bits
+    ///   of every scenario with a model error on a vehicle that has couplings (the LAUV).
     pub fn nominal_params(&self, plant: &VehicleParams) -> VehicleParams {
         let up = 1.0 + self.model_error;
         let down = 1.0 - self.model_error;
@@ -401,8 +417,15 @@ impl ControllerConfig {
 }
 
 /// The nominal model with separate relative errors `e` = [mass (and inertia), added mass,
-/// damping, buoyancy]: masses and inertias × (1 + e₀) (the weight with them), added mass
-/// × (1 + e₁), every damping coefficient × (1 + e₂), buoyancy × (1 + e₃).
+/// damping, buoyancy] (`[randomize.parameter_error]`, the ocean tier: each parameter group
+/// wrong on its own, docs/ocean.md): masses and inertias × (1 + e₀) (the weight with them),
+/// added mass × (1 + e₁), every damping coefficient × (1 + e₂) (the quadratic couplings
+/// included), buoyancy × (1 + e₃) (the plant's buoyancy, not the weight: B̂ − Ŵ is the
+/// plant's B − W when e₀ = e₃ = 0). Fins, hull lift, cross-flow drag, the damping fade,
+/// density and the centres are the plant's.
+///
+/// Where it differs from [`ControllerConfig::nominal_params`] (buoyancy, by design; the
+/// quadratic couplings, a known lapse there) is written there and pinned by the tests below.
 pub fn nominal_params_per_parameter(plant: &VehicleParams, e: [f64; 4]) -> VehicleParams {
     let mut p = plant.clone();
     let (m, a, d, b) = (1.0 + e[0], 1.0 + e[1], 1.0 + e[2], 1.0 + e[3]);
@@ -425,4 +448,83 @@ pub fn nominal_params_per_parameter(plant: &VehicleParams, e: [f64; 4]) -> Vehic
     q.n_vv *= d;
     p.buoyancy *= b;
     p
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::{VEHICLE_PRESETS, vehicle_preset};
+    use crate::vehicle::QuadraticCouplings;
+
+    /// Every vehicle preset (the LAUV with its quadratic couplings among them) and a spread of
+    /// model errors, with the per-parameter errors set to the model error (damping signed the
+    /// other way) and an unrelated buoyancy error.
+    fn cases() -> Vec<(String, VehicleParams, f64, VehicleParams, VehicleParams)> {
+        let mut out = Vec::new();
+        for (name, _) in VEHICLE_PRESETS {
+            let plant = vehicle_preset(name).unwrap();
+            for e in [0.0, 0.2, -0.3, 0.45, 0.89] {
+                let cfg = ControllerConfig {
+                    model_error: e,
+                    ..ControllerConfig::default()
+                };
+                let nominal = cfg.nominal_params(&plant);
+                let per = nominal_params_per_parameter(&plant, [e, e, -e, 0.17]);
+                out.push((name.to_string(), plant.clone(), e, nominal, per));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn nominal_models_agree_on_everything_but_buoyancy_and_the_quadratic_couplings() {
+        for (name, plant, e, nominal, per) in cases() {
+            // Buoyancy, by design: neutral in the model-error model, the plant's (× its own
+            // error) in the per-parameter one; the weight follows the mass in both.
+            assert_eq!(nominal.buoyancy, nominal.weight, "{name} {e}");
+            assert_eq!(nominal.weight, plant.weight * (1.0 + e), "{name} {e}");
+            assert_eq!(per.buoyancy, plant.buoyancy * 1.17, "{name} {e}");
+            assert_eq!(per.weight, nominal.weight, "{name} {e}");
+            // Everything else, bit for bit: a field added to one and not the other fails.
+            let mut patched = per.clone();
+            patched.buoyancy = nominal.buoyancy;
+            patched.quadratic_damping_couplings = nominal.quadratic_damping_couplings;
+            assert_eq!(patched, nominal, "{name} {e}");
+        }
+    }
+
+    #[test]
+    fn known_difference_model_error_leaves_the_quadratic_couplings_at_the_plant() {
+        // A lapse kept for the same bits (see `ControllerConfig::nominal_params`): the
+        // per-parameter model scales Y_r|r|, Z_q|q|, M_w|w|, N_v|v| with the damping, the
+        // model-error one does not. Fixing it changes every LAUV scenario's digests; then this
+        // test goes, and the one above compares the couplings too.
+        let mut seen = false;
+        for (name, plant, e, nominal, per) in cases() {
+            let q = plant.quadratic_damping_couplings;
+            assert_eq!(nominal.quadratic_damping_couplings, q, "{name} {e}");
+            let d = 1.0 + -e;
+            let scaled = QuadraticCouplings {
+                y_rr: q.y_rr * d,
+                z_qq: q.z_qq * d,
+                m_ww: q.m_ww * d,
+                n_vv: q.n_vv * d,
+            };
+            assert_eq!(per.quadratic_damping_couplings, scaled, "{name} {e}");
+            if e != 0.0 && q != QuadraticCouplings::default() {
+                assert_ne!(
+                    per.quadratic_damping_couplings,
+                    nominal.quadratic_damping_couplings
+                );
+                seen = true;
+            }
+        }
+        // The LAUV (the paper's and the ocean's vehicle) has couplings: the case is real.
+        let lauv = vehicle_preset("lauv").unwrap().quadratic_damping_couplings;
+        assert_eq!(
+            [lauv.y_rr, lauv.z_qq, lauv.m_ww, lauv.n_vv],
+            [0.3, -0.3, 1.5, -1.5]
+        );
+        assert!(seen);
+    }
 }
