@@ -86,9 +86,10 @@ pub struct EnvState {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub true_refs: Vec<Reference>,
     /// The flow's state: the Gauss–Markov current (inertial, m/s), or a gridded field's
-    /// window ([`crate::flow::FlowState`]).
-    #[serde(with = "crate::flow::flow_state_serde")]
-    pub gm: crate::flow::FlowState,
+    /// window ([`crate::flow::FlowState`]). Saved as `gm` (its name when only the Gauss–Markov
+    /// current had a state), so saved states and pickles read as before.
+    #[serde(rename = "gm", with = "crate::flow::flow_state_serde")]
+    pub flow_state: crate::flow::FlowState,
     /// Disturbance series of every vehicle (amplitude, angular frequency, phase triples).
     pub(crate) disturbance: Vec<f64>,
     /// Memory of each vehicle's own controller (unused for external and adaptive-SMC ones).
@@ -146,7 +147,7 @@ impl EnvState {
 
     /// Advance the Gauss–Markov current by one physics step (from the plant stream).
     pub(crate) fn advance_current(&mut self, flow: &crate::flow::Flow, dt: f64) {
-        flow.gm_advance(&mut self.gm, dt, &mut self.rng);
+        flow.gm_advance(&mut self.flow_state, dt, &mut self.rng);
     }
 }
 

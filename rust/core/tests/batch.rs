@@ -59,7 +59,7 @@ fn batch_of_n_equals_n_single_envs_bit_for_bit() {
                 "env {e} of {}",
                 sc.config.name
             );
-            assert_eq!(single.envs()[0].gm, batch.envs()[e].gm);
+            assert_eq!(single.envs()[0].flow_state, batch.envs()[e].flow_state);
         }
     }
 }
@@ -95,6 +95,23 @@ fn saved_state_continues_exactly() {
     }
     assert_eq!(a.world().vehicles(), b.world().vehicles());
     assert_eq!(a.state_json(), b.state_json());
+}
+
+#[test]
+fn the_flow_state_is_saved_under_its_old_name_gm() {
+    // `EnvState::flow_state` keeps the key `gm` in the saved state: states and pickles from
+    // before the rename read, and the saved state's bytes (tests/data/digests.json) stay.
+    let a = Session::new(run_batch(&gm_scenario(), &[5], 10, None));
+    let json = a.state_json();
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let env = &v["envs"][0];
+    let saved: Vec<f64> = serde_json::from_value(env["gm"].clone()).unwrap();
+    assert_eq!(saved, a.world().envs()[0].flow_state[..3]);
+    assert!(
+        saved.iter().any(|x| *x != 0.0),
+        "a Gauss–Markov current moves"
+    );
+    assert!(env.get("flow_state").is_none());
 }
 
 #[test]

@@ -76,7 +76,7 @@ fn the_gridded_preset_loads_and_its_field_is_interpolated_exactly() {
     let mut w = World::new(sc, 1, None).unwrap();
     w.reset(&[3]).unwrap();
     // Env 0's window of the field: (start time, north offset, east offset, file).
-    let [t0, dn, de, file] = w.envs()[0].gm;
+    let [t0, dn, de, file] = w.envs()[0].flow_state;
     assert_eq!(file, 0.0);
     assert!(t0 > 0.0 && dn != 0.0 && de != 0.0);
     for (p, t) in [
@@ -116,10 +116,10 @@ fn any_batch_and_thread_count_gives_the_same_bits() {
     for e in [0usize, 9, 69] {
         let single = run(&seeds[e..=e], None);
         assert_eq!(single.vehicles(), &one.vehicles()[e * nv..(e + 1) * nv]);
-        assert_eq!(single.envs()[0].gm, one.envs()[e].gm);
+        assert_eq!(single.envs()[0].flow_state, one.envs()[e].flow_state);
     }
     // Every env its own window of the field (start time, offset), drawn from its seed.
-    let windows: Vec<_> = one.envs().iter().map(|e| e.gm).collect();
+    let windows: Vec<_> = one.envs().iter().map(|e| e.flow_state).collect();
     assert!(
         windows
             .iter()

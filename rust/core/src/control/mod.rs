@@ -96,8 +96,9 @@ pub struct Forecast<'a> {
     pub flow: &'a crate::flow::Flow,
     /// Time now (s).
     pub time: f64,
-    /// The env's Gauss–Markov state (held over the horizon).
-    pub gm: crate::flow::FlowState,
+    /// The env's flow state (`EnvState::flow_state`: the Gauss–Markov current or a gridded
+    /// field's window), held over the horizon.
+    pub flow_state: crate::flow::FlowState,
     /// Velocity scale: the episode's flow scale times (1 + gain error).
     pub scale: f64,
     /// Timing error (s): the forecast is the field at t + this.
@@ -109,7 +110,7 @@ impl Forecast<'_> {
     pub fn velocity(&self, p: [f64; 3], ahead: f64) -> [f64; 3] {
         let v = self
             .flow
-            .velocity(p, self.time + ahead + self.time_error, &self.gm);
+            .velocity(p, self.time + ahead + self.time_error, &self.flow_state);
         [v[0] * self.scale, v[1] * self.scale, v[2] * self.scale]
     }
 }

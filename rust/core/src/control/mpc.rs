@@ -619,7 +619,7 @@ mod tests {
                 forecast: Some(Forecast {
                     flow: &sc.flow,
                     time: w.time(0),
-                    gm: env.gm,
+                    flow_state: env.flow_state,
                     scale: 1.0,
                     time_error: 0.0,
                 }),

@@ -331,7 +331,7 @@ pub fn physics<const N: usize>(
                 let (e, v) = lane(i);
                 t[i] = (steps0[e] + s as u64) as f64 * dt;
                 for k in 0..4 {
-                    gm[k][i] = envs[e].gm[k];
+                    gm[k][i] = envs[e].flow_state[k];
                 }
                 if let Some(len) = dist_len {
                     let series = &envs[e].dist_series[v * len * 3..(v + 1) * len * 3];

@@ -40,7 +40,7 @@ pub fn reference_physics(sc: &Scenario, env: &mut EnvState, vehicles: &mut [Vehi
                 v,
                 &clocks,
                 dt,
-                &env.gm,
+                &env.flow_state,
                 env.episode.flow_scale,
                 dist,
             ) {
@@ -52,7 +52,7 @@ pub fn reference_physics(sc: &Scenario, env: &mut EnvState, vehicles: &mut [Vehi
         vehicles.copy_from_slice(&env.scratch);
         env.step += 1;
         if sc.flow.is_stochastic() {
-            sc.flow.gm_advance(&mut env.gm, dt, &mut env.rng);
+            sc.flow.gm_advance(&mut env.flow_state, dt, &mut env.rng);
         }
     }
 }

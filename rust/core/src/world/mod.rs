@@ -210,7 +210,7 @@ impl World {
                 d.draw(&mut rng, &mut disturbance);
             }
         }
-        let gm = sc.flow.gm_initial(&mut rng);
+        let flow_state = sc.flow.gm_initial(&mut rng);
         let mut episode = Episode::default();
         let mut offsets = vec![[0.0; 3]; n];
         let mut headings = vec![0.0; n];
@@ -322,7 +322,7 @@ impl World {
             sensor_rng,
             measured: vec![VehicleState::default(); n],
             leader_log: VecDeque::new(),
-            gm,
+            flow_state,
             disturbance,
             ctrl: vec![ControllerState::default(); n],
             shadow: vec![ControllerState::default(); n],
@@ -620,7 +620,7 @@ impl World {
     /// Water velocity (inertial, m/s) that env `e` sees at `p` and time `t`.
     pub fn flow_velocity(&self, e: usize, p: [f64; 3], t: f64) -> [f64; 3] {
         let s = self.envs[e].episode.flow_scale;
-        let v = self.scenario.flow.velocity(p, t, &self.envs[e].gm);
+        let v = self.scenario.flow.velocity(p, t, &self.envs[e].flow_state);
         [v[0] * s, v[1] * s, v[2] * s]
     }
 

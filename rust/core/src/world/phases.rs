@@ -37,7 +37,7 @@ pub(crate) fn control_phase(sc: &Scenario, env: &mut EnvState, actions: &[f64]) 
     }
     if let Some(g) = sc.flow.grid() {
         let end = (env.step + sc.substeps as u64) as f64 * sc.physics_dt();
-        if g.ends_before(end, &env.gm) {
+        if g.ends_before(end, &env.flow_state) {
             env.status = Status::BeyondData;
             return false;
         }
@@ -126,7 +126,7 @@ pub(crate) fn bookkeeping_phase(sc: &Scenario, env: &mut EnvState, vehicles: &[V
     if let Some(g) = sc.flow.grid()
         && vehicles
             .iter()
-            .any(|v| g.aground([v.eta[0], v.eta[1], v.eta[2]], &env.gm))
+            .any(|v| g.aground([v.eta[0], v.eta[1], v.eta[2]], &env.flow_state))
     {
         env.status = Status::Aground;
     }
@@ -315,7 +315,7 @@ fn control_input<'a>(sc: &'a Scenario, env: &'a EnvState, v: usize) -> ControlIn
     let forecast = crate::control::Forecast {
         flow: &sc.flow,
         time: env.step as f64 * sc.physics_dt(),
-        gm: env.gm,
+        flow_state: env.flow_state,
         scale: env.episode.flow_scale * (1.0 + gain),
         time_error: timing,
     };
@@ -451,7 +451,7 @@ fn navigate(sc: &Scenario, env: &mut EnvState, vehicles: &[VehicleState], advanc
                 // two tracks give it; rotated back by the attitude the vehicle measures.
                 let t = env.step as f64 * sc.physics_dt();
                 let p = [truth.eta[0], truth.eta[1], truth.eta[2]];
-                let w = sc.flow.velocity(p, t, &env.gm);
+                let w = sc.flow.velocity(p, t, &env.flow_state);
                 let s = env.episode.flow_scale;
                 let rot_true = Attitude::new(truth.eta[3], truth.eta[4], truth.eta[5]).rotation();
                 nav.sample_current(

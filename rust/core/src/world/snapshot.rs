@@ -163,7 +163,7 @@ pub(super) fn validate(snap: &SavedWorld, sc: &Scenario) -> Result<(), ScenarioE
             .measured
             .iter()
             .flat_map(|m| m.eta.iter().chain(&m.nu))
-            .chain(&env.gm)
+            .chain(&env.flow_state)
             .chain(&env.disturbance)
             .chain(&env.expert)
             .chain(&env.previous)
@@ -224,15 +224,16 @@ pub(super) fn validate(snap: &SavedWorld, sc: &Scenario) -> Result<(), ScenarioE
                 );
             }
         }
+        // The errors name the saved key, `gm` (`EnvState::flow_state`).
         if let Some(g) = sc.flow.grid() {
-            let i = env.gm[3];
+            let i = env.flow_state[3];
             if !(i >= 0.0 && i.fract() == 0.0 && (i as usize) < g.fields.len()) {
                 return bad(
                     f("gm"),
                     format!("field index {i} is not one of the {} files", g.fields.len()),
                 );
             }
-        } else if env.gm[3] != 0.0 {
+        } else if env.flow_state[3] != 0.0 {
             return bad(f("gm"), "a fourth number only with a gridded flow".into());
         }
         if env.episode.flow_scale < 0.0 {
