@@ -449,3 +449,18 @@ def test_the_vector_info_built_in_the_core_is_the_adapters_own(action_mode: str)
                 assert not np.shares_memory(info[key], internal), key
     info["time"][:] = -1.0
     assert (task.time() >= 0).all()
+
+
+def test_the_task_arguments_table_is_formation_tasks_signature() -> None:
+    import inspect
+
+    from shoal.formation import TASK_ARGUMENTS, FormationTask
+    from shoal.gym_env import TASK_ARGS
+
+    params = set(inspect.signature(FormationTask.__init__).parameters) - {"self", "num_envs"}
+    assert set(TASK_ARGUMENTS) == params  # a new argument is placed in the table
+    assert {k for k, a in TASK_ARGUMENTS.items() if a.env} == TASK_ARGS
+    assert all(a.env for a in TASK_ARGUMENTS.values() if a.saved)  # saved: an env can take it
+    assert all(a.saved for a in TASK_ARGUMENTS.values() if a.meaning)
+    with pytest.raises(TypeError, match="expert"):
+        gymnasium.make("shoal/Formation-v1", expert=False)  # the task's own, not the envs'

@@ -17,21 +17,17 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from shoal.formation import ANALYTIC
+from shoal.formation import ANALYTIC, TASK_ARGUMENTS
 
 __all__ = ["ANALYTIC", "BASELINES", "EVAL_TASK_KEYS", "MODEL_FORMAT", "MODEL_KEY", "TASK_KEYS",
            "ActFn", "Policy", "PolicyError"]  # fmt: skip
 
 BASELINES = ("zero", "random")
 # The FormationTask arguments saved with a learned policy (what it was trained on) ...
-TASK_KEYS = ("scenario", "action_mode", "residual_scale", "observation_noise", "leader_delay",
-             "max_episode_steps", "start_offset", "path_shift", "flow_speed",
-             "disturbance_scale", "model_error", "observation_version", "controller_state",
-             "reward_weights")  # fmt: skip
+TASK_KEYS = tuple(name for name, arg in TASK_ARGUMENTS.items() if arg.saved)
 # ... and those that evaluation reuses: what an observation or an action means. The
 # randomisation, the episode length and the reward are the evaluation's own conditions.
-EVAL_TASK_KEYS = ("action_mode", "residual_scale", "observation_noise", "leader_delay",
-                  "observation_version", "controller_state")  # fmt: skip
+EVAL_TASK_KEYS = tuple(name for name, arg in TASK_ARGUMENTS.items() if arg.meaning)
 #: The observation version of a saved policy that records none (trained before versions).
 LEGACY_OBSERVATION_VERSION = 1
 # The key under which `train` stores the task in SB3's model data (model.zip's "data" file).

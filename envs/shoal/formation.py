@@ -34,6 +34,46 @@ ANALYTIC = ANALYTIC_KINDS
 
 
 @dataclass(frozen=True)
+class TaskArgument:
+    """Where one of ``FormationTask``'s arguments goes besides the task itself."""
+
+    #: The Gymnasium and PettingZoo envs take it (``gym_env.TASK_ARGS``).
+    env: bool
+    #: A trained policy saves it: the task it was trained on (``policies.TASK_KEYS``).
+    saved: bool = False
+    #: Evaluation reuses it from the policy: what an observation or an action means; the
+    #: randomisation, the episode length and the reward are the evaluation's own conditions
+    #: (``policies.EVAL_TASK_KEYS``).
+    meaning: bool = False
+
+
+#: ``FormationTask``'s arguments but ``num_envs``, in the order a policy saves them: the one
+#: table the envs' accepted keywords and a policy's saved and reused settings derive from
+#: (tests/test_envs.py checks it against the signature).
+TASK_ARGUMENTS: dict[str, TaskArgument] = {
+    "scenario": TaskArgument(env=True, saved=True),
+    "action_mode": TaskArgument(env=True, saved=True, meaning=True),
+    "residual_scale": TaskArgument(env=True, saved=True, meaning=True),
+    "observation_noise": TaskArgument(env=True, saved=True, meaning=True),
+    "leader_delay": TaskArgument(env=True, saved=True, meaning=True),
+    "max_episode_steps": TaskArgument(env=True, saved=True),
+    "start_offset": TaskArgument(env=True, saved=True),
+    "path_shift": TaskArgument(env=True, saved=True),
+    "flow_speed": TaskArgument(env=True, saved=True),
+    "disturbance_scale": TaskArgument(env=True, saved=True),
+    "model_error": TaskArgument(env=True, saved=True),
+    "observation_version": TaskArgument(env=True, saved=True, meaning=True),
+    "controller_state": TaskArgument(env=True, saved=True, meaning=True),
+    "reward_weights": TaskArgument(env=True, saved=True),
+    "learned": TaskArgument(env=True),
+    "others": TaskArgument(env=True),
+    "reward_length": TaskArgument(env=True),
+    "threads": TaskArgument(env=True),
+    "expert": TaskArgument(env=False),
+}
+
+
+@dataclass(frozen=True)
 class RewardWeights:
     """Weights of the reward terms (see the env docs); the defaults are the core's."""
 

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from shoal.formation import (
     STEP_FLAGS,
     STEP_TERMS,
+    TASK_ARGUMENTS,
     FormationTask,
     RewardWeights,
     check_seed,
@@ -99,12 +100,8 @@ def _check_make_steps(steps: Any) -> None:
     )
 
 
-TASK_ARGS = {
-    "scenario", "learned", "others", "action_mode", "residual_scale", "max_episode_steps",
-    "observation_noise", "leader_delay", "start_offset", "path_shift", "flow_speed",
-    "disturbance_scale", "model_error", "reward_weights", "observation_version",
-    "controller_state", "reward_length", "threads",
-}  # fmt: skip
+#: FormationTask's keywords the envs take (``formation.TASK_ARGUMENTS``).
+TASK_ARGS = {name for name, arg in TASK_ARGUMENTS.items() if arg.env}
 
 
 class FormationEnv(TaskRendering, gym.Env[NDArray[np.float32], NDArray[np.float32]], EzPickle):
