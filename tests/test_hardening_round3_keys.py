@@ -22,13 +22,12 @@ import math
 import re
 import subprocess
 import sys
-import tomllib
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
 import shoal
-from shoal import ScenarioError, World
+from shoal import Scenario, ScenarioError, World
 
 NAN, INF = float("nan"), float("inf")
 
@@ -180,7 +179,12 @@ def tv(v: object) -> str:
 
 
 def resolved(base: str) -> dict:
-    return tomllib.loads(World.from_toml(f'base = "{base}"\n').scenario_toml)
+    return tree(Scenario(base))
+
+
+def tree(sc: Scenario) -> dict:
+    """The resolved scenario as nested dicts: its sections and vehicles (``Scenario``)."""
+    return {**{name: sc.section(name) for name in sc.sections}, "vehicles": sc.vehicles}
 
 
 def fin_scenario(key: Key, value: object) -> str:
@@ -262,7 +266,7 @@ def fly(w: World) -> None:
 @pytest.mark.parametrize(("key", "value"), ACCEPTED)
 def test_a_meaningful_value_is_kept_and_flies_finitely(key: Key, value: object) -> None:
     w = World.from_toml(scenario(key, value), 2)
-    got = lookup(tomllib.loads(w.scenario_toml), key.field)
+    got = lookup(tree(w.scenario), key.field)
     assert got == value, (got, value)
     fly(w)
 

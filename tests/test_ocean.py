@@ -5,7 +5,6 @@ harder sea, the real LAUV's propeller and fins, and the `ocean` preset that comb
 from __future__ import annotations
 
 import pickle
-import tomllib
 
 import gymnasium as gym
 import numpy as np
@@ -253,8 +252,8 @@ def test_bad_ocean_keys_are_named(toml: str, match: str) -> None:
 
 def test_an_acoustic_scenario_round_trips_through_its_toml() -> None:
     w = shoal.World.from_toml(COMBINED)
-    cfg = tomllib.loads(w.scenario_toml)
-    assert cfg["acoustic"]["period"] == 1.0 and cfg["navigation"]["fix_period"] == 2.0
+    sc = w.scenario
+    assert sc.section("acoustic")["period"] == 1.0 and sc.section("navigation")["fix_period"] == 2.0
     again = shoal.World.from_toml(w.scenario_toml)
     assert again.scenario_toml == w.scenario_toml
 

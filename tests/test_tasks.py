@@ -3,8 +3,6 @@ their seeds are split, they are frozen, and the swarm's observation does not gro
 
 from __future__ import annotations
 
-import tomllib
-
 import gymnasium as gym
 import numpy as np
 import pettingzoo
@@ -25,7 +23,7 @@ def test_each_task_loads_and_steps_in_gymnasium_and_pettingzoo(task) -> None:
     # The facts the task states without building a world (bench --list) are the envs'.
     assert env.observation_space.shape == (task.observation_size,)
     assert env.action_space.shape == (task.action_size,)
-    metrics = tomllib.loads(shoal.World(task.test_scenario, 1).scenario_toml)["metrics"]
+    metrics = shoal.Scenario(task.test_scenario).metrics
     assert task.window_start() == metrics["convergence_time"]
     for _ in range(3):
         obs, reward, terminated, _, _ = env.step(env.action_space.sample())
