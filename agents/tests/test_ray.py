@@ -56,6 +56,9 @@ def _session_processes(session: str) -> list[int]:
 
 class _Cluster:
     def __init__(self) -> None:
+        # Ray installs a SIGTERM handler of its own (the cluster's head, ray.init) and keeps it
+        # after shutdown: the one found here is put back.
+        self.sigterm = signal.getsignal(signal.SIGTERM)
         self.c = Cluster(initialize_head=True,
                          head_node_args={"num_cpus": 1, "include_dashboard": False})  # fmt: skip
         self.c.add_node(num_cpus=1)
@@ -63,7 +66,6 @@ class _Cluster:
         self.address = self.c.address
         self.session = self.c.head_node.get_session_dir_path()
         quiet = {"env_vars": {"PYTHONWARNINGS": "ignore::DeprecationWarning"}}
-        self.sigterm = signal.getsignal(signal.SIGTERM)  # ray.init installs its own
         ray.init(address=self.address, logging_level="ERROR", runtime_env=quiet)
         self.nodes = {n["NodeID"] for n in ray.nodes() if n["Alive"]}
         self.down = False
@@ -78,10 +80,15 @@ class _Cluster:
 
 @pytest.fixture(scope="module")
 def cluster():
+    # Ray installs SIGINT/SIGTERM handlers of its own (the head node, ray.init, RLlib) and
+    # keeps them after it stops: the module leaves the ones it found.
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     c = _Cluster()
     assert len(c.nodes) == 2
     yield c
     c.shutdown()
+    for sig, handler in handlers.items():
+        signal.signal(sig, handler)
 
 
 @pytest.fixture(scope="module")
